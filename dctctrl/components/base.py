@@ -1,0 +1,143 @@
+"""The component interface that the assembly relies on.
+
+A component may
+
+* declare bodies (inertias or translating masses) -- :meth:`Component.bodies`;
+* impose rigid kinematic constraints ``theta_a = ratio * theta_b`` --
+  :meth:`Component.constraints`;
+* exert torques/forces on bodies -- :meth:`Component.loads`;
+* read named external inputs -- :meth:`Component.inputs`;
+* report its energy flows -- :meth:`potential`, :meth:`dissipation`,
+  :meth:`input_power`.
+
+All expressions are CasADi ``SX``; parameters arrive already as symbols.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+
+
+@dataclass(frozen=True)
+class Body:
+    """A lumped inertia (``kind="rotational"``, J in kg m^2) or mass (``"translational"``, kg)."""
+
+    name: str
+    inertia: ca.SX
+    kind: str = "rotational"
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """Rigid kinematic coupling ``theta_a = ratio * theta_b`` (ratio dimensionless)."""
+
+    a: str
+    b: str
+    ratio: ca.SX | float = 1.0
+
+
+@dataclass(frozen=True)
+class Signal:
+    """A named external input with its unit."""
+
+    name: str
+    unit: str
+    description: str
+
+
+@dataclass
+class State:
+    """Body positions/speeds and inputs as seen by the components."""
+
+    theta: dict[str, ca.SX]
+    omega: dict[str, ca.SX]
+    u: dict[str, ca.SX] = field(default_factory=dict)
+
+
+class Component:
+    """Base class: a named element joined to bodies.
+
+    Parameters
+    ----------
+    name : str
+        Unique component name.
+    group : str, optional
+        Label used to attribute modal strain energy ("propshaft", "tyres", ...).
+        Defaults to ``name``.
+    """
+
+    def __init__(self, name: str, group: str | None = None):
+        self.name = name
+        self.group = group or name
+
+    def bodies(self) -> list[Body]:
+        return []
+
+    def constraints(self) -> list[Constraint]:
+        return []
+
+    def inputs(self) -> list[Signal]:
+        return []
+
+    def flanges(self) -> list[str]:
+        """Names of the bodies this component exerts loads on."""
+        return []
+
+    def loads(self, s: State) -> dict[str, ca.SX]:
+        """Torque [N m] or force [N] exerted on each touched body."""
+        return {}
+
+    def potential(self, s: State) -> ca.SX:
+        """Stored elastic energy [J]."""
+        return ca.SX(0)
+
+    def dissipation(self, s: State) -> ca.SX:
+        """Power turned into heat [W], never negative."""
+        return ca.SX(0)
+
+    def input_power(self, s: State) -> ca.SX:
+        """Power delivered by external sources (engine, load, actuators) [W]."""
+        return ca.SX(0)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r})"
+
+
+class TwoFlange(Component):
+    """A component acting between body ``a`` and body ``b``."""
+
+    def __init__(self, name: str, a: str, b: str, group: str | None = None):
+        super().__init__(name, group)
+        self.a, self.b = a, b
+
+    def flanges(self) -> list[str]:
+        return [self.a, self.b]
+
+
+def contact_force(delta, ddelta, k, c, lash):
+    """Spring-damper with a dead zone of total width ``lash``.
+
+    Parameters
+    ----------
+    delta, ddelta : SX
+        Relative displacement and its rate (m and m/s, or rad and rad/s).
+    k, c : SX
+        Contact stiffness and damping (N/m, N s/m, or the rotational units).
+    lash : SX
+        Total free play; contact is closed for ``|delta| >= lash/2``.
+
+    Returns
+    -------
+    force, potential, dissipation : SX
+        Force acting to reduce ``delta``; stored energy ``k*pen^2/2``; damping
+        power ``c*ddelta^2`` while in contact. The force is continuous at the
+        contact boundary (penetration ``pen = delta -+ lash/2``); the damping acts
+        only in contact.
+    """
+    half = lash / 2
+    pen = ca.if_else(delta >= half, delta - half, ca.if_else(delta <= -half, delta + half, 0))
+    in_contact = ca.fabs(delta) >= half
+    damping = ca.if_else(in_contact, c * ddelta, 0)
+    return k * pen + damping, 0.5 * k * pen**2, ca.if_else(in_contact, c * ddelta**2, 0)

@@ -1,0 +1,339 @@
+"""Powertrain parameter sets: TOML in SI units, loaded into frozen dataclasses.
+
+A parameter file has one table per component (``[crank]``, ``[gear1]``, ...). Every
+field is declared below with its unit and a physically plausible range; loading
+rejects unknown, missing, mistyped, non-finite and out-of-range values with an
+:class:`~dctctrl.errors.InputError` whose one-line message names the file and the
+field (``models/x.toml: gear1.ratio = -3 is below its lower bound 0.2``).
+
+Scalar float fields are the *model parameters*: :func:`flat` lists them as
+``"section.field"`` names, and the assembly turns each into a CasADi symbol so
+that calibration can differentiate with respect to it.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from dctctrl.errors import InputError
+
+#: Directory of the parameter sets shipped with the package source tree.
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+#: The built-in reference model.
+REFERENCE_MODEL = MODELS_DIR / "reference.toml"
+
+
+def spec(unit: str, lo: float, hi: float, doc: str, positive: bool = False):
+    """Field metadata: SI unit, plausible range [lo, hi], description.
+
+    ``positive=True`` makes the lower bound exclusive of zero (inertias,
+    stiffnesses), even when ``lo`` is 0.
+    """
+    return field(metadata=dict(unit=unit, lo=lo, hi=hi, doc=doc, positive=positive))
+
+
+@dataclass(frozen=True)
+class InertiaParams:
+    J: float = spec("kg m^2", 1e-6, 10.0, "polar moment of inertia", positive=True)
+
+
+@dataclass(frozen=True)
+class ShaftParams:
+    k: float = spec("N m/rad", 1.0, 1e8, "torsional stiffness", positive=True)
+    c: float = spec("N m s/rad", 0.0, 1e3, "viscous damping in parallel with the spring")
+
+
+@dataclass(frozen=True)
+class EngineParams:
+    J: float = spec("kg m^2", 0.01, 2.0, "engine inertia (crank, pistons, rods)", positive=True)
+    speed_grid_rad_s: tuple = spec("rad/s", 0.0, 1500.0, "engine map speed breakpoints")
+    throttle_grid: tuple = spec("-", 0.0, 1.0, "engine map throttle breakpoints")
+    torque_nm: tuple = spec("N m", -500.0, 2000.0, "engine map torque, one row per speed")
+
+
+@dataclass(frozen=True)
+class ClutchParams:
+    J: float = spec("kg m^2", 1e-4, 1.0, "clutch hub and plate inertia", positive=True)
+    drag_c: float = spec("N m s/rad", 0.0, 10.0, "viscous drag coefficient of the open clutch")
+    drag_torque: float = spec("N m", 0.0, 50.0, "drag torque at large slip")
+    drag_slip_ref: float = spec(
+        "rad/s", 0.01, 100.0, "slip speed over which the drag torque builds up", positive=True
+    )
+
+
+@dataclass(frozen=True)
+class GearPairParams:
+    J_gear: float = spec("kg m^2", 1e-5, 0.1, "inertia of the gear on the input shaft", positive=True)
+    J_pinion: float = spec("kg m^2", 1e-5, 0.1, "inertia of the gear on the output shaft", positive=True)
+    ratio: float = spec("-", 0.2, 10.0, "speed ratio gear/pinion, = r_pinion/r_gear", positive=True)
+    r_gear: float = spec("m", 0.005, 0.3, "base radius of the input-shaft gear", positive=True)
+    mesh_k: float = spec("N/m", 1e6, 1e10, "mesh stiffness along the line of action", positive=True)
+    mesh_c: float = spec("N s/m", 0.0, 1e5, "mesh damping along the line of action (in contact)")
+    lash: float = spec("m", 0.0, 1e-3, "total backlash along the line of action")
+    bearing_mass_gear: float = spec("kg", 0.01, 50.0, "translating mass at the gear bearing", positive=True)
+    bearing_mass_pinion: float = spec("kg", 0.01, 50.0, "translating mass at the pinion bearing", positive=True)
+    bearing_k: float = spec("N/m", 1e5, 1e10, "bearing radial stiffness", positive=True)
+    bearing_c: float = spec("N s/m", 0.0, 1e5, "bearing radial damping")
+    loss_c: float = spec("N m s/rad", 0.0, 1.0, "churning/bearing loss to ground at the gear")
+
+
+@dataclass(frozen=True)
+class SynchronizerParams:
+    J_hub: float = spec("kg m^2", 1e-5, 0.1, "hub and sleeve inertia", positive=True)
+    spline_k: float = spec("N m/rad", 1e3, 1e8, "dog-tooth/spline torsional stiffness", positive=True)
+    spline_c: float = spec("N m s/rad", 0.0, 100.0, "dog-tooth/spline damping (in contact)")
+    lash: float = spec("rad", 0.0, 0.1, "total angular lash of the engaged dog teeth")
+
+
+@dataclass(frozen=True)
+class FinalDriveParams:
+    J_pinion_1: float = spec("kg m^2", 1e-5, 0.1, "final-drive pinion FD1 inertia", positive=True)
+    J_pinion_2: float = spec("kg m^2", 1e-5, 0.1, "final-drive pinion FD2 inertia", positive=True)
+    J_gear: float = spec("kg m^2", 1e-4, 1.0, "final-drive gear FD3 inertia", positive=True)
+    ratio_1: float = spec("-", 1.0, 10.0, "speed ratio FD1/FD3", positive=True)
+    ratio_2: float = spec("-", 1.0, 10.0, "speed ratio FD2/FD3", positive=True)
+    loss_c_1: float = spec("N m s/rad", 0.0, 1.0, "loss to ground at FD1")
+    loss_c_2: float = spec("N m s/rad", 0.0, 1.0, "loss to ground at FD2")
+
+
+@dataclass(frozen=True)
+class PropshaftParams:
+    elements: int = spec("-", 1, 64, "number of lumped elements (inertias)", positive=True)
+    J_element: float = spec("kg m^2", 1e-5, 0.1, "inertia of one element", positive=True)
+    k_element: float = spec("N m/rad", 1e3, 1e8, "stiffness of one of the elements+1 springs", positive=True)
+    c_element: float = spec("N m s/rad", 0.0, 100.0, "damping of one spring (material damping)")
+
+
+@dataclass(frozen=True)
+class DifferentialParams:
+    J: float = spec("kg m^2", 1e-3, 1.0, "differential case and crown wheel inertia", positive=True)
+    loss_c: float = spec("N m s/rad", 0.0, 1.0, "loss to ground at the differential")
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    mass: float = spec("kg", 100.0, 60000.0, "vehicle mass", positive=True)
+    wheel_radius: float = spec("m", 0.15, 0.8, "rolling radius", positive=True)
+    frontal_area: float = spec("m^2", 0.5, 15.0, "frontal area", positive=True)
+    drag_coefficient: float = spec("-", 0.1, 1.5, "aerodynamic drag coefficient", positive=True)
+    rolling_coefficient: float = spec("-", 0.0, 0.05, "rolling resistance coefficient")
+    grade: float = spec("rad", -0.3, 0.3, "road incline, positive uphill")
+    air_density: float = spec("kg/m^3", 0.9, 1.4, "air density", positive=True)
+    rolling_speed_ref: float = spec(
+        "m/s", 1e-3, 1.0, "speed over which rolling resistance builds up from standstill", positive=True
+    )
+
+
+@dataclass(frozen=True)
+class OperatingPointParams:
+    engine_speed: float = spec("rad/s", 10.0, 1000.0, "engine speed", positive=True)
+    vehicle_speed: float = spec("rad/s", 0.1, 300.0, "wheel (vehicle) angular speed", positive=True)
+    throttle: float = spec("-", 0.0, 1.0, "throttle position")
+
+
+@dataclass(frozen=True)
+class PowertrainParams:
+    """A whole powertrain parameter set, one attribute per component table."""
+
+    engine: EngineParams
+    flywheel: InertiaParams
+    crank: ShaftParams
+    damper: ShaftParams
+    drum: InertiaParams
+    clutch1: InertiaParams
+    input_shaft_1: ShaftParams
+    gear1: GearPairParams
+    sync1: SynchronizerParams
+    output_shaft_1: ShaftParams
+    clutch2: ClutchParams
+    input_shaft_2: ShaftParams
+    gear2: GearPairParams
+    sync2: SynchronizerParams
+    output_shaft_2: ShaftParams
+    final_drive: FinalDriveParams
+    propshaft: PropshaftParams
+    differential: DifferentialParams
+    half_shaft: ShaftParams
+    hub: InertiaParams
+    tyre: ShaftParams
+    vehicle: VehicleParams
+    operating_point: OperatingPointParams
+    name: str = "model"
+    source: str = "<memory>"
+
+
+#: Table name -> section dataclass, in file order.
+SECTIONS = {
+    name: cls for name, cls in typing.get_type_hints(PowertrainParams).items() if name not in ("name", "source")
+}
+
+
+def _check_number(value: Any, where: str, meta: dict, integer: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{where} must be a number, got {type(value).__name__} {value!r}")
+    if integer and not float(value).is_integer():
+        raise InputError(f"{where} = {value!r} must be an integer")
+    value = float(value)
+    if not math.isfinite(value):
+        raise InputError(f"{where} = {value} is not finite")
+    if meta["positive"] and value <= 0.0:
+        raise InputError(f"{where} = {value:g} must be positive [{meta['unit']}]")
+    if value < meta["lo"]:
+        raise InputError(f"{where} = {value:g} is below its lower bound {meta['lo']:g} [{meta['unit']}]")
+    if value > meta["hi"]:
+        raise InputError(f"{where} = {value:g} is above its upper bound {meta['hi']:g} [{meta['unit']}]")
+    return int(value) if integer else value
+
+
+def _check_array(value: Any, where: str, meta: dict, depth: int) -> tuple:
+    if not isinstance(value, list) or not value:
+        raise InputError(f"{where} must be a non-empty {'table of rows' if depth == 2 else 'list'}")
+    if depth == 2:
+        return tuple(_check_array(row, f"{where}[{i}]", meta, 1) for i, row in enumerate(value))
+    return tuple(_check_number(v, f"{where}[{i}]", meta) for i, v in enumerate(value))
+
+
+def _build_section(cls, table: Any, section: str, source: str):
+    if not isinstance(table, dict):
+        raise InputError(f"{source}: [{section}] must be a table")
+    known = {f.name: f for f in fields(cls)}
+    for key in table:
+        if key not in known:
+            raise InputError(f"{source}: unknown parameter '{section}.{key}' (known: {', '.join(known)})")
+    values = {}
+    for name, f in known.items():
+        where = f"{source}: {section}.{name}"
+        if name not in table:
+            raise InputError(f"{source}: missing parameter '{section}.{name}' [{f.metadata['unit']}]")
+        if f.type in ("tuple", tuple):
+            depth = 2 if name == "torque_nm" else 1
+            values[name] = _check_array(table[name], where, f.metadata, depth)
+        else:
+            values[name] = _check_number(table[name], where, f.metadata, integer=f.type in ("int", int))
+    return cls(**values)
+
+
+def _check_consistency(p: PowertrainParams) -> None:
+    """Rules that involve more than one field."""
+    src, e = p.source, p.engine
+    for grid_name in ("speed_grid_rad_s", "throttle_grid"):
+        grid = getattr(e, grid_name)
+        if len(grid) < 2 or any(b <= a for a, b in zip(grid, grid[1:])):
+            raise InputError(f"{src}: engine.{grid_name} must hold at least 2 strictly increasing values")
+    if len(e.torque_nm) != len(e.speed_grid_rad_s) or any(len(r) != len(e.throttle_grid) for r in e.torque_nm):
+        raise InputError(
+            f"{src}: engine.torque_nm must have {len(e.speed_grid_rad_s)} rows (speeds) of "
+            f"{len(e.throttle_grid)} values (throttles)"
+        )
+    op = p.operating_point
+    kinematic = op.vehicle_speed * p.gear1.ratio * p.final_drive.ratio_1
+    if abs(kinematic - op.engine_speed) > 0.02 * op.engine_speed:
+        raise InputError(
+            f"{src}: operating_point.engine_speed = {op.engine_speed:g} rad/s disagrees with "
+            f"vehicle_speed x gear1.ratio x final_drive.ratio_1 = {kinematic:g} rad/s by more than 2%"
+        )
+
+
+def load(path: str | Path) -> PowertrainParams:
+    """Load and validate a powertrain parameter file.
+
+    Parameters
+    ----------
+    path : str or Path
+        TOML file in SI units; see ``models/reference.toml``.
+
+    Raises
+    ------
+    InputError
+        One line naming the file and the offending field.
+    """
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise InputError(f"{source}: cannot read parameter file ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{source}: invalid TOML: {exc}") from None
+    return from_dict(data, name=path.stem, source=source)
+
+
+def from_dict(data: dict, name: str = "model", source: str = "<memory>") -> PowertrainParams:
+    """Validate a nested dict (as read from TOML) into :class:`PowertrainParams`."""
+    for key in data:
+        if key not in SECTIONS:
+            raise InputError(f"{source}: unknown table [{key}] (known: {', '.join(SECTIONS)})")
+    sections = {}
+    for section in SECTIONS:
+        if section not in data:
+            raise InputError(f"{source}: missing table [{section}]")
+        sections[section] = _build_section(SECTIONS[section], data[section], section, source)
+    p = PowertrainParams(**sections, name=name, source=source)
+    _check_consistency(p)
+    return p
+
+
+def to_dict(p: PowertrainParams) -> dict:
+    """The nested dict that :func:`from_dict` accepts (tuples become lists)."""
+
+    def plain(v):
+        return [plain(x) for x in v] if isinstance(v, tuple) else v
+
+    return {
+        s: {f.name: plain(getattr(getattr(p, s), f.name)) for f in fields(getattr(p, s))} for s in SECTIONS
+    }
+
+
+def scalar_fields(p: PowertrainParams):
+    """Yield ``(name, value, metadata)`` for every scalar float parameter."""
+    for s in SECTIONS:
+        sec = getattr(p, s)
+        for f in fields(sec):
+            if f.type in ("float", float):
+                yield f"{s}.{f.name}", getattr(sec, f.name), f.metadata
+
+
+def flat(p: PowertrainParams) -> dict[str, float]:
+    """All scalar float parameters as ``{"section.field": value}``, in file order."""
+    return {name: value for name, value, _ in scalar_fields(p)}
+
+
+def bounds(p: PowertrainParams) -> dict[str, tuple[float, float, str]]:
+    """``{"section.field": (lo, hi, unit)}`` for every scalar float parameter."""
+    return {name: (m["lo"], m["hi"], m["unit"]) for name, _, m in scalar_fields(p)}
+
+
+def replace(p: PowertrainParams, values: dict[str, float]) -> PowertrainParams:
+    """A copy of ``p`` with some ``"section.field"`` values changed, re-validated."""
+    data = to_dict(p)
+    for name, value in values.items():
+        section, _, key = name.partition(".")
+        if section not in data or key not in data[section]:
+            raise InputError(f"{p.source}: unknown parameter '{name}'")
+        data[section][key] = value
+    return from_dict(data, name=p.name, source=p.source)
+
+
+def reference() -> PowertrainParams:
+    """The built-in reference parameter set (``models/reference.toml``)."""
+    return load(REFERENCE_MODEL)
+
+
+def resolve_model(model: str | Path | None) -> Path:
+    """Map a model argument (None, a name in ``models/`` or a path) to a file."""
+    if model is None:
+        return REFERENCE_MODEL
+    path = Path(model)
+    if path.suffix != ".toml" and not path.exists():
+        candidate = MODELS_DIR / f"{model}.toml"
+        if candidate.exists():
+            return candidate
+    return path
+
