@@ -196,17 +196,10 @@ def count_rigid_body_modes(model: Model, op: OperatingPoint, rtol: float = 1e-9)
     return int(np.sum(ev < rtol * ev.max()))
 
 
-def elastic_eigenvalues(A: np.ndarray, n_rigid: int = 1):
-    """Split the eigenvalues of ``A`` into elastic complex pairs and the rest.
-
-    Returns the indices of the eigenvalues with ``Im > 0`` sorted by frequency,
-    the eigenvalues and right eigenvectors.
-    """
-    lam, vec = np.linalg.eig(A)
+def elastic_indices(lam: np.ndarray) -> list[int]:
+    """Indices of the elastic modes among eigenvalues ``lam``: ``Im > 0``, by ascending frequency."""
     scale = np.max(np.abs(lam))
-    idx = [i for i in range(len(lam)) if lam[i].imag > 1e-9 * scale]
-    idx.sort(key=lambda i: lam[i].imag)
-    return idx, lam, vec
+    return sorted((i for i in range(len(lam)) if lam[i].imag > 1e-9 * scale), key=lambda i: lam[i].imag)
 
 
 def modal_analysis(model: Model, params: PowertrainParams, op: OperatingPoint | None = None) -> ModalAnalysis:
@@ -218,7 +211,8 @@ def modal_analysis(model: Model, params: PowertrainParams, op: OperatingPoint | 
     op = operating_point(model, params) if op is None else op
     n = len(model.coordinates)
     A, _ = jacobians(model, op.x, op.u, op.p)
-    idx, lam, vec = elastic_eigenvalues(A)
+    lam, vec = np.linalg.eig(A)
+    idx = elastic_indices(lam)
     hess = ca.Function("H", [model.x_sym, model.p_sym],
                        [ca.hessian(model.group_potential(model.x_sym, model.p_sym)[g], model.x_sym[:n])[0]
                         for g in range(len(model.groups))])
@@ -246,7 +240,8 @@ def modal_analysis(model: Model, params: PowertrainParams, op: OperatingPoint | 
             strain_energy={g: float(e) for g, e in zip(model.groups, strain)},
             shape=dict(zip(model.body_names, map(float, shape))),
         ))
-    real = [lam_i.real for lam_i in lam if abs(lam_i.imag) <= 1e-9 * np.max(np.abs(lam)) and lam_i.real < -1e-9]
+    scale = np.max(np.abs(lam))
+    real = [z.real for z in lam if abs(z.imag) <= 1e-9 * scale and z.real < -1e-9 * scale]
     return ModalAnalysis(model.name, model.variant, count_rigid_body_modes(model, op), modes,
                          sorted(float(-1 / r) for r in real))
 
@@ -255,21 +250,17 @@ def frequency_response(sys: control.StateSpace, inputs: list[str], outputs: list
                        f_hz: np.ndarray | None = None) -> dict:
     """Complex frequency response of ``outputs`` to ``inputs`` over ``f_hz`` (default 1 Hz-10 kHz).
 
-    Returns ``{"f_hz": array, (output, input): complex array}``.
+    Returns ``{"f_hz": array, (output, input): complex array}``; the units are
+    those of the output per unit input, e.g. (rad/s)/(N m).
     """
     f_hz = np.logspace(0, 4, 801) if f_hz is None else np.asarray(f_hz, float)
+    sub = sys[[sys.output_labels.index(o) for o in outputs], [sys.input_labels.index(i) for i in inputs]]
+    H = np.asarray(control.frequency_response(sub, 2 * np.pi * f_hz).complex).reshape(len(outputs), len(inputs), -1)
     out = {"f_hz": f_hz}
-    for inp in inputs:
-        j = sys.input_labels.index(inp)
-        for o in outputs:
-            k = sys.output_labels.index(o)
-            out[(o, inp)] = np.asarray(control.evalfr(sys[k, j], 0) * 0 + _fresp(sys[k, j], f_hz))
+    for j, inp in enumerate(inputs):
+        for k, o in enumerate(outputs):
+            out[(o, inp)] = H[k, j]
     return out
-
-
-def _fresp(siso: control.StateSpace, f_hz: np.ndarray) -> np.ndarray:
-    resp = control.frequency_response(siso, 2 * np.pi * f_hz)
-    return np.asarray(resp.complex).ravel()
 
 
 def analyse(params: PowertrainParams, variant: str = "no-backlash"):

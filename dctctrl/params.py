@@ -167,6 +167,28 @@ class PowertrainParams:
     source: str = "<memory>"
 
 
+#: Plausible ranges of particular components, narrower than their type's range.
+#: Calibration searches only inside these.
+COMPONENT_BOUNDS = {
+    "flywheel.J": (0.02, 0.5),
+    "drum.J": (0.005, 0.15),
+    "clutch1.J": (0.005, 0.15),
+    "hub.J": (0.05, 1.5),
+    "crank.k": (5e4, 2e6),
+    "damper.k": (300.0, 1e4),
+    "input_shaft_1.k": (1e4, 1e6),
+    "output_shaft_1.k": (1e4, 1e6),
+    "input_shaft_2.k": (1e4, 1e6),
+    "output_shaft_2.k": (1e4, 1e6),
+    "half_shaft.k": (3e3, 6e4),
+    "tyre.k": (1e4, 3e5),
+    "clutch2.J": (0.005, 0.1),
+    "final_drive.J_gear": (0.002, 0.2),
+    "differential.J": (0.005, 0.3),
+    "propshaft.J_element": (2e-4, 0.02),
+    "propshaft.k_element": (5e4, 2e6),
+}
+
 #: Table name -> section dataclass, in file order.
 SECTIONS = {
     name: cls for name, cls in typing.get_type_hints(PowertrainParams).items() if name not in ("name", "source")
@@ -214,7 +236,9 @@ def _build_section(cls, table: Any, section: str, source: str):
             depth = 2 if name == "torque_nm" else 1
             values[name] = _check_array(table[name], where, f.metadata, depth)
         else:
-            values[name] = _check_number(table[name], where, f.metadata, integer=f.type in ("int", int))
+            meta = dict(f.metadata)
+            meta["lo"], meta["hi"] = COMPONENT_BOUNDS.get(f"{section}.{name}", (meta["lo"], meta["hi"]))
+            values[name] = _check_number(table[name], where, meta, integer=f.type in ("int", int))
     return cls(**values)
 
 
@@ -307,7 +331,7 @@ def flat(p: PowertrainParams) -> dict[str, float]:
 
 def bounds(p: PowertrainParams) -> dict[str, tuple[float, float, str]]:
     """``{"section.field": (lo, hi, unit)}`` for every scalar float parameter."""
-    return {name: (m["lo"], m["hi"], m["unit"]) for name, _, m in scalar_fields(p)}
+    return {name: (*COMPONENT_BOUNDS.get(name, (m["lo"], m["hi"])), m["unit"]) for name, _, m in scalar_fields(p)}
 
 
 def replace(p: PowertrainParams, values: dict[str, float]) -> PowertrainParams:

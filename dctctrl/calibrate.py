@@ -1,0 +1,263 @@
+"""Fit chosen parameters to target modal data (frequencies, optional damping ratios).
+
+Least squares in log-parameters within the bounds declared in
+:mod:`dctctrl.params`, with *exact* eigenvalue sensitivities: for the state
+matrix ``A(p)`` with right/left eigenvectors ``v``, ``w``::
+
+    d(lambda)/dp_k = w^H (dA/dp_k) v / (w^H v)
+
+where ``dA/dp`` is a CasADi jacobian of the assembled model. The residuals are
+
+* ``log(f_model / f_target) / freq_tol`` for every target frequency;
+* ``(zeta_model - zeta_target) / (damping_tol * zeta_target + 5e-4)`` times
+  ``damping_weight`` where a target damping ratio is given;
+* ``prior_weight * log(p / p_start)`` per fitted parameter (1/20 of that for
+  damping coefficients, the least known values): a weak pull
+  toward the literature start values, which keeps an under-determined fit
+  (more parameters than targets) at physically plausible values.
+
+Targets are matched to the elastic modes in ascending order when their counts
+agree, otherwise by the assignment that minimises the log-frequency distance.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+from scipy.optimize import least_squares, linear_sum_assignment
+
+from dctctrl import params as params_mod
+from dctctrl.errors import InputError
+from dctctrl.linear import elastic_indices, operating_point
+from dctctrl.params import PowertrainParams
+from dctctrl.powertrain import build
+
+#: Parameters fitted by default: stiffnesses, the inertias the literature leaves
+#: open, and the damping of every elastic element.
+DEFAULT_FIT = (
+    "crank.k", "damper.k", "input_shaft_1.k", "output_shaft_1.k", "input_shaft_2.k", "output_shaft_2.k",
+    "propshaft.k_element", "half_shaft.k", "tyre.k",
+    "flywheel.J", "drum.J", "clutch2.J", "final_drive.J_gear", "differential.J", "hub.J", "propshaft.J_element",
+    "crank.c", "damper.c", "input_shaft_1.c", "output_shaft_1.c", "input_shaft_2.c", "output_shaft_2.c",
+    "propshaft.c_element", "half_shaft.c", "tyre.c", "clutch2.drag_c",
+)
+
+
+@dataclass(frozen=True)
+class Target:
+    frequency_hz: float
+    damping_ratio: float | None  # fraction, not %
+
+
+def read_targets(path: str | Path) -> list[Target]:
+    """Read target modes from CSV with columns ``frequency_hz`` and optional ``damping_ratio`` (fraction).
+
+    Raises
+    ------
+    InputError
+        Missing file or column, non-numeric, non-finite or non-positive values.
+    """
+    path = Path(path)
+    try:
+        rows = list(csv.DictReader(path.read_text().splitlines(), skipinitialspace=True))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read targets file ({exc.strerror})") from None
+    if not rows or "frequency_hz" not in rows[0]:
+        raise InputError(f"{path}: targets CSV needs a header with column 'frequency_hz' (and optional 'damping_ratio')")
+    targets = []
+    for line, row in enumerate(rows, start=2):
+        values = {}
+        for col in ("frequency_hz", "damping_ratio"):
+            text = (row.get(col) or "").strip()
+            if col == "damping_ratio" and text == "":
+                values[col] = None
+                continue
+            try:
+                v = float(text)
+            except ValueError:
+                raise InputError(f"{path}: line {line}: {col} = {text!r} is not a number") from None
+            if not math.isfinite(v) or v < 0 or (col == "frequency_hz" and v == 0):
+                raise InputError(f"{path}: line {line}: {col} = {text} must be finite and positive")
+            if col == "damping_ratio" and v >= 1:
+                raise InputError(f"{path}: line {line}: damping_ratio = {text} must be a fraction below 1")
+            values[col] = v
+        targets.append(Target(values["frequency_hz"], values["damping_ratio"]))
+    return sorted(targets, key=lambda t: t.frequency_hz)
+
+
+class ModalSensitivity:
+    """Elastic eigenvalues of the linearised model and their exact parameter derivatives."""
+
+    def __init__(self, params: PowertrainParams, fit: list[str], variant: str = "no-backlash"):
+        self.model = build(params, variant)
+        self.op = operating_point(self.model, params)
+        m = self.model
+        unknown = [name for name in fit if name not in m.p_names]
+        if unknown:
+            raise InputError(f"unknown parameter(s) to fit: {', '.join(unknown)}")
+        self.fit_idx = [m.p_names.index(name) for name in fit]
+        A = ca.jacobian(m.xdot_expr, m.x_sym)
+        dA = ca.jacobian(ca.vec(A), m.p_sym[self.fit_idx])
+        self._fn = ca.Function("A_dA", [m.x_sym, m.u_sym, m.p_sym], [A, dA])
+
+    def p_full(self, values: np.ndarray) -> np.ndarray:
+        p = self.op.p.copy()  # lash widths zero: every lash in contact
+        p[self.fit_idx] = values
+        return p
+
+    def evaluate(self, values: np.ndarray):
+        """Frequencies [Hz], damping ratios and their jacobians w.r.t. the fitted values."""
+        A, dA = (np.asarray(v) for v in self._fn(self.op.x, self.op.u, self.p_full(values)))
+        nx = A.shape[0]
+        lam, wl, vr = scipy.linalg.eig(A, left=True, right=True)
+        idx = elastic_indices(lam)
+        lam_sel, w, v = lam[idx], wl[:, idx], vr[:, idx]
+        dA = dA.reshape(nx, nx, -1, order="F")
+        dlam = np.einsum("im,ijk,jm->mk", w.conj(), dA, v) / np.einsum("im,im->m", w.conj(), v)[:, None]
+        mag = np.abs(lam_sel)
+        freq = lam_sel.imag / (2 * np.pi)
+        dfreq = dlam.imag / (2 * np.pi)
+        zeta = -lam_sel.real / mag
+        dmag = np.real(np.conj(lam_sel)[:, None] * dlam) / mag[:, None]
+        dzeta = -(dlam.real * mag[:, None] - lam_sel.real[:, None] * dmag) / mag[:, None] ** 2
+        return freq, zeta, dfreq, dzeta
+
+
+def match(model_freq: np.ndarray, targets: list[Target]) -> np.ndarray:
+    """Index of the model mode matched to each target."""
+    tf = np.array([t.frequency_hz for t in targets])
+    if len(tf) == len(model_freq):
+        return np.arange(len(tf))
+    if len(tf) > len(model_freq):
+        raise InputError(f"{len(tf)} target modes but the model has only {len(model_freq)} elastic modes")
+    cost = np.abs(np.log(tf[:, None]) - np.log(model_freq[None, :]))
+    rows, cols = linear_sum_assignment(cost)
+    return cols[np.argsort(rows)]
+
+
+@dataclass
+class CalibrationResult:
+    params: PowertrainParams
+    fit: list[str]
+    start: dict
+    final: dict
+    table: list  # per target: target f, model f, deviation, target zeta, model zeta
+    success: bool
+    message: str
+    evaluations: int
+
+
+def calibrate(params: PowertrainParams, targets: list[Target], fit=DEFAULT_FIT, variant: str = "no-backlash",
+              freq_tol: float = 0.005, damping_tol: float = 0.2, damping_weight: float = 0.3,
+              prior_weight: float = 1.0, max_nfev: int = 200) -> CalibrationResult:
+    """Fit ``fit`` parameters of ``params`` to ``targets``; see the module docstring."""
+    fit = list(fit)
+    sens = ModalSensitivity(params, fit, variant)
+    bnds = params_mod.bounds(params)
+    start = np.array([sens.model.p0[i] for i in sens.fit_idx])
+    if np.any(start <= 0):
+        bad = [n for n, v in zip(fit, start) if v <= 0]
+        raise InputError(f"{params.source}: cannot fit parameters that start at zero: {', '.join(bad)}")
+    lo = np.log([max(bnds[n][0], 1e-9 * bnds[n][1]) for n in fit])
+    hi = np.log([bnds[n][1] for n in fit])
+    z0 = np.clip(np.log(start), lo + 1e-12, hi - 1e-12)
+    tf = np.array([t.frequency_hz for t in targets])
+    has_z = np.array([t.damping_ratio is not None for t in targets])
+    tz = np.array([t.damping_ratio or 0.0 for t in targets])
+    zscale = damping_tol * tz + 5e-4
+    # damping values are the least known: pull them toward their start far more weakly
+    prior = np.array([prior_weight * (0.05 if n.endswith((".c", "_c")) else 1.0) for n in fit])
+    order = None
+
+    def pieces(z):
+        nonlocal order
+        values = np.exp(z)
+        freq, zeta, dfreq, dzeta = sens.evaluate(values)
+        if order is None or len(freq) != len(order) or len(tf) != len(freq):
+            order = match(freq, targets)
+        f, zt, df, dzt = freq[order], zeta[order], dfreq[order], dzeta[order]
+        r = np.concatenate([
+            np.log(f / tf) / freq_tol,
+            damping_weight * (zt - tz)[has_z] / zscale[has_z],
+            prior * (z - np.log(start)),
+        ])
+        # chain rule to log-parameters: d/dz = values * d/dp
+        J = np.vstack([
+            df / f[:, None] / freq_tol * values,
+            damping_weight * dzt[has_z] / zscale[has_z, None] * values,
+            np.diag(prior),
+        ])
+        return r, J
+
+    cache = {}
+
+    def fun(z):
+        cache["z"], (cache["r"], cache["J"]) = z.copy(), pieces(z)
+        return cache["r"]
+
+    def jac(z):
+        if "z" not in cache or not np.array_equal(cache["z"], z):
+            fun(z)
+        return cache["J"]
+
+    sol = least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=max_nfev,
+                        xtol=1e-12, ftol=1e-12, gtol=1e-10)
+    final_values = np.exp(sol.x)
+    new = params_mod.replace(params, dict(zip(fit, map(float, final_values))))
+    freq, zeta, _, _ = sens.evaluate(final_values)
+    o = match(freq, targets)
+    table = [
+        dict(target_hz=t.frequency_hz, model_hz=float(freq[j]), deviation=float(freq[j] / t.frequency_hz - 1),
+             target_damping=t.damping_ratio, model_damping=float(zeta[j]))
+        for t, j in zip(targets, o)
+    ]
+    return CalibrationResult(new, fit, dict(zip(fit, map(float, start))), dict(zip(fit, map(float, final_values))),
+                             table, bool(sol.success), str(sol.message), int(sol.nfev))
+
+
+_VALUE_LINE = re.compile(r"^(?P<key>[A-Za-z_][A-Za-z0-9_]*)(?P<eq>\s*=\s*)(?P<value>[^#\n]*?)(?P<pad>\s*)(?P<comment>#.*)?$")
+
+
+_PROVENANCE = re.compile(r"^(?P<unit>[^\[]*?)\s*\[(?P<tag>[^\]]+)\]\s*(?P<rest>.*)$")
+
+
+def rewrite_toml(text: str, values: dict[str, float], note: str) -> str:
+    """Replace ``section.key`` values in TOML ``text``, keeping layout and comments.
+
+    A replaced line's comment ``# <unit> [<tag>] <text>`` becomes
+    ``# <unit> [calibrated] <note>, start <old value>; [<tag>] <text>``; the
+    original provenance is kept when a calibrated file is calibrated again.
+    """
+    out, section, seen = [], None, set()
+    for line in text.splitlines():
+        head = re.match(r"^\[(?P<name>[^\]]+)\]", line)
+        if head:
+            section = head.group("name").strip()
+        m = _VALUE_LINE.match(line)
+        name = f"{section}.{m.group('key')}" if (m and section) else None
+        if name in values:
+            old = m.group("value").strip()
+            comment = (m.group("comment") or "#").lstrip("#").strip()
+            prov = _PROVENANCE.match(comment)
+            unit, origin = (prov.group("unit"), f"[{prov.group('tag')}] {prov.group('rest')}".strip()) if prov \
+                else ("", comment)
+            if prov and prov.group("tag") == "calibrated":
+                origin = prov.group("rest").partition(";")[2].strip()
+            new_value = f"{values[name]:.6g}"
+            if "." not in new_value and "e" not in new_value:
+                new_value += ".0"
+            line = f"{m.group('key')}{m.group('eq')}{new_value}"
+            line = f"{line:<40}# {unit} [calibrated] {note}, start {old}; {origin}".rstrip()
+            seen.add(name)
+        out.append(line)
+    missing = set(values) - seen
+    if missing:
+        raise InputError(f"cannot find {', '.join(sorted(missing))} in the parameter file to rewrite")
+    return "\n".join(out) + "\n"

@@ -1,0 +1,260 @@
+"""Command line: ``dctctrl modes | bode | calibrate | run EXPERIMENT``.
+
+The only module that parses arguments, prints and sets exit codes:
+
+* 0 success;
+* 2 bad input (parameter file, targets, option) -- one line on stderr;
+* 3 a solver failed -- one line saying where and what to try;
+* 130 interrupted.
+
+``--json`` prints exactly one JSON object on stdout and nothing else there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from dctctrl import calibrate as cal
+from dctctrl import linear, params, report
+from dctctrl.errors import InputError, SolverError
+from dctctrl.powertrain import build, propshaft_bodies
+
+EXPERIMENTS_DIR = params.MODELS_DIR.parent / "experiments"
+RESULTS_DIR = Path("results")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line and exit code 2."""
+
+    def error(self, message):
+        raise InputError(f"{self.prog}: {message}")
+
+
+def _load(model: str | None) -> params.PowertrainParams:
+    return params.load(params.resolve_model(model))
+
+
+def _variant(args) -> str:
+    return "backlash" if args.backlash else "no-backlash"
+
+
+def _out_dir(args, command: str, p: params.PowertrainParams, variant: str) -> Path:
+    return Path(args.out) if args.out else RESULTS_DIR / command / f"{p.name}-{variant}"
+
+
+def _emit(args, summary: dict, text: str) -> None:
+    print(json.dumps(summary) if args.json else text)
+
+
+def cmd_modes(args) -> None:
+    p = _load(args.model)
+    variant = _variant(args)
+    model, op, ma = linear.analyse(p, variant)
+    out = _out_dir(args, "modes", p, variant)
+    rows = report.mode_rows(ma)
+    with report.results_folder(out) as tmp:
+        report.write_csv(tmp / "modes.csv", report.MODE_HEADER, rows)
+        report.plot_mode_shapes(ma, model.body_names, tmp / "mode_shapes.png")
+        summary = {**ma.to_json(), "results_dir": str(out)}
+        report.write_json(tmp / "summary.json", summary)
+        (tmp / "report.md").write_text(
+            f"# Damped free vibration: {p.name} ({variant})\n\nParameters: `{p.source}`. "
+            f"Rigid-body modes: {ma.rigid_body_modes}. Linearised at engine "
+            f"{p.operating_point.engine_speed:g} rad/s, wheel {p.operating_point.vehicle_speed:g} rad/s, "
+            "synchronizers engaged, every lash in contact.\n\n"
+            + report.markdown_table(["mode", "f [Hz]", "zeta [%]", "dominant (strain energy)",
+                                     "dominant (kinetic energy)"], rows)
+            + "\n![mode shapes](mode_shapes.png)\n\nData: [modes.csv](modes.csv), [summary.json](summary.json)\n"
+        )
+    text = (f"{p.name} ({variant}): {ma.rigid_body_modes} rigid-body mode(s), {len(ma.modes)} elastic modes\n"
+            + report.markdown_table(["mode", "f [Hz]", "zeta [%]", "dominant", "dominant inertia"], rows)
+            + f"results: {out}")
+    _emit(args, summary, text)
+
+
+def cmd_bode(args) -> None:
+    p = _load(args.model)
+    variant = _variant(args)
+    model = build(p, variant)
+    sys_lin = linear.linearize(model, p)
+    inputs = ["T_e", "T_sync"]
+    outputs = [f"omega_{b}" for b in propshaft_bodies(p)]
+    f_hz = np.logspace(np.log10(args.fmin), np.log10(args.fmax), args.points)
+    resp = linear.frequency_response(sys_lin, inputs, outputs, f_hz)
+    out = _out_dir(args, "bode", p, variant)
+    with report.results_folder(out) as tmp:
+        report.plot_bode(resp, inputs, outputs, tmp / "bode.png",
+                         f"{p.name} ({variant}): engine and synchronizer torque to propshaft element speeds")
+        files = ["bode.png"]
+        if args.csv:
+            report.write_csv(tmp / "frequency_response.csv", *report.bode_rows(resp, inputs, outputs))
+            files.append("frequency_response.csv")
+        band = (f_hz >= linear.CLONK_BAND_HZ[0]) & (f_hz <= linear.CLONK_BAND_HZ[1])
+        peaks = {f"{o}/{i}": {"peak_in_clonk_band_hz": float(f_hz[band][np.argmax(np.abs(resp[(o, i)][band]))]),
+                              "peak_magnitude": float(np.max(np.abs(resp[(o, i)][band])))}
+                 for i in inputs for o in outputs}
+        summary = {"model": p.name, "variant": variant, "inputs": inputs, "outputs": outputs,
+                   "f_range_hz": [args.fmin, args.fmax], "clonk_band_peaks": peaks, "files": files,
+                   "results_dir": str(out)}
+        report.write_json(tmp / "summary.json", summary)
+        (tmp / "report.md").write_text(
+            f"# Frequency response: {p.name} ({variant})\n\n![bode](bode.png)\n\n"
+            + report.markdown_table(["path", "peak in 300-5000 Hz [Hz]", "|H| [(rad/s)/(N m)]"],
+                                    [[k, f"{v['peak_in_clonk_band_hz']:.0f}", f"{v['peak_magnitude']:.3g}"]
+                                     for k, v in peaks.items()])
+        )
+    _emit(args, summary, f"wrote {', '.join(files)} to {out}")
+
+
+def cmd_calibrate(args) -> None:
+    p = _load(args.model)
+    variant = _variant(args)
+    targets_path = Path(args.targets or params.MODELS_DIR / "table1_no_backlash.csv")
+    targets = cal.read_targets(targets_path)
+    fit = [s.strip() for s in args.fit.split(",") if s.strip()] if args.fit else list(cal.DEFAULT_FIT)
+    res = cal.calibrate(p, targets, fit, variant, prior_weight=args.prior_weight, max_nfev=args.max_nfev)
+    note = f"dctctrl calibrate vs {targets_path.name}"
+    text = cal.rewrite_toml(Path(p.source).read_text(), res.final, note)
+    out = _out_dir(args, "calibrate", p, variant)
+    bnds = params.bounds(p)
+    rows = [[r["target_hz"], f"{r['model_hz']:.2f}", f"{100 * r['deviation']:+.2f}",
+             "" if r["target_damping"] is None else f"{100 * r['target_damping']:.3f}",
+             f"{100 * r['model_damping']:.3f}"] for r in res.table]
+    prows = [[n, f"{res.start[n]:.4g}", f"{res.final[n]:.4g}", bnds[n][2], f"[{bnds[n][0]:g}, {bnds[n][1]:g}]"]
+             for n in fit]
+    summary = {
+        "model": p.name, "variant": variant, "targets": str(targets_path), "success": res.success,
+        "message": res.message, "evaluations": res.evaluations,
+        "max_abs_deviation": max(abs(r["deviation"]) for r in res.table),
+        "modes": res.table,
+        "fit": {n: {"start": res.start[n], "final": res.final[n], "unit": bnds[n][2]} for n in fit},
+        "results_dir": str(out),
+    }
+    with report.results_folder(out) as tmp:
+        (tmp / "calibrated.toml").write_text(text)
+        report.write_csv(tmp / "modes.csv", ["target_hz", "model_hz", "deviation_pct", "target_zeta_pct",
+                                              "model_zeta_pct"], rows)
+        report.write_csv(tmp / "parameters.csv", ["parameter", "start", "final", "unit", "bounds"], prows)
+        report.write_json(tmp / "summary.json", summary)
+        (tmp / "report.md").write_text(
+            f"# Calibration of {p.name} ({variant}) against {targets_path.name}\n\n{res.message}\n\n"
+            + report.markdown_table(["target f [Hz]", "model f [Hz]", "dev [%]", "target zeta [%]",
+                                     "model zeta [%]"], rows)
+            + "\n" + report.markdown_table(["parameter", "start", "final", "unit", "bounds"], prows)
+        )
+    if args.save_model:
+        dest = Path(args.save_model)
+        params.from_dict(tomllib.loads(text), source=str(dest))  # never save an invalid file
+        tmp_file = dest.with_suffix(dest.suffix + ".tmp")
+        tmp_file.write_text(text)
+        tmp_file.replace(dest)
+    _emit(args, summary, report.markdown_table(["target f [Hz]", "model f [Hz]", "dev [%]", "target zeta [%]",
+                                                 "model zeta [%]"], rows)
+          + f"{res.message}\nresults: {out}" + (f"\nsaved model: {args.save_model}" if args.save_model else ""))
+
+
+def cmd_run(args) -> None:
+    path = EXPERIMENTS_DIR / f"{args.experiment}.py"
+    if not path.exists():
+        known = sorted(q.stem for q in EXPERIMENTS_DIR.glob("*.py") if not q.stem.startswith("_"))
+        raise InputError(f"unknown experiment {args.experiment!r} (known: {', '.join(known)})")
+    spec = importlib.util.spec_from_file_location(f"dctctrl_experiment_{args.experiment}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = Path(args.out) if args.out else RESULTS_DIR / args.experiment
+    with report.results_folder(out) as tmp:
+        summary = module.run(tmp, quick=args.quick)
+        summary["results_dir"] = str(out)
+        report.write_json(tmp / "summary.json", summary)
+    _emit(args, summary, f"{args.experiment}: results in {out}")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not np.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite number")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer")
+    return v
+
+
+def make_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="dctctrl", description="Synchronizer control design for DCT powertrains.")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def common(sp, variant=True):
+        sp.add_argument("model", nargs="?", help="parameter file or name in models/ (default: reference)")
+        if variant:
+            sp.add_argument("--backlash", action="store_true", help="use the backlash model (every lash in contact)")
+        sp.add_argument("--out", help="results folder")
+        sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+    sp = sub.add_parser("modes", help="damped free-vibration table (paper's Table 1) and mode shapes")
+    common(sp)
+    sp.set_defaults(func=cmd_modes)
+
+    sp = sub.add_parser("bode", help="Bode plots from engine and synchronizer torque to propshaft speeds")
+    common(sp)
+    sp.add_argument("--csv", action="store_true", help="also save the frequency response as CSV")
+    sp.add_argument("--fmin", type=_positive_float, default=1.0, help="lowest frequency [Hz] (default 1)")
+    sp.add_argument("--fmax", type=_positive_float, default=1e4, help="highest frequency [Hz] (default 10000)")
+    sp.add_argument("--points", type=_positive_int, default=801, help="number of frequencies (default 801)")
+    sp.set_defaults(func=cmd_bode)
+
+    sp = sub.add_parser("calibrate", help="fit parameters to target modal data")
+    common(sp)
+    sp.add_argument("--targets", help="CSV with frequency_hz[,damping_ratio] (default models/table1_no_backlash.csv)")
+    sp.add_argument("--fit", help="comma-separated parameters to fit (default: stiffnesses, open inertias, dampings)")
+    sp.add_argument("--prior-weight", type=_positive_float, default=1.0,
+                    help="pull toward the start values per log-unit (default 1)")
+    sp.add_argument("--max-nfev", type=_positive_int, default=300, help="evaluation budget (default 300)")
+    sp.add_argument("--save-model", help="also write the calibrated TOML to this path")
+    sp.set_defaults(func=cmd_calibrate)
+
+    sp = sub.add_parser("run", help="run an experiment from experiments/")
+    sp.add_argument("experiment", help="experiment name (file stem in experiments/)")
+    sp.add_argument("--quick", action="store_true", help="small, fast version (smoke test)")
+    sp.add_argument("--out", help="results folder")
+    sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    sp.set_defaults(func=cmd_run)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = make_parser().parse_args(argv)
+        if getattr(args, "command", None) == "bode" and args.fmin >= args.fmax:
+            raise InputError(f"dctctrl bode: --fmin {args.fmin:g} must be below --fmax {args.fmax:g}")
+        args.func(args)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except SolverError as exc:
+        print(f"solver error: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("interrupted; no partial results were kept", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
