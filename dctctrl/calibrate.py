@@ -49,6 +49,14 @@ DEFAULT_FIT = (
     "propshaft.c_element", "half_shaft.c", "tyre.c", "clutch2.drag_c",
 )
 
+#: Parameters that exist only in the backlash model (meshes, bearings, dog
+#: teeth): fitted to the paper's backlash column after the no-backlash fit.
+BACKLASH_FIT = tuple(
+    [f"{g}.{k}" for g in ("gear1", "gear2")
+     for k in ("mesh_k", "bearing_k", "bearing_mass_gear", "bearing_mass_pinion", "mesh_c", "bearing_c")]
+    + [f"{s}.{k}" for s in ("sync1", "sync2") for k in ("spline_k", "spline_c")]
+)
+
 
 @dataclass(frozen=True)
 class Target:

@@ -116,9 +116,11 @@ def cmd_bode(args) -> None:
 def cmd_calibrate(args) -> None:
     p = _load(args.model)
     variant = _variant(args)
-    targets_path = Path(args.targets or params.MODELS_DIR / "table1_no_backlash.csv")
+    column = "table1_backlash.csv" if args.backlash else "table1_no_backlash.csv"
+    targets_path = Path(args.targets or params.MODELS_DIR / column)
     targets = cal.read_targets(targets_path)
-    fit = [s.strip() for s in args.fit.split(",") if s.strip()] if args.fit else list(cal.DEFAULT_FIT)
+    default_fit = cal.BACKLASH_FIT if args.backlash else cal.DEFAULT_FIT
+    fit = [s.strip() for s in args.fit.split(",") if s.strip()] if args.fit else list(default_fit)
     res = cal.calibrate(p, targets, fit, variant, prior_weight=args.prior_weight, max_nfev=args.max_nfev)
     note = f"dctctrl calibrate vs {targets_path.name}"
     text = cal.rewrite_toml(Path(p.source).read_text(), res.final, note)
@@ -221,11 +223,12 @@ def make_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("calibrate", help="fit parameters to target modal data")
     common(sp)
-    sp.add_argument("--targets", help="CSV with frequency_hz[,damping_ratio] (default models/table1_no_backlash.csv)")
-    sp.add_argument("--fit", help="comma-separated parameters to fit (default: stiffnesses, open inertias, dampings)")
+    sp.add_argument("--targets", help="CSV with frequency_hz[,damping_ratio] (default: the paper's Table 1 column of the variant)")
+    sp.add_argument("--fit", help="comma-separated parameters to fit (default: stiffnesses, open inertias and dampings; "
+                    "with --backlash the mesh, bearing and dog-tooth parameters)")
     sp.add_argument("--prior-weight", type=_positive_float, default=1.0,
                     help="pull toward the start values per log-unit (default 1)")
-    sp.add_argument("--max-nfev", type=_positive_int, default=300, help="evaluation budget (default 300)")
+    sp.add_argument("--max-nfev", type=_positive_int, default=500, help="evaluation budget (default 500)")
     sp.add_argument("--save-model", help="also write the calibrated TOML to this path")
     sp.set_defaults(func=cmd_calibrate)
 
