@@ -1,0 +1,84 @@
+"""Calibration: exact sensitivities, parameter recovery, targets input."""
+
+import numpy as np
+import pytest
+
+from dctctrl import linear, params
+from dctctrl.calibrate import (DEFAULT_FIT, ModalSensitivity, Target, calibrate, read_targets, rewrite_toml)
+from dctctrl.errors import InputError
+
+
+def test_eigenvalue_sensitivities_match_finite_differences(ref):
+    fit = ["crank.k", "propshaft.J_element", "tyre.c", "damper.k"]
+    sens = ModalSensitivity(ref, fit)
+    v0 = np.array([ref.crank.k, ref.propshaft.J_element, ref.tyre.c, ref.damper.k])
+    f0, z0, df, dz = sens.evaluate(v0)
+    for k in range(len(fit)):
+        h = 1e-6 * v0[k]
+        vp, vm = v0.copy(), v0.copy()
+        vp[k] += h
+        vm[k] -= h
+        fp, zp, _, _ = sens.evaluate(vp)
+        fm, zm, _, _ = sens.evaluate(vm)
+        np.testing.assert_allclose(df[:, k], (fp - fm) / (2 * h), rtol=1e-4, atol=1e-9 * np.abs(f0).max() / h)
+        np.testing.assert_allclose(dz[:, k], (zp - zm) / (2 * h), rtol=1e-3, atol=1e-6 / h * 1e-3)
+
+
+def test_recovers_parameters_from_perturbed_start(ref):
+    """Targets from the reference itself; a determinate subset perturbed by up to 25%."""
+    _, _, ma = linear.analyse(ref, "no-backlash")
+    targets = [Target(m.frequency_hz, m.damping_ratio) for m in ma.modes]
+    fit = ["crank.k", "damper.k", "tyre.k", "half_shaft.k", "propshaft.k_element", "input_shaft_2.k"]
+    truth = params.flat(ref)
+    factors = [1.2, 0.8, 1.25, 0.85, 1.1, 0.9]
+    start = params.replace(ref, {n: truth[n] * f for n, f in zip(fit, factors)})
+    res = calibrate(start, targets, fit, prior_weight=0.0, damping_weight=0.0)
+    for n in fit:
+        assert res.final[n] == pytest.approx(truth[n], rel=1e-5), n
+    assert max(abs(r["deviation"]) for r in res.table) < 1e-7
+
+
+def test_reference_fit_is_recovered_from_the_literature_start(ref):
+    """The committed calibration reproduces Table 1 from the literature values."""
+    lit = params.load(params.MODELS_DIR / "reference_literature.toml")
+    targets = read_targets(params.MODELS_DIR / "table1_no_backlash.csv")
+    res = calibrate(lit, targets, DEFAULT_FIT)
+    assert all(abs(r["deviation"]) < 0.02 for r in res.table)
+    ref_flat = params.flat(ref)
+    for n in DEFAULT_FIT:
+        assert res.final[n] == pytest.approx(ref_flat[n], rel=1e-3), n
+
+
+def test_fitted_values_stay_within_bounds(ref):
+    lit = params.load(params.MODELS_DIR / "reference_literature.toml")
+    res = calibrate(lit, read_targets(params.MODELS_DIR / "table1_no_backlash.csv"), max_nfev=20)
+    b = params.bounds(lit)
+    for n, v in res.final.items():
+        assert b[n][0] <= v <= b[n][1]
+
+
+@pytest.mark.parametrize("text, field", [
+    ("freq\n1.0\n", "frequency_hz"),
+    ("frequency_hz,damping_ratio\nabc,0.1\n", "frequency_hz"),
+    ("frequency_hz,damping_ratio\n10,nan\n", "damping_ratio"),
+    ("frequency_hz,damping_ratio\n-5,0.01\n", "frequency_hz"),
+    ("frequency_hz,damping_ratio\n5,1.5\n", "damping_ratio"),
+])
+def test_bad_targets_are_rejected_naming_the_field(tmp_path, text, field):
+    f = tmp_path / "t.csv"
+    f.write_text(text)
+    with pytest.raises(InputError) as err:
+        read_targets(f)
+    assert field in str(err.value) and str(f) in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_rewrite_keeps_comments_and_provenance():
+    text = "[crank]  # K1\nk = 2.8e5                 # N m/rad [lit] crank stiffness\nc = 1.0  # N m s/rad [plausible]\n"
+    out = rewrite_toml(text, {"crank.k": 3.1e5}, "fit")
+    line = out.splitlines()[1]
+    assert line.startswith("k = 310000.0")
+    assert "# N m/rad [calibrated] fit, start 2.8e5; [lit] crank stiffness" in line
+    again = rewrite_toml(out, {"crank.k": 3.2e5}, "fit2").splitlines()[1]
+    assert again.endswith("start 310000.0; [lit] crank stiffness")
+    assert out.splitlines()[2] == "c = 1.0  # N m s/rad [plausible]"

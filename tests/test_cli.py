@@ -1,0 +1,121 @@
+"""Command-line contract: JSON on stdout, result folders, exit code 2 with one line."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dctctrl import params
+from dctctrl.cli import main
+
+REF_TEXT = params.REFERENCE_MODEL.read_text()
+
+
+def run_cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "dctctrl.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_modes_json_contract(tmp_path):
+    out = tmp_path / "m"
+    r = run_cli("modes", "--json", "--out", str(out), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)  # the whole stdout is one JSON object
+    assert data["model"] == "reference" and data["variant"] == "no-backlash"
+    assert data["rigid_body_modes"] == 1
+    f = [m["frequency_hz"] for m in data["modes"]]
+    assert len(f) == 13 and f == sorted(f)
+    assert all(0 < m["damping_ratio"] < 0.1 and isinstance(m["dominant"], str) for m in data["modes"])
+    for name in ("summary.json", "modes.csv", "mode_shapes.png", "report.md"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_modes_backlash_reports_every_mode(tmp_path, capsys):
+    assert main(["modes", "--backlash", "--json", "--out", str(tmp_path / "b")]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["variant"] == "backlash" and data["rigid_body_modes"] == 1
+    assert len(data["modes"]) == 21
+
+
+def test_bode_writes_png_and_csv(tmp_path, capsys):
+    out = tmp_path / "bode"
+    assert main(["bode", "--csv", "--points", "60", "--out", str(out), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["inputs"] == ["T_e", "T_sync"] and len(data["outputs"]) == 4
+    lines = (out / "frequency_response.csv").read_text().splitlines()
+    assert len(lines) == 61 and lines[0].startswith("f_hz,mag_omega_SH1_per_T_e")
+    assert (out / "bode.png").stat().st_size > 0
+
+
+def test_calibrate_writes_a_valid_model(tmp_path, capsys):
+    dest = tmp_path / "cal.toml"
+    assert main(["calibrate", "--fit", "crank.k,damper.k", "--max-nfev", "20", "--out", str(tmp_path / "c"),
+                 "--save-model", str(dest), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert set(data["fit"]) == {"crank.k", "damper.k"}
+    p = params.load(dest)
+    assert p.crank.k == pytest.approx(data["fit"]["crank.k"]["final"], rel=1e-5)
+
+
+def _bad_model(tmp_path, old, new):
+    assert old in REF_TEXT
+    f = tmp_path / "bad.toml"
+    f.write_text(REF_TEXT.replace(old, new, 1))
+    return str(f)
+
+
+@pytest.mark.parametrize("make_args, needle", [
+    (lambda t: ["modes", "--frobnicate"], "unrecognized arguments"),
+    (lambda t: ["nosuchcommand"], "invalid choice"),
+    (lambda t: ["modes", str(t / "missing.toml")], "missing.toml"),
+    (lambda t: ["modes", _bad_model(t, "[crank]", "[crankk]")], "crankk"),
+    (lambda t: ["modes", _bad_model(t, "mass = 1600.0", "mass = -1600.0")], "vehicle.mass"),
+    (lambda t: ["modes", _bad_model(t, "mass = 1600.0", "mass = nan")], "vehicle.mass"),
+    (lambda t: ["modes", _bad_model(t, "mass = 1600.0", 'mass = "heavy"')], "vehicle.mass"),
+    (lambda t: ["bode", "--fmin", "100", "--fmax", "10"], "--fmin"),
+    (lambda t: ["bode", "--points", "-3"], "--points"),
+    (lambda t: ["bode", "--fmax", "inf"], "--fmax"),
+    (lambda t: ["calibrate", "--fit", "crank.kk"], "crank.kk"),
+    (lambda t: ["calibrate", "--targets", str(t / "none.csv")], "none.csv"),
+    (lambda t: ["run", "nosuchexperiment"], "nosuchexperiment"),
+])
+def test_bad_input_exits_2_with_one_line_and_no_results(tmp_path, capsys, make_args, needle):
+    out = tmp_path / "results_here"
+    args = make_args(tmp_path)
+    args = args + ["--out", str(out)] if args[0] != "nosuchcommand" and "--frobnicate" not in args else args
+    assert main(args) == 2
+    err = capsys.readouterr()
+    assert err.out == ""
+    lines = err.err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], err.err
+    assert not out.exists()
+
+
+def test_bad_input_has_no_traceback_from_entry_point(tmp_path):
+    r = run_cli("modes", _bad_model(tmp_path, "ratio = 1.3 ", "ratio = 30.0 "), cwd=tmp_path)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr and "gear1.ratio" in r.stderr and "bad.toml" in r.stderr
+    assert r.stdout == ""
+
+
+def test_failed_run_leaves_no_half_written_folder(tmp_path):
+    from dctctrl import report
+    target = tmp_path / "res"
+    with pytest.raises(RuntimeError):
+        with report.results_folder(target) as tmp:
+            (tmp / "partial.csv").write_text("x\n")
+            raise RuntimeError("solver died")
+    assert not target.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("experiment", ["table1", "frequency_response"])
+def test_experiments_quick_mode(tmp_path, capsys, experiment):
+    out = tmp_path / experiment
+    assert main(["run", experiment, "--quick", "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert (out / "summary.json").exists()
+    assert any(p.suffix == ".png" for p in out.iterdir()) and any(p.suffix == ".md" for p in out.iterdir())
+    if experiment == "table1":
+        assert summary["no-backlash"]["within_2pct"] == 13
