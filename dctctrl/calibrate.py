@@ -74,9 +74,11 @@ def read_targets(path: str | Path) -> list[Target]:
     """
     path = Path(path)
     try:
-        rows = list(csv.DictReader(path.read_text().splitlines(), skipinitialspace=True))
+        rows = list(csv.DictReader(path.read_text(encoding="utf-8").splitlines(), skipinitialspace=True))
     except OSError as exc:
         raise InputError(f"{path}: cannot read targets file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not a UTF-8 text file (byte {exc.start})") from None
     if not rows or "frequency_hz" not in rows[0]:
         raise InputError(f"{path}: targets CSV needs a header with column 'frequency_hz' (and optional 'damping_ratio')")
     targets = []

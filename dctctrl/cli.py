@@ -61,7 +61,8 @@ def cmd_modes(args) -> None:
     rows = report.mode_rows(ma)
     with report.results_folder(out) as tmp:
         report.write_csv(tmp / "modes.csv", report.MODE_HEADER, rows)
-        report.plot_mode_shapes(ma, model.body_names, tmp / "mode_shapes.png")
+        translational = [c.name for c in model.coordinates if c.kind == "translational"]
+        report.plot_mode_shapes(ma, model.body_names, tmp / "mode_shapes.png", translational)
         summary = {**ma.to_json(), "results_dir": str(out)}
         report.write_json(tmp / "summary.json", summary)
         (tmp / "report.md").write_text(

@@ -164,7 +164,7 @@ class Mode:
     dominant: str  # component group with the largest modal strain energy
     dominant_inertia: str  # body with the largest modal kinetic energy
     strain_energy: dict  # group -> fraction of modal strain energy
-    shape: dict  # body -> real mode-shape amplitude (angle or displacement), max |.| = 1
+    shape: dict  # body -> real amplitude referred to the wheel angle (see _shape_reference), max |.| = 1
 
 
 @dataclass
@@ -202,6 +202,24 @@ def elastic_indices(lam: np.ndarray) -> list[int]:
     return sorted((i for i in range(len(lam)) if lam[i].imag > 1e-9 * scale), key=lambda i: lam[i].imag)
 
 
+def _shape_reference(model: Model) -> np.ndarray:
+    """Per body, the factor that refers its motion to a wheel angle.
+
+    A rotating body's angle is divided by its rigid-body speed ratio to the wheel,
+    so that the rigid-body mode is flat. A bearing displacement [m] is first
+    turned into the equivalent angle of the gear it carries (``x / r``), then
+    referred the same way.
+    """
+    rigid = rigid_body_pattern(model)
+    body_ratio = {b: s * rigid[c] for b, (c, s) in zip(model.body_names, map(model.coordinate_of, model.body_names))}
+    refer = dict(body_ratio)
+    for comp in model.graph.components:
+        for bearing, gear, radius in getattr(comp, "bearing_radii", lambda: [])():
+            r = float(ca.Function("radius", [model.p_sym], [radius])(model.p0))
+            refer[bearing] = r * body_ratio[gear]
+    return np.array([refer[b] for b in model.body_names])
+
+
 def modal_analysis(model: Model, params: PowertrainParams, op: OperatingPoint | None = None) -> ModalAnalysis:
     """Damped free-vibration analysis in the form of the paper's Table 1.
 
@@ -213,14 +231,14 @@ def modal_analysis(model: Model, params: PowertrainParams, op: OperatingPoint | 
     A, _ = jacobians(model, op.x, op.u, op.p)
     lam, vec = np.linalg.eig(A)
     idx = elastic_indices(lam)
-    hess = ca.Function("H", [model.x_sym, model.p_sym],
-                       [ca.hessian(model.group_potential(model.x_sym, model.p_sym)[g], model.x_sym[:n])[0]
-                        for g in range(len(model.groups))])
-    H = [np.asarray(h) for h in hess(op.x, op.p)] if model.groups else []
-    if len(model.groups) == 1:
-        H = [np.asarray(hess(op.x, op.p))]
+    # stiffness matrix of each component group: the Hessian of its potential energy
+    pot = model.group_potential(model.x_sym, model.p_sym)
+    stacked = ca.vertcat(*[ca.hessian(pot[g], model.x_sym[:n])[0] for g in range(len(model.groups))])
+    H = np.asarray(ca.Function("group_hessians", [model.x_sym, model.p_sym], [stacked])(op.x, op.p))
+    H = H.reshape(len(model.groups), n, n)
     J_body = np.asarray(model.body_inertia(model.p0)).ravel()
     owner = [model.coordinate_of(b) for b in model.body_names]
+    refer = _shape_reference(model)
     modes = []
     for i in idx:
         phi = vec[:n, i]
@@ -228,8 +246,8 @@ def modal_analysis(model: Model, params: PowertrainParams, op: OperatingPoint | 
         strain = strain / strain.sum()
         body_amp = np.array([s * phi[c] for c, s in owner])
         kinetic = J_body * np.abs(body_amp) ** 2
-        ref = body_amp[np.argmax(np.abs(body_amp))]
-        shape = np.real(body_amp / ref)
+        shown = body_amp / refer
+        shape = np.real(shown / shown[np.argmax(np.abs(shown))])
         w = abs(lam[i])
         modes.append(Mode(
             frequency_hz=float(lam[i].imag / (2 * np.pi)),

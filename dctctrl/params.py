@@ -279,9 +279,11 @@ def load(path: str | Path) -> PowertrainParams:
     path = Path(path)
     source = str(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise InputError(f"{source}: cannot read parameter file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{source}: not a UTF-8 text file (byte {exc.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

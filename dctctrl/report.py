@@ -64,8 +64,12 @@ def mode_rows(ma: ModalAnalysis) -> list[list]:
             for k, m in enumerate(ma.modes)]
 
 
-def plot_mode_shapes(ma: ModalAnalysis, body_order: list[str], path: Path) -> None:
-    """One bar chart per elastic mode: real mode-shape amplitude of every body."""
+def plot_mode_shapes(ma: ModalAnalysis, body_order: list[str], path: Path, translational=()) -> None:
+    """One bar chart per elastic mode: real mode-shape amplitude of every body.
+
+    Angles are referred to the wheel; bearing displacements (green) are shown
+    as the equivalent angle of the gear they carry, referred the same way.
+    """
     n = len(ma.modes)
     cols = 3
     rows = -(-n // cols)
@@ -77,7 +81,8 @@ def plot_mode_shapes(ma: ModalAnalysis, body_order: list[str], path: Path) -> No
             continue
         m = ma.modes[k]
         amp = [m.shape[b] for b in body_order]
-        ax.bar(x, amp, color=["C3" if b == m.dominant_inertia else "C0" for b in body_order])
+        colors = ["C3" if b == m.dominant_inertia else ("C2" if b in translational else "C0") for b in body_order]
+        ax.bar(x, amp, color=colors)
         ax.axhline(0, color="k", lw=0.5)
         ax.set_ylim(-1.1, 1.1)
         ax.set_title(f"{k + 1}: {m.frequency_hz:.1f} Hz, zeta {100 * m.damping_ratio:.2f}% - {m.dominant}",
@@ -85,7 +90,8 @@ def plot_mode_shapes(ma: ModalAnalysis, body_order: list[str], path: Path) -> No
         ax.grid(axis="y", alpha=0.3)
     for ax in axes[-1]:
         ax.set_xticks(x, body_order, rotation=90, fontsize=7)
-    fig.suptitle(f"Mode shapes, {ma.model} ({ma.variant}); amplitude normalised to 1, largest kinetic energy red")
+    fig.suptitle(f"Mode shapes, {ma.model} ({ma.variant}): angles referred to the wheel, max 1; "
+                 "largest kinetic energy red, bearing displacements green (as gear angle)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -32,6 +32,16 @@ from dctctrl.powertrain import VARIANTS
 REL = 1e-9  # round-off level, relative to the total energy (or the gross power flow)
 
 
+@pytest.fixture(scope="module")
+def params():
+    return dctctrl.reference()
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {v: _model(v)[1] for v in VARIANTS}
+
+
 # ----------------------------------------------------------------------------- helpers
 def zero_input(model) -> np.ndarray:
     u = model.u0()

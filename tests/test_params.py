@@ -24,9 +24,18 @@ from dctctrl import params as P
 from dctctrl.errors import InputError
 from dctctrl.params import PropshaftParams, from_dict, load, to_dict
 
-from conftest import REFERENCE_TOML
-
+REFERENCE_TOML = P.REFERENCE_MODEL
 REF_TEXT = REFERENCE_TOML.read_text()
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load(REFERENCE_TOML)
+
+
+@pytest.fixture(scope="module")
+def models(params):
+    return {v: dctctrl.build(params, v) for v in ("no-backlash", "backlash")}
 
 # ----------------------------------------------------------------------------- helpers
 _HEADER = re.compile(r"^\[([A-Za-z_][\w-]*)\]\s*(#.*)?$")

@@ -54,6 +54,11 @@ class CompliantGearPair(Component):
     def flanges(self):
         return [b for b in (self.gear, self.pinion, self.gear_bearing, self.pinion_bearing) if b]
 
+    def bearing_radii(self):
+        """``(bearing body, gear body, radius)``: a displacement x moves the mesh like an angle x/radius."""
+        pairs = ((self.gear_bearing, self.gear, self.r_gear), (self.pinion_bearing, self.pinion, self.r_pinion))
+        return [p for p in pairs if p[0]]
+
     def _deflection(self, s):
         d = self.r_gear * s.theta[self.gear] - self.r_pinion * s.theta[self.pinion]
         dd = self.r_gear * s.omega[self.gear] - self.r_pinion * s.omega[self.pinion]
