@@ -197,9 +197,14 @@ def count_rigid_body_modes(model: Model, op: OperatingPoint, rtol: float = 1e-9)
 
 
 def elastic_indices(lam: np.ndarray) -> list[int]:
-    """Indices of the elastic modes among eigenvalues ``lam``: ``Im > 0``, by ascending frequency."""
+    """Indices of the elastic modes among eigenvalues ``lam``: ``Im > 0``, by ascending frequency.
+
+    An undamped rigid-body mode is a double zero eigenvalue that round-off splits
+    into ``+-sqrt(eps)*|lambda|max``; the threshold ``1e-6*|lambda|max`` lies
+    above that split and far below any elastic frequency of a powertrain.
+    """
     scale = np.max(np.abs(lam))
-    return sorted((i for i in range(len(lam)) if lam[i].imag > 1e-9 * scale), key=lambda i: lam[i].imag)
+    return sorted((i for i in range(len(lam)) if lam[i].imag > 1e-6 * scale), key=lambda i: lam[i].imag)
 
 
 def _shape_reference(model: Model) -> np.ndarray:

@@ -17,7 +17,7 @@ Sign convention (stated once, used everywhere)
   and the power its external sources deliver.
 """
 
-from dctctrl.components.base import Body, Component, Constraint, Signal, State
+from dctctrl.components.base import Body, Component, Constraint, RigidCoupling, Signal, State
 from dctctrl.components.clutch import LockedClutch, OpenWetClutch
 from dctctrl.components.gears import CompliantGearPair, RigidGearPair
 from dctctrl.components.loads import Engine, TorqueSource, VehicleLoad
@@ -40,6 +40,7 @@ __all__ = [
     "Mass",
     "OpenSynchronizer",
     "OpenWetClutch",
+    "RigidCoupling",
     "RigidGearPair",
     "Shaft",
     "Signal",

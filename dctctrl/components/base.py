@@ -105,6 +105,17 @@ class Component:
         return f"{type(self).__name__}({self.name!r})"
 
 
+class RigidCoupling(Component):
+    """A rigid kinematic coupling ``theta_a = ratio * theta_b`` (no loss, no storage)."""
+
+    def __init__(self, name: str, a: str, b: str, ratio=1.0):
+        super().__init__(name)
+        self.a, self.b, self.ratio = a, b, ratio
+
+    def constraints(self):
+        return [Constraint(self.a, self.b, self.ratio)]
+
+
 class TwoFlange(Component):
     """A component acting between body ``a`` and body ``b``."""
 

@@ -4,18 +4,14 @@ from __future__ import annotations
 
 import casadi as ca
 
-from dctctrl.components.base import Component, Constraint, TwoFlange
+from dctctrl.components.base import RigidCoupling, TwoFlange
 
 
-class LockedClutch(Component):
+class LockedClutch(RigidCoupling):
     """A closed clutch: drum ``a`` and hub ``b`` turn as one (``theta_a = theta_b``)."""
 
     def __init__(self, name: str, a: str, b: str):
-        super().__init__(name)
-        self.a, self.b = a, b
-
-    def constraints(self):
-        return [Constraint(self.a, self.b, 1.0)]
+        super().__init__(name, a, b, 1.0)
 
 
 class OpenWetClutch(TwoFlange):

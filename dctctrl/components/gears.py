@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from dctctrl.components.base import Component, Constraint, contact_force
+from dctctrl.components.base import Component, RigidCoupling, contact_force
 
 
-class RigidGearPair(Component):
+class RigidGearPair(RigidCoupling):
     """Rigid mesh: ``theta_gear = ratio * theta_pinion`` (ratio = r_pinion / r_gear).
 
     A constraint, not a force element: the assembly merges both bodies into one
@@ -13,11 +13,7 @@ class RigidGearPair(Component):
     """
 
     def __init__(self, name: str, gear: str, pinion: str, ratio):
-        super().__init__(name)
-        self.gear, self.pinion, self.ratio = gear, pinion, ratio
-
-    def constraints(self):
-        return [Constraint(self.gear, self.pinion, self.ratio)]
+        super().__init__(name, gear, pinion, ratio)
 
 
 class CompliantGearPair(Component):

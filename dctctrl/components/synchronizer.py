@@ -11,18 +11,14 @@ Three coupling types, chosen by the model variant:
 
 from __future__ import annotations
 
-from dctctrl.components.base import Component, Constraint, Signal, TwoFlange, contact_force
+from dctctrl.components.base import RigidCoupling, Signal, TwoFlange, contact_force
 
 
-class LockedSynchronizer(Component):
+class LockedSynchronizer(RigidCoupling):
     """Engaged synchronizer without lash: ``theta_gear = theta_hub``."""
 
     def __init__(self, name: str, gear: str, hub: str):
-        super().__init__(name)
-        self.gear, self.hub = gear, hub
-
-    def constraints(self):
-        return [Constraint(self.gear, self.hub, 1.0)]
+        super().__init__(name, gear, hub, 1.0)
 
 
 class LashedSynchronizer(TwoFlange):
