@@ -78,6 +78,8 @@ class Model:
         ``(x, p) -> (theta, omega)`` of every body, in ``body_names`` order.
     energy : casadi.Function
         ``(x, u, p) -> (kinetic J, potential J, dissipation W, input power W)``.
+    stored_power : casadi.Function
+        ``(x, u, p) -> rate of storage not in the potential [W]`` (compressed oil).
     group_potential : casadi.Function
         ``(x, p) -> potential energy [J] of each component group in ``groups``.
     """
@@ -97,10 +99,16 @@ class Model:
         self.inputs = list(signals.values())
         u = ca.SX.sym("u", len(self.inputs))
 
+        self.internal = [st for comp in graph.components for st in comp.states()]
+        if len({st.name for st in self.internal}) != len(self.internal):
+            raise ValueError("duplicate internal state names")
+        z = ca.SX.sym("z", len(self.internal))
         self.body_names = list(bodies)
-        theta = {b: ratio_expr[b] * q[owner[b]] for b in bodies}
+        theta = {b: ratio_expr[b] * q[owner[b]] + self._offset_expr[b] for b in bodies}
         omega = {b: ratio_expr[b] * qd[owner[b]] for b in bodies}
-        s = State(theta, omega, {sig.name: u[i] for i, sig in enumerate(self.inputs)})
+        s = State(theta, omega, {sig.name: u[i] for i, sig in enumerate(self.inputs)},
+                  {st.name: z[i] for i, st in enumerate(self.internal)})
+        self.state = s
 
         Q = [ca.SX(0) for _ in range(n)]
         for comp in graph.components:
@@ -113,9 +121,14 @@ class Model:
             M[owner[b]] += ratio_expr[b] ** 2 * body.inertia
         M, Q = ca.vertcat(*M), ca.vertcat(*Q)
 
-        x = ca.vertcat(q, qd)
+        zdot = [ca.SX(0) for _ in self.internal]
+        index = {st.name: i for i, st in enumerate(self.internal)}
+        for comp in graph.components:
+            for name, rate in comp.rates(s).items():
+                zdot[index[name]] = rate
+        x = ca.vertcat(q, qd, z)
         self.x_sym, self.u_sym, self.p_sym = x, u, p_sym
-        self.xdot_expr = ca.vertcat(qd, Q / M)
+        self.xdot_expr = ca.vertcat(qd, Q / M, *zdot)
         self.f = ca.Function("f", [x, u, p_sym], [self.xdot_expr], ["x", "u", "p"], ["xdot"])
         self.mass = ca.Function("mass", [p_sym], [M], ["p"], ["M"])
         self.body_inertia = ca.Function("body_inertia", [p_sym], [ca.vertcat(*[b.inertia for b in bodies.values()])])
@@ -127,10 +140,12 @@ class Model:
         potential = sum((c.potential(s) for c in graph.components), ca.SX(0))
         dissipation = sum((c.dissipation(s) for c in graph.components), ca.SX(0))
         power_in = sum((c.input_power(s) for c in graph.components), ca.SX(0))
+        stored = sum((c.stored_power(s) for c in graph.components), ca.SX(0))
         self.energy = ca.Function(
             "energy", [x, u, p_sym], [kinetic, potential, dissipation, power_in],
             ["x", "u", "p"], ["kinetic", "potential", "dissipation", "input_power"],
         )
+        self.stored_power = ca.Function("stored_power", [x, u, p_sym], [stored], ["x", "u", "p"], ["stored_power"])
         groups = defaultdict(lambda: ca.SX(0))
         for c in graph.components:
             pot = c.potential(s)
@@ -142,7 +157,7 @@ class Model:
     # ------------------------------------------------------------------ names
     @property
     def nx(self) -> int:
-        return 2 * len(self.coordinates)
+        return 2 * len(self.coordinates) + len(self.internal)
 
     @property
     def nu(self) -> int:
@@ -152,11 +167,12 @@ class Model:
     def state_names(self) -> list[str]:
         pos = [("theta_" if c.kind == "rotational" else "x_") + c.name for c in self.coordinates]
         vel = [("omega_" if c.kind == "rotational" else "v_") + c.name for c in self.coordinates]
-        return pos + vel
+        return pos + vel + [st.name for st in self.internal]
 
     @property
     def state_units(self) -> list[str]:
-        return [c.unit for c in self.coordinates] + [c.rate_unit for c in self.coordinates]
+        return ([c.unit for c in self.coordinates] + [c.rate_unit for c in self.coordinates]
+                + [st.unit for st in self.internal])
 
     @property
     def input_names(self) -> list[str]:
@@ -196,30 +212,33 @@ class Model:
                 for b in (con.a, con.b):
                     if b not in bodies:
                         raise ValueError(f"constraint of {comp.name!r} names unknown body {b!r}")
-                # theta_a = r * theta_b
-                links[con.a].append((con.b, 1 / ca.SX(con.ratio)))
-                links[con.b].append((con.a, ca.SX(con.ratio)))
-        coords, ratio_expr, owner = [], {}, {}
+                # theta_a = r * theta_b + o  <=>  theta_b = theta_a / r - o / r
+                r, o = ca.SX(con.ratio), ca.SX(con.offset)
+                links[con.a].append((con.b, 1 / r, -o / r))
+                links[con.b].append((con.a, r, o))
+        coords, ratio_expr, offset_expr, owner = [], {}, {}, {}
         for root in bodies:
             if root in owner:
                 continue
             idx = len(coords)
-            ratio_expr[root], owner[root] = ca.SX(1), idx
+            ratio_expr[root], offset_expr[root], owner[root] = ca.SX(1), ca.SX(0), idx
             stack, members = [root], [root]
             while stack:
                 a = stack.pop()
-                for b, r in links[a]:
+                for b, r, o in links[a]:
                     if b in owner:
-                        continue
+                        continue  # a closed loop of rigid constraints is not used by any topology
                     if bodies[b].kind != bodies[a].kind:
                         raise ValueError(f"constraint joins {a!r} and {b!r} of different kinds")
-                    ratio_expr[b], owner[b] = ratio_expr[a] * r, idx
+                    # theta_b = r*theta_a + o = r*(s_a q + o_a) + o
+                    ratio_expr[b], offset_expr[b], owner[b] = ratio_expr[a] * r, r * offset_expr[a] + o, idx
                     stack.append(b)
                     members.append(b)
             coords.append((root, bodies[root].kind, members))
         ratios = ca.Function("ratios", [p_sym], [ca.vertcat(*[ratio_expr[b] for b in bodies])])
         values = dict(zip(bodies, np.asarray(ratios(self.p0)).ravel()))
         coordinates = [Coordinate(r, k, {m: float(values[m]) for m in mem}) for r, k, mem in coords]
+        self._offset_expr = offset_expr
         return coordinates, ratio_expr, owner
 
 

@@ -22,11 +22,10 @@ import numpy as np
 
 from dctctrl.assembly import Model
 from dctctrl.errors import SolverError
+from dctctrl.metrics import CLONK_BAND_HZ
 from dctctrl.params import PowertrainParams
 from dctctrl.powertrain import build, propshaft_bodies
 
-#: The clonk band [Hz] (paper, section 1).
-CLONK_BAND_HZ = (300.0, 5000.0)
 
 
 @dataclass
@@ -62,7 +61,9 @@ def rigid_body_pattern(model: Model) -> np.ndarray:
     K = np.asarray(_stiffness_jacobian(model)(np.zeros(model.nx), np.zeros(model.nu), _lash_free(model)))
     r = np.linalg.svd(K)[2][-1]
     iT, sT = model.coordinate_of("T")
-    return r / (r[iT] * sT)
+    r = r / (r[iT] * sT)
+    r[np.abs(r) < 1e-9 * np.abs(r).max()] = 0.0  # bearing DOFs do not move: exact zeros, not round-off
+    return r
 
 
 def operating_point(model: Model, params: PowertrainParams, max_iter: int = 20) -> OperatingPoint:

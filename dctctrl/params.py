@@ -4,7 +4,7 @@ A parameter file has one table per component (``[crank]``, ``[gear1]``, ...). Ev
 field is declared below with its unit and a physically plausible range; loading
 rejects unknown, missing, mistyped, non-finite and out-of-range values with an
 :class:`~dctctrl.errors.InputError` whose one-line message names the file and the
-field (``models/x.toml: gear1.ratio = -3 is below its lower bound 0.2``).
+field (``models/x.toml: gear1.ratio = 30 is above its upper bound 10 [-]``).
 
 Scalar float fields are the *model parameters*: :func:`flat` lists them as
 ``"section.field"`` names, and the assembly turns each into a CasADi symbol so

@@ -13,7 +13,9 @@ synchronizer 2 slipping       :class:`OpenSynchronizer`       :class:`OpenSynchr
 ============================  ==============================  ===============================
 
 With synchronizer 2 engaged the no-backlash model has 14 DOF and the backlash
-model 23; with synchronizer 2 slipping the hub S2 adds one DOF to the first.
+model 22; with synchronizer 2 slipping the hub S2 adds one DOF to the first.
+(The paper says 23 for the backlash model, but its own equations 1-23, with
+eq. 4 missing from the print, define 22 coordinates; see docs/model.md.)
 """
 
 from __future__ import annotations

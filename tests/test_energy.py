@@ -108,7 +108,7 @@ def _free_response(model, x0, t_end, n_out=400):
     kin, pot, diss, pin = model.energy(x, u, p)
     dae = {"x": x, "ode": model.f(x, u, p), "quad": ca.vertcat(diss - pin, pin)}
     opts = dict(abstol=1e-14, reltol=1e-12, linear_multistep_method="adams",
-                nonlinear_solver_iteration="functional", max_num_steps=10**6)
+                nonlinear_solver_iteration="functional", max_num_steps=10**6, quad_err_con=True)
     grid = np.linspace(0.0, t_end, n_out + 1)
     F = ca.integrator("free_response", "cvodes", dae, 0.0, grid[1:], opts)
     r = F(x0=x0)
@@ -158,6 +158,14 @@ def test_free_response_energy_never_rises(models, variant, start):
     if start == "operating-point":
         i_e = model.coordinate_of("e")[0]
         assert np.all(X[n + i_e] > 0.0), "engine speed must stay positive (motoring region)"
+    if variant == "backlash":
+        # the run must exercise the dead zone: every lash opens and closes (rattle)
+        G = np.asarray(model.group_potential(X, level_road(model)))
+        lashes = [g for g in model.groups if g.endswith(("_mesh", "_teeth"))]
+        assert len(lashes) == 4
+        for g in lashes:
+            is_open = G[model.groups.index(g)] == 0.0
+            assert np.count_nonzero(is_open[1:] != is_open[:-1]) >= 2, f"{g} never rattled"
 
 
 # ------------------------------------------------------------------- pointwise balance

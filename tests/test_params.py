@@ -363,10 +363,8 @@ def test_unreadable_file(tmp_path):
         path.chmod(0o600)
 
 
-@pytest.mark.xfail(raises=UnicodeDecodeError, strict=True,
-                   reason="dctctrl bug: params.load catches only OSError from Path.read_text; "
-                          "a file that is not UTF-8 escapes as a bare UnicodeDecodeError")
 def test_non_utf8_file(tmp_path):
+    """Regression: a file that is not UTF-8 used to escape as a bare UnicodeDecodeError."""
     path = tmp_path / "latin1.toml"
     path.write_bytes((REF_TEXT + "# edited in a latin-1 editor: caf\xe9\n").encode("latin-1"))
     load_error(path)

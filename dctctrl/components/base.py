@@ -3,12 +3,15 @@
 A component may
 
 * declare bodies (inertias or translating masses) -- :meth:`Component.bodies`;
-* impose rigid kinematic constraints ``theta_a = ratio * theta_b`` --
+* impose rigid kinematic constraints ``theta_a = ratio * theta_b + offset`` --
   :meth:`Component.constraints`;
+* carry internal (non-mechanical) states such as chamber pressures, with their
+  own rate equations -- :meth:`Component.states`, :meth:`Component.rates`;
 * exert torques/forces on bodies -- :meth:`Component.loads`;
 * read named external inputs -- :meth:`Component.inputs`;
 * report its energy flows -- :meth:`potential`, :meth:`dissipation`,
-  :meth:`input_power`.
+  :meth:`input_power`, and :meth:`stored_power` for storage that is not a
+  function of the state alone (compressed oil in a chamber of varying volume).
 
 All expressions are CasADi ``SX``; parameters arrive already as symbols.
 """
@@ -31,11 +34,25 @@ class Body:
 
 @dataclass(frozen=True)
 class Constraint:
-    """Rigid kinematic coupling ``theta_a = ratio * theta_b`` (ratio dimensionless)."""
+    """Rigid kinematic coupling ``theta_a = ratio * theta_b + offset``.
+
+    ``ratio`` is dimensionless; ``offset`` [rad or m] is the relative position at
+    which a coupling closed (a synchronizer locking after slipping).
+    """
 
     a: str
     b: str
     ratio: ca.SX | float = 1.0
+    offset: ca.SX | float = 0.0
+
+
+@dataclass(frozen=True)
+class InternalState:
+    """A non-mechanical state of a component, e.g. a chamber pressure."""
+
+    name: str
+    unit: str
+    description: str
 
 
 @dataclass(frozen=True)
@@ -54,6 +71,7 @@ class State:
     theta: dict[str, ca.SX]
     omega: dict[str, ca.SX]
     u: dict[str, ca.SX] = field(default_factory=dict)
+    z: dict[str, ca.SX] = field(default_factory=dict)  # internal states by name
 
 
 class Component:
@@ -81,6 +99,14 @@ class Component:
     def inputs(self) -> list[Signal]:
         return []
 
+    def states(self) -> list[InternalState]:
+        """Internal states this component owns (names must be unique in a graph)."""
+        return []
+
+    def rates(self, s: State) -> dict:
+        """Time derivative of each internal state."""
+        return {}
+
     def flanges(self) -> list[str]:
         """Names of the bodies this component exerts loads on."""
         return []
@@ -99,6 +125,10 @@ class Component:
 
     def input_power(self, s: State) -> ca.SX:
         """Power delivered by external sources (engine, load, actuators) [W]."""
+        return ca.SX(0)
+
+    def stored_power(self, s: State) -> ca.SX:
+        """Rate of storage not captured by :meth:`potential` [W] (integrated by the audit)."""
         return ca.SX(0)
 
     def __repr__(self) -> str:
@@ -128,7 +158,7 @@ class TwoFlange(Component):
 
 
 def contact_force(delta, ddelta, k, c, lash):
-    """Spring-damper with a dead zone of total width ``lash``.
+    """Spring-damper with a dead zone of total width ``lash`` that can push but never pull.
 
     Parameters
     ----------
@@ -142,13 +172,23 @@ def contact_force(delta, ddelta, k, c, lash):
     Returns
     -------
     force, potential, dissipation : SX
-        Force acting to reduce ``delta``; stored energy ``k*pen^2/2``; damping
-        power ``c*ddelta^2`` while in contact. The force is continuous at the
-        contact boundary (penetration ``pen = delta -+ lash/2``); the damping acts
-        only in contact.
+        Contact force acting to reduce ``delta``; stored energy ``k*pen^2/2``;
+        dissipated power ``damping*ddelta`` (never negative).
+
+    Notes
+    -----
+    Penetration ``pen = delta -+ lash/2`` beyond the dead zone, 0 inside. The
+    damping force ``c*ddelta`` is clipped at ``-k*pen`` so that the contact force
+    never changes sign against the penetration (a separating contact does not
+    stick), as in the Modelica Standard Library's ElastoBacklash. The spring part
+    is continuous at the contact boundary; the damping acts only in contact.
     """
     half = lash / 2
-    pen = ca.if_else(delta >= half, delta - half, ca.if_else(delta <= -half, delta + half, 0))
-    in_contact = ca.fabs(delta) >= half
-    damping = ca.if_else(in_contact, c * ddelta, 0)
-    return k * pen + damping, 0.5 * k * pen**2, ca.if_else(in_contact, c * ddelta**2, 0)
+    closing, opening = delta >= half, delta <= -half
+    pen = ca.if_else(closing, delta - half, ca.if_else(opening, delta + half, 0))
+    # clip only with strict penetration: at the boundary itself the contact then
+    # linearises as the plain spring-damper (the lash-free linearisation relies on it)
+    damping = ca.if_else(pen > 0, ca.fmax(c * ddelta, -k * pen),
+                         ca.if_else(pen < 0, ca.fmin(c * ddelta, -k * pen),
+                                    ca.if_else(closing + opening, c * ddelta, 0)))
+    return k * pen + damping, 0.5 * k * pen**2, damping * ddelta

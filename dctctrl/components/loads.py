@@ -59,7 +59,7 @@ class VehicleLoad(Component):
     Wheel speed ``omega`` [rad/s], vehicle speed ``V = omega*R`` [m/s]; torque on the
     wheel [N m]::
 
-        T = -(M g sin(grade) + 0.5 rho A Cd V|V| + M g Cr tanh(V/v_ref)) * R
+        T = -(M g sin(grade) + 0.5 rho A Cd V|V| + M g cos(grade) Cr tanh(V/v_ref)) * R
 
     Aerodynamic and rolling terms dissipate; the grade term is reported as input
     power (potential energy of the vehicle on the slope).
@@ -79,7 +79,7 @@ class VehicleLoad(Component):
         V = s.omega[self.body] * self.R
         grade = self.M * GRAVITY * ca.sin(self.grade) * self.R
         loss = (0.5 * self.rho * self.A * self.Cd * V * ca.fabs(V)
-                + self.M * GRAVITY * self.Cr * ca.tanh(V / self.v_ref)) * self.R
+                + self.M * GRAVITY * ca.cos(self.grade) * self.Cr * ca.tanh(V / self.v_ref)) * self.R
         return grade, loss
 
     def loads(self, s):

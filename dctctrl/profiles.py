@@ -1,0 +1,695 @@
+"""Line-pressure profiles p_L(t): the control input of the synchronizer actuator.
+
+A profile gives the line pressure ``p_L`` [Pa] that feeds the actuator chamber as a
+function of the time ``t`` [s] since the pressure command (``t = 0``). There are five
+kinds, all piecewise linear, all holding their last value for ever:
+
+=============  ==========================================  ==============================
+kind           fields                                      p_L(t)
+=============  ==========================================  ==============================
+``constant``   ``p``                                       ``p``
+``step``       ``p_initial, p_final, t_step``              ``p_initial`` for t < t_step,
+                                                           then ``p_final``
+``ramp``       ``p_initial, p_final, t_start, t_end``      hold ``p_initial``, straight
+                                                           line, hold ``p_final``
+``two_level``  ``p_high, t_high, p_low``                   boost ``p_high`` for t < t_high,
+                                                           then hold ``p_low``
+``table``      ``times, pressures``                        linear between the points, hold
+                                                           the last value
+=============  ==========================================  ==============================
+
+Conventions, the same in :meth:`Profile.value` (numpy) and :meth:`Profile.expr`
+(CasADi), which agree bit for bit:
+
+* a jump is right-continuous: at ``t = t_step`` the step profile already gives
+  ``p_final``; at ``t = t_high`` the two-level profile already gives ``p_low``;
+* at a breakpoint the value is exact (``value(t_end) == p_final``, ``value(times[i])
+  == pressures[i]``); there is no smoothing;
+* before the command (``t < 0``) a profile holds its value at ``t = 0``.
+
+:meth:`Profile.breakpoints` lists the times > 0 of every jump or kink; the
+simulator stops its integration there so that no step straddles one.
+
+A profile file (``controllers/*.toml``) holds one table ``[profile]`` with the
+``kind`` and its fields in SI units (Pa, s). A pressure may also be a string with a
+unit, read by :func:`parse_pressure` (``p_high = "8 MPa"``)::
+
+    [profile]
+    kind = "ramp"
+    p_initial = 1.0e6     # Pa
+    p_final = "6 MPa"
+    t_start = 0.005       # s
+    t_end = 0.040         # s
+
+Every class of bad input raises :class:`~dctctrl.errors.InputError` with one line
+naming the file and the field (``controllers/x.toml: profile.t_end = 0.01 s must be
+greater than profile.t_start = 0.02 s``).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import re
+import tomllib
+from dataclasses import dataclass, field, fields
+from decimal import Decimal, InvalidOperation
+from pathlib import Path
+from typing import Any, ClassVar
+
+import casadi as ca
+import numpy as np
+
+from dctctrl.errors import InputError
+
+#: Directory of the profiles shipped with the package source tree.
+CONTROLLERS_DIR = Path(__file__).resolve().parent.parent / "controllers"
+
+#: Pressure units accepted by :func:`parse_pressure` (lower case) -> Pa.
+PRESSURE_UNITS = {
+    "": Decimal(1),
+    "pa": Decimal(1),
+    "kpa": Decimal(10) ** 3,
+    "mpa": Decimal(10) ** 6,
+    "bar": Decimal(10) ** 5,
+    "psi": Decimal("6894.757293168361"),
+}
+_UNIT_NAMES = "Pa, kPa, MPa, bar or psi"
+_PRESSURE_RE = re.compile(
+    r"\s*([+-]?(?:infinity|inf|nan|(?:\d+(?:\.\d*)?|\.\d+)(?:e[+-]?\d+)?))[ \t]*([a-z]*)\s*",
+    re.IGNORECASE,
+)
+
+
+# ----------------------------------------------------------------------------- parsing
+
+
+def parse_pressure(text: str, option: str = "--pressure") -> float:
+    """Read a pressure with an optional unit.
+
+    Parameters
+    ----------
+    text : str
+        A number with an optional, case-insensitive unit: ``"2MPa"``, ``"2 MPa"``,
+        ``"20bar"``, ``"1500kPa"``, ``"2e6Pa"``, ``"300 psi"``. A bare number
+        (``"2e6"``) is in Pa. A real number (not bool) is taken as Pa.
+    option : str
+        What the text came from (``--pressure``, ``file.toml: profile.p_high``); it
+        starts the error message.
+
+    Returns
+    -------
+    float
+        The pressure [Pa], finite and >= 0 (0 Pa is valid).
+
+    Raises
+    ------
+    InputError
+        One line naming ``option`` and the bad text: malformed, unknown unit,
+        negative or not finite.
+    """
+    if isinstance(text, numbers.Real) and not isinstance(text, bool):
+        value = float(text)
+        shown = repr(text)
+    elif isinstance(text, str):
+        m = _PRESSURE_RE.fullmatch(text)
+        if m is None:
+            raise InputError(
+                f"{option}: cannot read pressure {text!r}; write a number with an optional unit "
+                f"{_UNIT_NAMES}, e.g. '2MPa' (a bare number is Pa)"
+            )
+        number, unit = m.groups()
+        if unit.lower() not in PRESSURE_UNITS:
+            raise InputError(f"{option}: unknown pressure unit {unit!r} in {text!r}; use {_UNIT_NAMES}")
+        try:
+            value = float(Decimal(number) * PRESSURE_UNITS[unit.lower()])
+        except InvalidOperation:  # pragma: no cover - the regex admits only valid numbers
+            raise InputError(f"{option}: cannot read pressure {text!r}") from None
+        shown = repr(text)
+    else:
+        raise InputError(
+            f"{option}: a pressure must be a number in Pa or a string with a unit such as '2MPa', "
+            f"got {type(text).__name__} {text!r}"
+        )
+    if not math.isfinite(value):
+        raise InputError(f"{option}: pressure {shown} is not finite")
+    if value < 0.0:
+        raise InputError(f"{option}: pressure {shown} is negative; a line pressure is >= 0 Pa")
+    return value + 0.0  # -0.0 -> 0.0
+
+
+def _mpa(p: float) -> str:
+    return f"{p / 1e6:.4g} MPa"
+
+
+def _ms(t: float) -> str:
+    return f"{t * 1e3:.4g} ms"
+
+
+def _check_time(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise InputError(f"{where} must be a number in s, got {type(value).__name__} {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise InputError(f"{where} = {value} s is not finite")
+    if value < 0.0:
+        raise InputError(f"{where} = {value:g} s is negative; times count from the pressure command")
+    return value + 0.0
+
+
+def _check_pressure(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (numbers.Real, str)):
+        raise InputError(
+            f"{where} must be a number in Pa or a string with a unit such as '2MPa', "
+            f"got {type(value).__name__} {value!r}"
+        )
+    if isinstance(value, str):
+        return parse_pressure(value, option=where)
+    value = float(value)
+    if not math.isfinite(value):
+        raise InputError(f"{where} = {value} Pa is not finite")
+    if value < 0.0:
+        raise InputError(f"{where} = {value:g} Pa is negative; a line pressure is >= 0 Pa")
+    return value + 0.0
+
+
+def _check_list(value: Any, where: str, unit: str) -> list:
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple, np.ndarray)):
+        raise InputError(f"{where} must be a list of values [{unit}], got {type(value).__name__} {value!r}")
+    value = list(value)
+    if not value:
+        raise InputError(f"{where} must be a non-empty list of values [{unit}]")
+    return value
+
+
+def _spec(unit: str, doc: str):
+    """Field metadata: SI unit ("Pa", "s", "Pa[]", "s[]") and description."""
+    return field(metadata=dict(unit=unit, doc=doc))
+
+
+# ----------------------------------------------------------------------------- profiles
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Base class of the line-pressure profiles; build one with the factory functions.
+
+    A profile is a right-continuous piecewise-linear function of time. Internally it
+    is a list of segments ``(start, p, slope)``: on ``[start_k, start_{k+1})`` the
+    pressure is ``p_k + slope_k * (t - start_k)``; the last segment is flat.
+
+    Attributes
+    ----------
+    kind : str
+        ``"constant"``, ``"step"``, ``"ramp"``, ``"two_level"`` or ``"table"``.
+    source : str
+        Where the profile came from (a file, or ``"<memory>"``); names it in error
+        messages. It is not part of equality.
+    """
+
+    kind: ClassVar[str] = ""
+    source: str = field(default="<memory>", kw_only=True, compare=False)
+
+    # --- construction -----------------------------------------------------------------
+
+    def __post_init__(self):
+        for f in self._fields():
+            where = f"{self.source}: profile.{f.name}"
+            unit = f.metadata["unit"]
+            value = getattr(self, f.name)
+            if unit == "Pa":
+                value = _check_pressure(value, where)
+            elif unit == "s":
+                value = _check_time(value, where)
+            elif unit == "Pa[]":
+                value = tuple(_check_pressure(v, f"{where}[{i}]") for i, v in enumerate(_check_list(value, where, "Pa")))
+            elif unit == "s[]":
+                value = tuple(_check_time(v, f"{where}[{i}]") for i, v in enumerate(_check_list(value, where, "s")))
+            object.__setattr__(self, f.name, value)
+        self._check()
+        starts, ps, slopes = _normalise(self._raw_segments())
+        object.__setattr__(self, "_starts", np.array(starts))
+        object.__setattr__(self, "_p", np.array(ps))
+        object.__setattr__(self, "_slopes", np.array(slopes))
+        object.__setattr__(self, "_breaks", _breaks(starts, ps, slopes))
+
+    @classmethod
+    def _fields(cls):
+        return [f for f in fields(cls) if f.name != "source"]
+
+    def _check(self) -> None:
+        """Rules between fields; overridden by the kinds that have any."""
+
+    def _raw_segments(self) -> list[tuple[float, float, float]]:  # pragma: no cover
+        raise NotImplementedError
+
+    def _levels(self) -> list[tuple[str, float, float]]:  # pragma: no cover
+        """``(field, pressure, time it is reached)`` for every pressure level."""
+        raise NotImplementedError
+
+    # --- evaluation -----------------------------------------------------------------
+
+    def value(self, t):
+        """The line pressure [Pa] at time(s) ``t`` [s], with numpy.
+
+        Parameters
+        ----------
+        t : float or array_like
+            Finite time(s) since the pressure command [s].
+
+        Returns
+        -------
+        float or numpy.ndarray
+            A float for a scalar ``t``, else an array of the shape of ``t``. Equal, bit
+            for bit, to :meth:`expr` evaluated at the same times.
+        """
+        arr = np.asarray(t, dtype=float)
+        tc = np.maximum(arr, 0.0)
+        k = np.searchsorted(self._starts, tc, side="right") - 1
+        k = np.clip(k, 0, len(self._starts) - 1)
+        p, g = self._p[k], self._slopes[k]
+        with np.errstate(invalid="ignore"):
+            out = np.where(g == 0.0, p, p + g * (tc - self._starts[k]))
+        return float(out) if out.ndim == 0 else out
+
+    __call__ = value
+
+    def expr(self, t):
+        """The line pressure [Pa] as a CasADi expression of the time ``t`` [s].
+
+        Parameters
+        ----------
+        t : casadi.SX, casadi.MX, casadi.DM or float
+            Time since the pressure command [s]; a scalar symbol, typically the
+            integrator's time.
+
+        Returns
+        -------
+        casadi.SX, casadi.MX or casadi.DM
+            Same type as ``t`` (DM for a float), built from ``casadi.if_else`` on the
+            segments, exact at the breakpoints and without smoothing. Its derivative
+            in ``t`` is the segment slope (zero on flat parts).
+        """
+        if not isinstance(t, (ca.SX, ca.MX, ca.DM)):
+            t = ca.DM(t)
+        kind = type(t)
+        S, P, G = self._starts, self._p, self._slopes
+
+        def segment(k):
+            if G[k] == 0.0:
+                return kind(float(P[k]))
+            return float(P[k]) + float(G[k]) * (t - float(S[k]))
+
+        e = segment(len(S) - 1)
+        for k in range(len(S) - 2, -1, -1):
+            e = ca.if_else(t < float(S[k + 1]), segment(k), e)
+        if G[0] != 0.0:  # hold the value at t = 0 before the command
+            e = ca.if_else(t < 0.0, kind(float(P[0])), e)
+        return e
+
+    def function(self, name: str = "p_L") -> ca.Function:
+        """A CasADi ``Function`` ``name(t) -> p_L`` built on :meth:`expr` (SX)."""
+        t = ca.SX.sym("t")
+        return ca.Function(name, [t], [self.expr(t)], ["t"], ["p_L"])
+
+    # --- queries --------------------------------------------------------------------
+
+    def breakpoints(self) -> list[float]:
+        """Times > 0 [s] of every jump or kink, sorted; empty for a flat profile.
+
+        Table points that lie on one straight line (to 1e-9 relative, the rounding
+        of the slopes) are not kinks and are left out.
+        """
+        return list(self._breaks)
+
+    def max_pressure(self) -> float:
+        """The highest pressure the profile reaches [Pa]."""
+        return max(p for _, p, _ in self._levels())
+
+    def min_pressure(self) -> float:
+        """The lowest pressure the profile reaches [Pa]."""
+        return min(p for _, p, _ in self._levels())
+
+    def final_pressure(self) -> float:
+        """The pressure held after the last breakpoint [Pa]."""
+        return float(self._p[-1])
+
+    def describe(self) -> str:  # pragma: no cover
+        """One short human-readable line, e.g. ``"step 1 MPa to 4 MPa at 20 ms"``."""
+        raise NotImplementedError
+
+    def to_dict(self) -> dict:
+        """``{"kind": ..., field: value}`` in SI units, plain floats and lists (JSON-ready).
+
+        :func:`from_dict` reads it back.
+        """
+        out: dict[str, Any] = {"kind": self.kind}
+        for f in self._fields():
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    def to_toml(self) -> str:
+        """The profile as the text of a profile file (one ``[profile]`` table)."""
+        lines = ["[profile]", f'kind = "{self.kind}"']
+        for f in self._fields():
+            v = getattr(self, f.name)
+            unit = f.metadata["unit"].rstrip("[]")
+            if isinstance(v, tuple):
+                lines.append(f"{f.name} = [{', '.join(repr(x) for x in v)}]  # {unit}")
+            else:
+                lines.append(f"{f.name} = {v!r}  # {unit}")
+        return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class Constant(Profile):
+    """``p_L(t) = p``."""
+
+    kind: ClassVar[str] = "constant"
+    p: float = _spec("Pa", "line pressure")
+
+    def _raw_segments(self):
+        return [(0.0, self.p, 0.0)]
+
+    def _levels(self):
+        return [("profile.p", self.p, 0.0)]
+
+    def describe(self):
+        return f"constant {_mpa(self.p)}"
+
+
+@dataclass(frozen=True)
+class Step(Profile):
+    """``p_initial`` for ``t < t_step``, then ``p_final``."""
+
+    kind: ClassVar[str] = "step"
+    p_initial: float = _spec("Pa", "pressure before the step")
+    p_final: float = _spec("Pa", "pressure from the step on")
+    t_step: float = _spec("s", "time of the step")
+
+    def _raw_segments(self):
+        return [(0.0, self.p_initial, 0.0), (self.t_step, self.p_final, 0.0)]
+
+    def _levels(self):
+        return [("profile.p_initial", self.p_initial, 0.0), ("profile.p_final", self.p_final, self.t_step)]
+
+    def describe(self):
+        return f"step {_mpa(self.p_initial)} to {_mpa(self.p_final)} at {_ms(self.t_step)}"
+
+
+@dataclass(frozen=True)
+class Ramp(Profile):
+    """Hold ``p_initial`` until ``t_start``, straight line to ``p_final`` at ``t_end``, hold."""
+
+    kind: ClassVar[str] = "ramp"
+    p_initial: float = _spec("Pa", "pressure held until t_start")
+    p_final: float = _spec("Pa", "pressure reached at t_end and held")
+    t_start: float = _spec("s", "start of the ramp")
+    t_end: float = _spec("s", "end of the ramp, > t_start")
+
+    def _check(self):
+        if self.t_end <= self.t_start:
+            raise InputError(
+                f"{self.source}: profile.t_end = {self.t_end:g} s must be greater than "
+                f"profile.t_start = {self.t_start:g} s"
+            )
+
+    def _raw_segments(self):
+        slope = (self.p_final - self.p_initial) / (self.t_end - self.t_start)
+        return [(0.0, self.p_initial, 0.0), (self.t_start, self.p_initial, slope), (self.t_end, self.p_final, 0.0)]
+
+    def _levels(self):
+        return [("profile.p_initial", self.p_initial, 0.0), ("profile.p_final", self.p_final, self.t_end)]
+
+    def describe(self):
+        return f"ramp {_mpa(self.p_initial)} to {_mpa(self.p_final)} from {_ms(self.t_start)} to {_ms(self.t_end)}"
+
+
+@dataclass(frozen=True)
+class TwoLevel(Profile):
+    """Boost at ``p_high`` for ``t < t_high``, then hold ``p_low``."""
+
+    kind: ClassVar[str] = "two_level"
+    p_high: float = _spec("Pa", "boost (fill) pressure")
+    t_high: float = _spec("s", "duration of the boost")
+    p_low: float = _spec("Pa", "pressure held after the boost")
+
+    def _raw_segments(self):
+        return [(0.0, self.p_high, 0.0), (self.t_high, self.p_low, 0.0)]
+
+    def _levels(self):
+        return [("profile.p_high", self.p_high, 0.0), ("profile.p_low", self.p_low, self.t_high)]
+
+    def describe(self):
+        return f"two-level {_mpa(self.p_high)} for {_ms(self.t_high)}, then {_mpa(self.p_low)}"
+
+
+@dataclass(frozen=True)
+class Table(Profile):
+    """Piecewise linear through ``(times[i], pressures[i])``, holding the last value.
+
+    ``times`` start at 0 and strictly increase.
+    """
+
+    kind: ClassVar[str] = "table"
+    times: tuple = _spec("s[]", "breakpoint times, from 0, strictly increasing")
+    pressures: tuple = _spec("Pa[]", "pressures at the breakpoint times")
+
+    def _check(self):
+        src, t, p = self.source, self.times, self.pressures
+        if len(p) != len(t):
+            raise InputError(
+                f"{src}: profile.pressures has {len(p)} values but profile.times has {len(t)}; they must match"
+            )
+        if t[0] != 0.0:
+            raise InputError(
+                f"{src}: profile.times[0] = {t[0]:g} s must be 0 (the table starts at the pressure command)"
+            )
+        for i in range(1, len(t)):
+            if t[i] <= t[i - 1]:
+                raise InputError(
+                    f"{src}: profile.times[{i}] = {t[i]:g} s is not greater than "
+                    f"profile.times[{i - 1}] = {t[i - 1]:g} s; times must strictly increase"
+                )
+
+    def _raw_segments(self):
+        t, p = self.times, self.pressures
+        segs = [(t[i], p[i], (p[i + 1] - p[i]) / (t[i + 1] - t[i])) for i in range(len(t) - 1)]
+        return segs + [(t[-1], p[-1], 0.0)]
+
+    def _levels(self):
+        return [(f"profile.pressures[{i}]", p, t) for i, (t, p) in enumerate(zip(self.times, self.pressures))]
+
+    def describe(self):
+        return (
+            f"table of {len(self.times)} points over {_ms(self.times[0])} to {_ms(self.times[-1])}, "
+            f"{_mpa(self.min_pressure())} to {_mpa(self.max_pressure())}"
+        )
+
+
+def _normalise(segs):
+    """Drop zero-width segments and merge continuations, so starts are breakpoints."""
+    out: list[list[float]] = []
+    for start, p, g in segs:
+        if out and out[-1][0] == start:  # the previous segment has zero width
+            out.pop()
+        if out:
+            s0, p0, g0 = out[-1]
+            if g0 == g and (p0 == p if g == 0.0 else p0 + g0 * (start - s0) == p):
+                continue  # same line goes on: no jump, no kink
+        out.append([start, p, g])
+    return [s for s, _, _ in out], [p for _, p, _ in out], [g for _, _, g in out]
+
+
+def _breaks(starts, ps, slopes, rtol: float = 1e-9) -> tuple[float, ...]:
+    """Segment starts where the profile jumps or bends by more than rounding."""
+    out = []
+    for k in range(1, len(starts)):
+        s0, p0, g0 = starts[k - 1], ps[k - 1], slopes[k - 1]
+        left = p0 + g0 * (starts[k] - s0)
+        jump = abs(ps[k] - left) > rtol * max(abs(ps[k]), abs(p0), abs(left))
+        kink = abs(slopes[k] - g0) > rtol * max(abs(slopes[k]), abs(g0))
+        if jump or kink:
+            out.append(float(starts[k]))
+    return tuple(out)
+
+
+#: kind -> class.
+KINDS: dict[str, type[Profile]] = {cls.kind: cls for cls in (Constant, Step, Ramp, TwoLevel, Table)}
+
+
+# ----------------------------------------------------------------------------- factories
+
+
+def constant(p: float | str, *, source: str = "<memory>") -> Constant:
+    """``p_L(t) = p`` [Pa]; ``p`` may be a string with a unit (``"2MPa"``)."""
+    return Constant(p, source=source)
+
+
+def from_pressure(p: float | str, *, source: str = "<memory>") -> Constant:
+    """The constant profile at ``p`` [Pa] (a ``--pressure`` option, a sweep point)."""
+    return Constant(p, source=source)
+
+
+def step(p_initial: float | str, p_final: float | str, t_step: float, *, source: str = "<memory>") -> Step:
+    """``p_initial`` [Pa] for ``t < t_step`` [s], then ``p_final`` [Pa]."""
+    return Step(p_initial, p_final, t_step, source=source)
+
+
+def ramp(
+    p_initial: float | str, p_final: float | str, t_start: float, t_end: float, *, source: str = "<memory>"
+) -> Ramp:
+    """Hold ``p_initial`` [Pa], line to ``p_final`` [Pa] over ``[t_start, t_end]`` [s], hold."""
+    return Ramp(p_initial, p_final, t_start, t_end, source=source)
+
+
+def two_level(p_high: float | str, t_high: float, p_low: float | str, *, source: str = "<memory>") -> TwoLevel:
+    """Boost at ``p_high`` [Pa] for ``t < t_high`` [s], then hold ``p_low`` [Pa]."""
+    return TwoLevel(p_high, t_high, p_low, source=source)
+
+
+def table(times, pressures, *, source: str = "<memory>") -> Table:
+    """Piecewise linear through ``(times [s], pressures [Pa])``, holding the last value."""
+    return Table(times, pressures, source=source)
+
+
+# ----------------------------------------------------------------------------- files
+
+
+def from_dict(data: Any, source: str = "<memory>") -> Profile:
+    """Validate the contents of a ``[profile]`` table (or :meth:`Profile.to_dict`).
+
+    Raises
+    ------
+    InputError
+        One line naming ``source`` and the field (``profile.kind``, ``profile.t_end``).
+    """
+    if not isinstance(data, dict):
+        raise InputError(f"{source}: [profile] must be a table, got {type(data).__name__}")
+    if "kind" not in data:
+        raise InputError(f"{source}: missing 'profile.kind' (one of {', '.join(KINDS)})")
+    kind = data["kind"]
+    if not isinstance(kind, str) or kind not in KINDS:
+        raise InputError(f"{source}: profile.kind = {kind!r} is not one of {', '.join(KINDS)}")
+    cls = KINDS[kind]
+    known = {f.name: f for f in cls._fields()}
+    for key in data:
+        if key != "kind" and key not in known:
+            raise InputError(
+                f"{source}: unknown key 'profile.{key}' for kind '{kind}' (known: {', '.join(known)})"
+            )
+    for name, f in known.items():
+        if name not in data:
+            unit = f.metadata["unit"].rstrip("[]")
+            raise InputError(f"{source}: missing 'profile.{name}' [{unit}] for kind '{kind}'")
+    return cls(**{name: data[name] for name in known}, source=source)
+
+
+def load_profile(path: str | Path) -> Profile:
+    """Load and validate a profile file.
+
+    Parameters
+    ----------
+    path : str or Path
+        TOML file with one table ``[profile]``; see ``controllers/*.toml``.
+
+    Returns
+    -------
+    Profile
+        With ``source`` set to the path.
+
+    Raises
+    ------
+    InputError
+        One line naming the file and the offending field.
+    """
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{source}: cannot read profile file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{source}: not a UTF-8 text file (byte {exc.start})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{source}: invalid TOML: {' '.join(str(exc).split())}") from None
+    for key in data:
+        if key != "profile":
+            raise InputError(f"{source}: unknown table [{key}]; a profile file holds one table [profile]")
+    if "profile" not in data:
+        raise InputError(f"{source}: missing table [profile]")
+    return from_dict(data["profile"], source=source)
+
+
+def resolve_profile(profile: str | Path) -> Path:
+    """Map a profile argument (a name in ``controllers/`` or a path) to a file."""
+    path = Path(profile)
+    if path.suffix != ".toml" and not path.exists():
+        candidate = CONTROLLERS_DIR / f"{profile}.toml"
+        if candidate.exists():
+            return candidate
+    return path
+
+
+def check_limit(profile: Profile, p_max: float, source: str | None = None) -> None:
+    """Reject a profile that exceeds the actuator's line-pressure limit.
+
+    Parameters
+    ----------
+    profile : Profile
+        The profile to check; every pressure level (or table point) counts.
+    p_max : float
+        Highest admissible line pressure [Pa], finite and >= 0.
+    source : str, optional
+        What to name in the message (a file, an option); defaults to
+        ``profile.source``.
+
+    Raises
+    ------
+    InputError
+        One line naming the source, the highest offending field and ``p_max`` in MPa.
+    """
+    source = profile.source if source is None else source
+    if isinstance(p_max, bool) or not isinstance(p_max, numbers.Real) or not math.isfinite(p_max) or p_max < 0:
+        raise InputError(f"{source}: p_max = {p_max!r} must be a finite pressure >= 0 Pa")
+    name, p, t = max(profile._levels(), key=lambda level: level[1])
+    if p > p_max:
+        a, b = _distinct(p / 1e6, p_max / 1e6)
+        at = f" at t = {_ms(t)}" if profile.kind == "table" else ""
+        raise InputError(f"{source}: {name} = {a} MPa{at} exceeds the line-pressure limit p_max = {b} MPa")
+
+
+def _distinct(a: float, b: float) -> tuple[str, str]:
+    """Format two different numbers with just enough digits to tell them apart."""
+    for digits in range(4, 18):
+        sa, sb = f"{a:.{digits}g}", f"{b:.{digits}g}"
+        if sa != sb:
+            return sa, sb
+    return repr(a), repr(b)  # pragma: no cover
+
+
+__all__ = [
+    "CONTROLLERS_DIR",
+    "KINDS",
+    "PRESSURE_UNITS",
+    "Constant",
+    "Profile",
+    "Ramp",
+    "Step",
+    "Table",
+    "TwoLevel",
+    "check_limit",
+    "constant",
+    "from_dict",
+    "from_pressure",
+    "load_profile",
+    "parse_pressure",
+    "ramp",
+    "resolve_profile",
+    "step",
+    "table",
+    "two_level",
+]
