@@ -40,13 +40,14 @@ from dctctrl.params import PowertrainParams
 from dctctrl.powertrain import build
 
 #: Parameters fitted by default: stiffnesses, the inertias the literature leaves
-#: open, and the damping of every elastic element.
+#: open, and the damping of every elastic element. The clutch-2 drag is left at
+#: its literature value: it sets the synchronizer load during engagement.
 DEFAULT_FIT = (
     "crank.k", "damper.k", "input_shaft_1.k", "output_shaft_1.k", "input_shaft_2.k", "output_shaft_2.k",
     "propshaft.k_element", "half_shaft.k", "tyre.k",
     "flywheel.J", "drum.J", "clutch2.J", "final_drive.J_gear", "differential.J", "hub.J", "propshaft.J_element",
     "crank.c", "damper.c", "input_shaft_1.c", "output_shaft_1.c", "input_shaft_2.c", "output_shaft_2.c",
-    "propshaft.c_element", "half_shaft.c", "tyre.c", "clutch2.drag_c",
+    "propshaft.c_element", "half_shaft.c", "tyre.c",
 )
 
 #: Parameters that exist only in the backlash model (meshes, bearings, dog

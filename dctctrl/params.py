@@ -137,6 +137,65 @@ class OperatingPointParams:
 
 
 @dataclass(frozen=True)
+class SynchronizerMechanismParams:
+    """Geometry and friction of synchronizer 2 (the one engaged in a shift)."""
+
+    ring_J: float = spec("kg m^2", 1e-5, 0.01, "blocker ring inertia", positive=True)
+    cone_radius: float = spec("m", 0.01, 0.1, "mean friction radius of the cone", positive=True)
+    cone_angle: float = spec("rad", 0.03, 0.3, "cone half angle", positive=True)
+    cone_width: float = spec("m", 0.002, 0.03, "axial width of the cone friction surface", positive=True)
+    mu_dynamic: float = spec("-", 0.02, 0.3, "cone sliding friction coefficient", positive=True)
+    mu_static: float = spec("-", 0.02, 0.4, "cone static friction coefficient", positive=True)
+    oil_viscosity: float = spec("Pa s", 1e-4, 0.2, "dynamic viscosity of the oil in the cone", positive=True)
+    film_free: float = spec("m", 1e-5, 2e-3, "oil gap of the open cone (first and second free fly)", positive=True)
+    film_contact: float = spec("m", 1e-6, 5e-4, "oil film thickness when the ring first touches the cone",
+                               positive=True)
+    film_dry: float = spec("m", 1e-7, 5e-5, "film thickness at which asperities carry the load (dry)",
+                           positive=True)
+    index_radius: float = spec("m", 0.01, 0.1, "pitch radius of the chamfered teeth", positive=True)
+    chamfer_angle: float = spec("rad", 0.5, 1.4, "chamfer angle beta of ring and dog teeth", positive=True)
+    mu_chamfer: float = spec("-", 0.0, 0.3, "friction coefficient on the chamfers")
+    ring_gap: float = spec("m", 1e-4, 0.01, "sleeve travel from neutral to the ring chamfers", positive=True)
+    ring_chamfer_length: float = spec("m", 1e-4, 5e-3, "axial length of the ring chamfers", positive=True)
+    gear_gap: float = spec("m", 1e-3, 0.02, "sleeve travel from neutral to the gear dog chamfers", positive=True)
+    dog_chamfer_length: float = spec("m", 1e-4, 5e-3, "axial length of the dog chamfers", positive=True)
+    dog_hit_fraction: float = spec("-", 0.05, 0.95, "where along the dog chamfer the sleeve tooth lands",
+                                   positive=True)
+    travel: float = spec("m", 2e-3, 0.03, "sleeve travel at the end stop", positive=True)
+    chamfer_k: float = spec("N/m", 1e5, 1e10, "chamfer contact normal stiffness", positive=True)
+    chamfer_c: float = spec("N s/m", 0.0, 1e5, "chamfer contact normal damping")
+    sliding_speed_ref: float = spec("m/s", 1e-6, 0.1, "speed over which chamfer friction builds up",
+                                    positive=True)
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """Hydraulic actuation of synchronizer 2: on/off solenoid valves and a double-acting piston."""
+
+    p_max: float = spec("Pa", 1e5, 5e7, "highest line pressure the actuator accepts", positive=True)
+    piston_area_apply: float = spec("m^2", 1e-5, 0.01, "piston area of the apply chamber A", positive=True)
+    piston_area_release: float = spec("m^2", 1e-5, 0.01, "piston area of the release chamber B", positive=True)
+    dead_volume_apply: float = spec("m^3", 1e-8, 1e-3, "volume of chamber A at neutral", positive=True)
+    dead_volume_release: float = spec("m^3", 1e-8, 1e-3, "volume of chamber B at full travel", positive=True)
+    bulk_modulus: float = spec("Pa", 1e8, 2e9, "effective bulk modulus of oil and lines", positive=True)
+    oil_density: float = spec("kg/m^3", 700.0, 1000.0, "oil density", positive=True)
+    discharge_coefficient: float = spec("-", 0.3, 1.0, "orifice discharge coefficient", positive=True)
+    valve_area: float = spec("m^2", 1e-8, 1e-4, "flow area of a fully open solenoid valve", positive=True)
+    valve_time_constant: float = spec("s", 1e-4, 0.05, "solenoid valve opening lag", positive=True)
+    laminar_pressure: float = spec("Pa", 1e2, 1e6, "pressure drop below which orifice flow turns laminar",
+                                   positive=True)
+    moving_mass: float = spec("kg", 0.01, 5.0, "sleeve, fork and piston mass", positive=True)
+    seal_friction: float = spec("N", 0.0, 500.0, "Coulomb friction of the piston seals")
+    seal_damping: float = spec("N s/m", 0.0, 1e4, "viscous friction of seals, fork and sleeve")
+    seal_speed_ref: float = spec("m/s", 1e-5, 0.1, "speed over which seal friction builds up", positive=True)
+    detent_k: float = spec("N/m", 0.0, 1e6, "detent spring rate at neutral")
+    detent_travel: float = spec("m", 1e-4, 5e-3, "travel after which the detent ball has dropped out",
+                                positive=True)
+    stop_k: float = spec("N/m", 1e5, 1e10, "end-stop contact stiffness", positive=True)
+    stop_c: float = spec("N s/m", 0.0, 1e5, "end-stop contact damping")
+
+
+@dataclass(frozen=True)
 class PowertrainParams:
     """A whole powertrain parameter set, one attribute per component table."""
 
@@ -163,6 +222,8 @@ class PowertrainParams:
     tyre: ShaftParams
     vehicle: VehicleParams
     operating_point: OperatingPointParams
+    synchronizer: SynchronizerMechanismParams
+    actuator: ActuatorParams
     name: str = "model"
     source: str = "<memory>"
 

@@ -507,8 +507,11 @@ def _breaks(starts, ps, slopes, rtol: float = 1e-9) -> tuple[float, ...]:
     out = []
     for k in range(1, len(starts)):
         s0, p0, g0 = starts[k - 1], ps[k - 1], slopes[k - 1]
-        left = p0 + g0 * (starts[k] - s0)
-        jump = abs(ps[k] - left) > rtol * max(abs(ps[k]), abs(p0), abs(left))
+        if g0 == 0.0:  # the left limit is exact: any difference is a jump
+            jump = ps[k] != p0
+        else:  # the left limit carries rounding
+            left = p0 + g0 * (starts[k] - s0)
+            jump = abs(ps[k] - left) > rtol * max(abs(ps[k]), abs(p0), abs(left))
         kink = abs(slopes[k] - g0) > rtol * max(abs(slopes[k]), abs(g0))
         if jump or kink:
             out.append(float(starts[k]))

@@ -345,6 +345,7 @@ def test_contact_force_in_contact(pen, side, ddelta, k, c, lash):
     """Beyond the dead zone: spring k*(delta -+ lash/2), damping c*ddelta while that
     does not make the contact pull, stored energy k*pen^2/2, dissipation >= 0."""
     delta = side * (lash / 2 + pen)
+    pen = abs(delta) - lash / 2  # the penetration delta really has (exact subtraction)
     F, V, D = _contact(delta, ddelta, k, c, lash)
     spring = _contact(delta, 0.0, k, c, lash)[0]
     assert spring == pytest.approx(side * k * pen, rel=1e-9)  # acts to reduce delta
@@ -363,6 +364,7 @@ def test_contact_with_lash_never_pulls(pen, side, ddelta, k, c, lash):
     """A separating contact with backlash does not stick (MSL ElastoBacklash): the
     damping is clipped so the force never acts against the penetration."""
     delta = side * (lash / 2 + pen)
+    pen = abs(delta) - lash / 2  # the penetration delta really has (exact subtraction)
     F, _, D = _contact(delta, ddelta, k, c, lash)
     assert side * F >= 0.0
     assert F == pytest.approx(side * max(side * (k * pen * side + c * ddelta), 0.0),

@@ -64,7 +64,7 @@ profiles = st.one_of(
     tables(),
 )
 
-FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(max_examples=3000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def casadi_values(profile, ts, sym=ca.SX):
@@ -191,7 +191,7 @@ def test_breakpoints_are_the_kinks(profile, seed):
         right = profile.value(b)
         slope_left = (left - profile.value(b - h)) / h
         slope_right = (profile.value(b + h) - right) / h
-        jump = abs(right - left) > 1e-9 * scale
+        jump = right != left
         kink = abs(slope_right - slope_left) > 1e-7 * max(abs(slope_left), abs(slope_right))
         assert jump or kink, (profile, b)
 
