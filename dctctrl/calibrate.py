@@ -16,8 +16,9 @@ where ``dA/dp`` is a CasADi jacobian of the assembled model. The residuals are
   toward the literature start values, which keeps an under-determined fit
   (more parameters than targets) at physically plausible values.
 
-Targets are matched to the elastic modes in ascending order when their counts
-agree, otherwise by the assignment that minimises the log-frequency distance.
+Targets are matched to the elastic modes by :func:`match`: a target that names
+its owner body takes that body's mode; the rest go in ascending order when the
+counts agree, otherwise by the assignment minimising the log-frequency distance.
 """
 
 from __future__ import annotations
@@ -63,10 +64,14 @@ BACKLASH_FIT = tuple(
 class Target:
     frequency_hz: float
     damping_ratio: float | None  # fraction, not %
+    owner: str | None = None  # body expected to carry the largest kinetic energy of the mode
 
 
 def read_targets(path: str | Path) -> list[Target]:
-    """Read target modes from CSV with columns ``frequency_hz`` and optional ``damping_ratio`` (fraction).
+    """Read target modes from CSV: ``frequency_hz``, optional ``damping_ratio`` (fraction) and ``owner``.
+
+    ``owner`` names the body that should carry the largest modal kinetic energy;
+    it pins the mode assignment where two modes lie close in frequency.
 
     Raises
     ------
@@ -99,7 +104,8 @@ def read_targets(path: str | Path) -> list[Target]:
             if col == "damping_ratio" and v >= 1:
                 raise InputError(f"{path}: line {line}: damping_ratio = {text} must be a fraction below 1")
             values[col] = v
-        targets.append(Target(values["frequency_hz"], values["damping_ratio"]))
+        owner = (row.get("owner") or "").strip() or None
+        targets.append(Target(values["frequency_hz"], values["damping_ratio"], owner))
     return sorted(targets, key=lambda t: t.frequency_hz)
 
 
@@ -117,6 +123,8 @@ class ModalSensitivity:
         A = ca.jacobian(m.xdot_expr, m.x_sym)
         dA = ca.jacobian(ca.vec(A), m.p_sym[self.fit_idx])
         self._fn = ca.Function("A_dA", [m.x_sym, m.u_sym, m.p_sym], [A, dA])
+        self._owner = [m.coordinate_of(b) for b in m.body_names]
+        self._J = np.asarray(m.body_inertia(m.p0)).ravel()
 
     def p_full(self, values: np.ndarray) -> np.ndarray:
         p = self.op.p.copy()  # lash widths zero: every lash in contact
@@ -138,19 +146,42 @@ class ModalSensitivity:
         zeta = -lam_sel.real / mag
         dmag = np.real(np.conj(lam_sel)[:, None] * dlam) / mag[:, None]
         dzeta = -(dlam.real * mag[:, None] - lam_sel.real[:, None] * dmag) / mag[:, None] ** 2
+        self.dominant = self._dominant_bodies(v)
         return freq, zeta, dfreq, dzeta
 
+    def _dominant_bodies(self, v: np.ndarray) -> list[str]:
+        """Body with the largest modal kinetic energy, per eigenvector column."""
+        amp = np.array([s * v[c] for c, s in self._owner])  # bodies x modes
+        kinetic = self._J[:, None] * np.abs(amp) ** 2
+        return [self.model.body_names[k] for k in np.argmax(kinetic, axis=0)]
 
-def match(model_freq: np.ndarray, targets: list[Target]) -> np.ndarray:
-    """Index of the model mode matched to each target."""
+
+def match(model_freq: np.ndarray, targets: list[Target], dominant: list[str] | None = None) -> np.ndarray:
+    """Index of the model mode matched to each target.
+
+    Targets with an ``owner`` take the nearest mode whose dominant body is that
+    owner (when ``dominant`` is given). The rest are matched in ascending order
+    when the counts agree, else by the assignment minimising the log-frequency
+    distance.
+    """
     tf = np.array([t.frequency_hz for t in targets])
-    if len(tf) == len(model_freq):
-        return np.arange(len(tf))
     if len(tf) > len(model_freq):
         raise InputError(f"{len(tf)} target modes but the model has only {len(model_freq)} elastic modes")
-    cost = np.abs(np.log(tf[:, None]) - np.log(model_freq[None, :]))
-    rows, cols = linear_sum_assignment(cost)
-    return cols[np.argsort(rows)]
+    out = np.full(len(tf), -1)
+    if dominant is not None:
+        for i, t in enumerate(targets):
+            cand = [j for j, d in enumerate(dominant) if d == t.owner and j not in out]
+            if t.owner and cand:
+                out[i] = min(cand, key=lambda j: abs(np.log(model_freq[j] / t.frequency_hz)))
+    free_t = [i for i in range(len(tf)) if out[i] < 0]
+    free_m = [j for j in range(len(model_freq)) if j not in out]
+    if len(free_t) == len(free_m):
+        out[free_t] = free_m
+    else:
+        cost = np.abs(np.log(tf[free_t][:, None]) - np.log(model_freq[free_m][None, :]))
+        rows, cols = linear_sum_assignment(cost)
+        out[np.array(free_t)[rows]] = np.array(free_m)[cols]
+    return out
 
 
 @dataclass
@@ -185,14 +216,11 @@ def calibrate(params: PowertrainParams, targets: list[Target], fit=DEFAULT_FIT, 
     zscale = damping_tol * tz + 5e-4
     # damping values are the least known: pull them toward their start far more weakly
     prior = np.array([prior_weight * (0.05 if n.endswith((".c", "_c")) else 1.0) for n in fit])
-    order = None
 
     def pieces(z):
-        nonlocal order
         values = np.exp(z)
         freq, zeta, dfreq, dzeta = sens.evaluate(values)
-        if order is None or len(freq) != len(order) or len(tf) != len(freq):
-            order = match(freq, targets)
+        order = match(freq, targets, sens.dominant)
         f, zt, df, dzt = freq[order], zeta[order], dfreq[order], dzeta[order]
         r = np.concatenate([
             np.log(f / tf) / freq_tol,
@@ -223,7 +251,7 @@ def calibrate(params: PowertrainParams, targets: list[Target], fit=DEFAULT_FIT, 
     final_values = np.exp(sol.x)
     new = params_mod.replace(params, dict(zip(fit, map(float, final_values))))
     freq, zeta, _, _ = sens.evaluate(final_values)
-    o = match(freq, targets)
+    o = match(freq, targets, sens.dominant)
     table = [
         dict(target_hz=t.frequency_hz, model_hz=float(freq[j]), deviation=float(freq[j] / t.frequency_hz - 1),
              target_damping=t.damping_ratio, model_damping=float(zeta[j]))

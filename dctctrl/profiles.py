@@ -222,9 +222,11 @@ class Profile:
             elif unit == "s":
                 value = _check_time(value, where)
             elif unit == "Pa[]":
-                value = tuple(_check_pressure(v, f"{where}[{i}]") for i, v in enumerate(_check_list(value, where, "Pa")))
+                items = _check_list(value, where, "Pa")
+                value = tuple(_check_pressure(v, f"{where}[{i}]") for i, v in enumerate(items))
             elif unit == "s[]":
-                value = tuple(_check_time(v, f"{where}[{i}]") for i, v in enumerate(_check_list(value, where, "s")))
+                items = _check_list(value, where, "s")
+                value = tuple(_check_time(v, f"{where}[{i}]") for i, v in enumerate(items))
             object.__setattr__(self, f.name, value)
         self._check()
         starts, ps, slopes = _normalise(self._raw_segments())

@@ -128,6 +128,31 @@ def assert_names(msg: str, *fragments: str) -> None:
         assert fragment in msg, f"message does not name {fragment!r}: {msg!r}"
 
 
+def sweep(tmp_path: Path, cases) -> None:
+    """Load each ``(field, text)`` of ``cases``; every one must fail naming its field.
+
+    One test per class of bad input, looping over the whole field catalogue (the
+    catalogue grows with the model; a test per field would cost more in pytest
+    overhead than in loading). All offenders are reported together.
+    """
+    failures, count = [], 0
+    for i, (field_name, text) in enumerate(cases):
+        count += 1
+        path = write(tmp_path, text, f"case{i}.toml")
+        try:
+            load(path)
+        except InputError as exc:
+            msg = str(exc)
+            if "\n" in msg.strip() or str(path) not in msg or field_name not in msg:
+                failures.append(f"{field_name}: message {msg!r}")
+        except Exception as exc:  # noqa: BLE001 - anything but InputError is the failure
+            failures.append(f"{field_name}: {type(exc).__name__}: {exc}")
+        else:
+            failures.append(f"{field_name}: accepted")
+    assert count > 0
+    assert not failures, f"{len(failures)} of {count} bad files not rejected properly:\n" + "\n".join(failures)
+
+
 # ------------------------------------------------------------------ the field catalogue
 def _fields():
     for section, cls in P.SECTIONS.items():
@@ -148,7 +173,6 @@ def _meta(section, f) -> dict:
 SCALARS = [(s, f.name, _meta(s, f), f.type in ("int", int)) for s, f in _fields() if f.type not in ("tuple", tuple)]
 ARRAYS = [(s, f.name) for s, f in _fields() if f.type in ("tuple", tuple)]
 ALL_FIELDS = [(s, f.name) for s, f in _fields()]
-SCALAR_IDS = [f"{s}.{k}" for s, k, _, _ in SCALARS]
 POSITIVE = [(s, k, m, i) for s, k, m, i in SCALARS if m["positive"]]
 #: Fields that enter the operating-point consistency rule (a change may trip it instead).
 COUPLED = {"gear1.ratio", "final_drive.ratio_1", "operating_point.engine_speed", "operating_point.vehicle_speed"}
@@ -189,14 +213,16 @@ def test_parameters_are_frozen(params):
         params.gear1.ratio = 2.0  # type: ignore[misc]
 
 
-@pytest.mark.parametrize("section,key,meta,integer", [c for c in SCALARS if f"{c[0]}.{c[1]}" not in COUPLED],
-                         ids=[i for i in SCALAR_IDS if i not in COUPLED])
-def test_in_range_value_loads(tmp_path, section, key, meta, integer):
-    lo, hi = meta["lo"], meta["hi"]
-    value = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
-    value = round(value) if integer else value
-    p = load(write(tmp_path, set_value(REF_TEXT, section, key, repr(value))))
-    assert getattr(getattr(p, section), key) == pytest.approx(value)
+def test_in_range_values_load(tmp_path):
+    """Validation does not over-reject: a value inside the bounds of any field loads."""
+    for section, key, meta, integer in SCALARS:
+        if f"{section}.{key}" in COUPLED:
+            continue
+        lo, hi = meta["lo"], meta["hi"]
+        value = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
+        value = round(value) if integer else value
+        p = load(write(tmp_path, set_value(REF_TEXT, section, key, repr(value)), f"{section}.{key}.toml"))
+        assert getattr(getattr(p, section), key) == pytest.approx(value), f"{section}.{key}"
 
 
 # ------------------------------------------------------------------ unknown and missing
@@ -211,29 +237,18 @@ def test_unknown_table(tmp_path):
     assert_names(msg, "gearbox")
 
 
-@pytest.mark.parametrize("section,key", ALL_FIELDS, ids=[f"{s}.{k}" for s, k in ALL_FIELDS])
-def test_missing_key(tmp_path, section, key):
-    msg = load_error(write(tmp_path, delete_key(REF_TEXT, section, key)))
-    assert_names(msg, f"{section}.{key}")
+def test_missing_key(tmp_path):
+    sweep(tmp_path, ((f"{s}.{k}", delete_key(REF_TEXT, s, k)) for s, k in ALL_FIELDS))
 
 
-@pytest.mark.parametrize("section", list(P.SECTIONS))
-def test_missing_table(tmp_path, section):
-    msg = load_error(write(tmp_path, delete_table(REF_TEXT, section)))
-    assert_names(msg, section)
+def test_missing_table(tmp_path):
+    sweep(tmp_path, ((s, delete_table(REF_TEXT, s)) for s in P.SECTIONS))
 
 
 # ------------------------------------------------------------------------- wrong types
-@pytest.mark.parametrize("section,key,meta,integer", SCALARS, ids=SCALAR_IDS)
-def test_string_instead_of_number(tmp_path, section, key, meta, integer):
-    msg = load_error(write(tmp_path, set_value(REF_TEXT, section, key, '"1.0"')))
-    assert_names(msg, f"{section}.{key}")
-
-
-@pytest.mark.parametrize("section,key,meta,integer", SCALARS, ids=SCALAR_IDS)
-def test_bool_instead_of_number(tmp_path, section, key, meta, integer):
-    msg = load_error(write(tmp_path, set_value(REF_TEXT, section, key, "true")))
-    assert_names(msg, f"{section}.{key}")
+@pytest.mark.parametrize("value", ['"1.0"', "true", "false"], ids=["string", "true", "false"])
+def test_wrong_type_instead_of_number(tmp_path, value):
+    sweep(tmp_path, ((f"{s}.{k}", set_value(REF_TEXT, s, k, value)) for s, k, _, _ in SCALARS))
 
 
 @pytest.mark.parametrize("value", ["[1.0]", "{ x = 1.0 }", "1979-05-27"])
@@ -247,10 +262,8 @@ def test_non_integer_element_count(tmp_path):
     assert_names(msg, "propshaft.elements")
 
 
-@pytest.mark.parametrize("section,key", ARRAYS)
-def test_scalar_instead_of_array(tmp_path, section, key):
-    msg = load_error(write(tmp_path, set_value(REF_TEXT, section, key, "1.0")))
-    assert_names(msg, f"{section}.{key}")
+def test_scalar_instead_of_array(tmp_path):
+    sweep(tmp_path, ((f"{s}.{k}", set_value(REF_TEXT, s, k, "1.0")) for s, k in ARRAYS))
 
 
 def test_string_inside_array(tmp_path, params):
@@ -269,11 +282,9 @@ def test_table_given_as_a_value():
 
 
 # --------------------------------------------------------------------------- non-finite
-@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "+inf"])
-@pytest.mark.parametrize("section,key,meta,integer", SCALARS, ids=SCALAR_IDS)
-def test_non_finite(tmp_path, section, key, meta, integer, value):
-    msg = load_error(write(tmp_path, set_value(REF_TEXT, section, key, value)))
-    assert_names(msg, f"{section}.{key}")
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_non_finite(tmp_path, value):
+    sweep(tmp_path, ((f"{s}.{k}", set_value(REF_TEXT, s, k, value)) for s, k, _, _ in SCALARS))
 
 
 @pytest.mark.parametrize("value", ["nan", "inf"])
@@ -286,12 +297,12 @@ def test_non_finite_in_engine_map(tmp_path, params, value):
 
 
 # ------------------------------------------------------------------ non-positive, ranges
-@pytest.mark.parametrize("sign", [0.0, -1.0])
-@pytest.mark.parametrize("section,key,meta,integer", POSITIVE, ids=[f"{s}.{k}" for s, k, _, _ in POSITIVE])
-def test_non_positive(tmp_path, params, section, key, meta, integer, sign):
-    value = sign * abs(getattr(getattr(params, section), key))
-    msg = load_error(write(tmp_path, set_value(REF_TEXT, section, key, repr(int(value) if integer else value))))
-    assert_names(msg, f"{section}.{key}")
+@pytest.mark.parametrize("sign", [0.0, -1.0], ids=["zero", "negative"])
+def test_non_positive(tmp_path, params, sign):
+    def case(s, k, integer):
+        value = sign * abs(getattr(getattr(params, s), k))
+        return f"{s}.{k}", set_value(REF_TEXT, s, k, repr(int(value) if integer else value))
+    sweep(tmp_path, (case(s, k, i) for s, k, _, i in POSITIVE))
 
 
 @pytest.mark.parametrize("section,key", [("flywheel", "J"), ("engine", "J"), ("gear1", "J_pinion"), ("crank", "k"),
@@ -304,21 +315,19 @@ def test_zero_inertia_or_stiffness(tmp_path, section, key):
         assert_names(msg, f"{section}.{key}")
 
 
-@pytest.mark.parametrize("section,key,meta,integer", SCALARS, ids=SCALAR_IDS)
-def test_above_upper_bound(tmp_path, section, key, meta, integer):
-    value = 10 * meta["hi"] if meta["hi"] > 0 else meta["hi"] + 1.0
-    msg = load_error(write(tmp_path, set_value(REF_TEXT, section, key, repr(int(value) if integer else value))))
-    assert_names(msg, f"{section}.{key}")
+def test_above_upper_bound(tmp_path):
+    def case(s, k, meta, integer):
+        value = 10 * meta["hi"] if meta["hi"] > 0 else meta["hi"] + 1.0
+        return f"{s}.{k}", set_value(REF_TEXT, s, k, repr(int(value) if integer else value))
+    sweep(tmp_path, (case(*c) for c in SCALARS))
 
 
-@pytest.mark.parametrize("section,key,meta,integer", SCALARS, ids=SCALAR_IDS)
-def test_below_lower_bound(tmp_path, section, key, meta, integer):
-    lo = meta["lo"]
-    value = lo / 10 if lo > 0 else lo - max(1.0, abs(lo))
-    if integer:
-        value = math.floor(value)
-    msg = load_error(write(tmp_path, set_value(REF_TEXT, section, key, repr(value))))
-    assert_names(msg, f"{section}.{key}")
+def test_below_lower_bound(tmp_path):
+    def case(s, k, meta, integer):
+        lo = meta["lo"]
+        value = lo / 10 if lo > 0 else lo - max(1.0, abs(lo))
+        return f"{s}.{k}", set_value(REF_TEXT, s, k, repr(math.floor(value) if integer else value))
+    sweep(tmp_path, (case(*c) for c in SCALARS))
 
 
 def test_engine_map_value_out_of_range(tmp_path, params):

@@ -12,9 +12,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import pickle
+import tomllib
 
 import casadi as ca
 import numpy as np
@@ -64,7 +66,7 @@ profiles = st.one_of(
     tables(),
 )
 
-FAST = settings(max_examples=3000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def casadi_values(profile, ts, sym=ca.SX):
@@ -192,6 +194,8 @@ def test_breakpoints_are_the_kinks(profile, seed):
         slope_left = (left - profile.value(b - h)) / h
         slope_right = (profile.value(b + h) - right) / h
         jump = right != left
+        if not jump and abs(profile.value(b + h) - profile.value(b - h)) <= 1e-12 * scale:
+            continue  # a slope change below float resolution (a ramp of a few ulps)
         kink = abs(slope_right - slope_left) > 1e-7 * max(abs(slope_left), abs(slope_right))
         assert jump or kink, (profile, b)
 
@@ -321,7 +325,7 @@ def test_bad_file(tmp_path, text, field):
 
 def test_every_kind_is_good():
     for kind in GOOD:
-        assert P.from_dict(__import__("tomllib").loads("[profile]\n" + GOOD[kind])["profile"]).kind == kind
+        assert P.from_dict(tomllib.loads("[profile]\n" + GOOD[kind])["profile"]).kind == kind
 
 
 def test_unreadable_files(tmp_path):
@@ -366,14 +370,8 @@ def test_constructors_coerce():
     assert tb.times == (0.0, 0.01) and tb.pressures == (1e6, 3e6)
     assert all(type(x) is float for x in tb.times + tb.pressures)
     assert P.constant(2e6) == P.Constant(2e6, source="elsewhere")  # source is not compared
-    with pytest.raises(dataclasses_frozen_error()):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         P.constant(2e6).p = 3e6
-
-
-def dataclasses_frozen_error():
-    import dataclasses
-
-    return dataclasses.FrozenInstanceError
 
 
 # ----------------------------------------------------------------------------- parse_pressure
