@@ -23,6 +23,14 @@ from __future__ import annotations
 from dctctrl.assembly import Graph, Model, parameter_symbols
 from dctctrl.components import (
     Bearing,
+    Chamber,
+    ChamferContact,
+    ConeClutch,
+    Detent,
+    EndStop,
+    Piston,
+    RigidCoupling,
+    SolenoidValve,
     CompliantGearPair,
     Engine,
     Inertia,
@@ -42,7 +50,26 @@ from dctctrl.errors import InputError
 from dctctrl.params import PowertrainParams, flat
 
 VARIANTS = ("no-backlash", "backlash")
-SYNC_STATES = ("engaged", "open")
+#: Stages of a synchronizer-2 engagement, in order (BRIEF section 3). "cone_lock"
+#: is the instant the cone sticks; it has no dynamics of its own.
+STAGES = ("free_fly_1", "cone_wiping", "blocking", "cone_lock", "ring_unblocking", "free_fly_2", "dog_indexing",
+          "engaged")
+#: Synchronizer-2 states for linear analysis (no actuator), then the engagement stages.
+SYNC_STATES = ("engaged", "open") + tuple(f"stage:{s}" for s in STAGES if s != "cone_lock")
+
+#: Values a simulation sets at each stage transition (positions at which couplings
+#: closed, sides of the chamfer faces); they enter the model as parameters so that
+#: one assembled model serves every run.
+STAGE_PARAMETERS = {
+    "stage.ring_offset": 0.0,  # rad, ring - hub angle while the ring sits on its lugs
+    "stage.cone_offset": 0.0,  # rad, ring - gear angle while the cone is locked
+    "stage.gear_offset": 0.0,  # rad, gear - hub angle when the sleeve trapped the gear
+    "stage.ring_anchor": 0.0,  # rad, ring - hub angle where the sleeve met the ring chamfer
+    "stage.dog_anchor": 0.0,  # rad, gear - hub angle where the sleeve met the dog chamfer
+    "stage.cone_sign": 1.0,  # -, sign of the cone slip while the cone slides
+    "stage.ring_side": 1.0,  # -, which way the ring chamfer face leans
+    "stage.dog_side": 1.0,  # -, which way the dog chamfer face leans (chamfer alignment)
+}
 
 
 def propshaft_bodies(params: PowertrainParams) -> list[str]:
@@ -68,6 +95,7 @@ def topology(params: PowertrainParams, P: dict, variant: str = "no-backlash", sy
         raise InputError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
     if sync2 not in SYNC_STATES:
         raise InputError(f"sync2 state must be one of {', '.join(SYNC_STATES)}, got {sync2!r}")
+    stage = sync2.removeprefix("stage:") if sync2.startswith("stage:") else None
     backlash = variant == "backlash"
     g = Graph(params.name)
 
@@ -133,14 +161,17 @@ def topology(params: PowertrainParams, P: dict, variant: str = "no-backlash", sy
         Inertia("P2", P["gear2.J_pinion"]),
         *gear_pair("gear2", "G2", "P2", 2),
         Inertia("S2", P["sync2.J_hub"]),
-        synchronizer("sync2", "P2", "S2", sync2),
         Inertia("FD2", P["final_drive.J_pinion_2"]),
         RigidGearPair("final_drive_2", "FD2", "FD3", P["final_drive.ratio_2"]),
         LossToGround("final_drive_2_loss", "FD2", P["final_drive.loss_c_2"]),
         shaft("output_shaft_2", "S2", "FD2"),
     )
-    if sync2 == "engaged":
-        g.add(TorqueSource("sync_excitation", "S2", "T_sync", "torque applied to the synchronizer-2 hub"))
+    if stage is None:
+        g.add(synchronizer("sync2", "P2", "S2", sync2))
+        if sync2 == "engaged":
+            g.add(TorqueSource("sync_excitation", "S2", "T_sync", "torque applied to the synchronizer-2 hub"))
+    else:
+        g.add(*synchronizer2_engagement(params, P, stage, backlash))
 
     # propeller shaft: uniform elements between FD3 and the differential
     elements = propshaft_bodies(params)
@@ -165,9 +196,87 @@ def topology(params: PowertrainParams, P: dict, variant: str = "no-backlash", sy
     return g
 
 
+def synchronizer2_engagement(params: PowertrainParams, P: dict, stage: str, backlash: bool) -> list:
+    """Actuator, sleeve, blocker ring and the stage's couplings of synchronizer 2.
+
+    Bodies: sleeve (axial, with piston and fork), blocker ring ``R2``; the gear
+    ``P2`` and hub ``S2`` come from the powertrain. Each stage swaps couplings:
+
+    ================  ==================  ====================  ======================
+    stage             ring - hub          ring - gear (cone)    sleeve contact
+    ================  ==================  ====================  ======================
+    free_fly_1        on its lugs         open: oil drag        --
+    cone_wiping       on its lugs         squeeze-film drag     ring chamfer
+    blocking          on its lugs         dry friction          ring chamfer
+    ring_unblocking   turned by chamfer   locked (static)       ring chamfer
+    free_fly_2        on its lugs         open: oil drag        --
+    dog_indexing      on its lugs         open: oil drag        dog chamfer
+    engaged           on its lugs         open (gear = hub)     -- (gear trapped)
+    ================  ==================  ====================  ======================
+    """
+    sy, ac = "synchronizer", "actuator"
+    a = {k: P[f"{ac}.{k}"] for k in ("piston_area_apply", "piston_area_release", "dead_volume_apply",
+                                      "dead_volume_release", "bulk_modulus", "oil_density", "discharge_coefficient",
+                                      "valve_area", "laminar_pressure")}
+    orifice = dict(beta=a["bulk_modulus"], rho=a["oil_density"], cd=a["discharge_coefficient"],
+                   orifice_area=a["valve_area"], p_laminar=a["laminar_pressure"])
+    comps = [
+        Mass("sleeve", P[f"{ac}.moving_mass"]),
+        SolenoidValve("valve_apply", P[f"{ac}.valve_time_constant"]),
+        Chamber("chamber_A", "sleeve", a["piston_area_apply"], a["dead_volume_apply"], +1, 0.0, "line",
+                "valve_apply.opening", **orifice),
+        Chamber("chamber_B", "sleeve", a["piston_area_release"], a["dead_volume_release"], -1, P[f"{sy}.travel"],
+                "tank", None, **orifice),
+        Piston("piston", "sleeve", "chamber_A.pressure", "chamber_B.pressure", a["piston_area_apply"],
+               a["piston_area_release"], P[f"{ac}.seal_friction"], P[f"{ac}.seal_damping"], P[f"{ac}.seal_speed_ref"]),
+        Detent("detent", "sleeve", P[f"{ac}.detent_k"], P[f"{ac}.detent_travel"]),
+        EndStop("end_stop", "sleeve", P[f"{sy}.travel"], P[f"{ac}.stop_k"], P[f"{ac}.stop_c"]),
+        Inertia("R2", P[f"{sy}.ring_J"]),
+    ]
+
+    def chamfer(name, part, x_face, anchor, side):
+        return ChamferContact(name, "sleeve", part, "S2", P[f"{sy}.index_radius"], P[f"{sy}.chamfer_angle"],
+                              P[f"{sy}.mu_chamfer"], P[f"{sy}.chamfer_k"], P[f"{sy}.chamfer_c"],
+                              P[f"{sy}.sliding_speed_ref"], x_face, P[anchor], P[side])
+
+    def cone(mode, axial=None):
+        return ConeClutch("cone", "R2", "P2", mode, P[f"{sy}.cone_radius"], P[f"{sy}.cone_angle"],
+                          P[f"{sy}.cone_width"], P[f"{sy}.mu_dynamic"], P[f"{sy}.oil_viscosity"], P[f"{sy}.film_free"],
+                          axial_force=axial, slip_sign=P["stage.cone_sign"])
+
+    ring_on_lugs = RigidCoupling("ring_lugs", "R2", "S2", 1.0, P["stage.ring_offset"])
+    ring_chamfer = chamfer("ring_chamfer", "R2", P[f"{sy}.ring_gap"], "stage.ring_anchor", "stage.ring_side")
+    if stage in ("free_fly_1", "free_fly_2"):
+        comps += [ring_on_lugs, cone("open")]
+    elif stage in ("cone_wiping", "blocking"):
+        comps += [ring_on_lugs, ring_chamfer, cone("wiping" if stage == "cone_wiping" else "dry",
+                                                    ring_chamfer.axial_force)]
+    elif stage == "ring_unblocking":
+        comps += [ring_chamfer, RigidCoupling("cone_lock", "R2", "P2", 1.0, P["stage.cone_offset"])]
+    elif stage == "dog_indexing":
+        comps += [ring_on_lugs, cone("open"),
+                  chamfer("dog_chamfer", "P2", P[f"{sy}.gear_gap"], "stage.dog_anchor", "stage.dog_side")]
+    elif stage == "engaged":
+        comps += [ring_on_lugs, cone("open")]
+        if backlash:
+            comps.append(LashedSynchronizer("sync2", "P2", "S2", P["sync2.spline_k"], P["sync2.spline_c"],
+                                            P["sync2.lash"], group="sync2_teeth", offset=P["stage.gear_offset"]))
+        else:
+            comps.append(RigidCoupling("sync2", "P2", "S2", 1.0, P["stage.gear_offset"]))
+    else:
+        raise InputError(f"unknown engagement stage {stage!r}")
+    return comps
+
+
 def build(params: PowertrainParams, variant: str = "no-backlash", sync2: str = "engaged") -> Model:
-    """Assemble the reference DCT powertrain into a :class:`~dctctrl.assembly.Model`."""
+    """Assemble the reference DCT powertrain into a :class:`~dctctrl.assembly.Model`.
+
+    ``sync2`` is ``"engaged"`` or ``"open"`` for linear analysis, or
+    ``"stage:<name>"`` for one stage of an engagement (with the actuator).
+    """
     values = flat(params)
+    if sync2.startswith("stage:"):
+        values = {**values, **STAGE_PARAMETERS}
     p_sym, P = parameter_symbols(values)
     graph = topology(params, P, variant, sync2)
     return Model(graph, p_sym, list(values), list(values.values()), variant)

@@ -397,8 +397,6 @@ def test_zero_lash_contact_linearises_as_spring_damper():
         assert _contact(delta, 0.0, k, c, 0.0)[0] == pytest.approx(k * delta, rel=1e-12, abs=1e-300)
 
 
-@pytest.mark.xfail(strict=True, reason="dctctrl deviation: contact_force clips the damping even with lash = 0 "
-                                       "(MSL ElastoBacklash is a plain spring-damper for b = 0)")
 def test_zero_lash_contact_is_a_plain_spring_damper():
     """With no backlash both flanks are in contact: nothing can separate, so the law is
     k*delta + c*ddelta for any deflection and rate (MSL ElastoBacklash, b = 0)."""

@@ -22,11 +22,20 @@ from dctctrl.components.clutch import LockedClutch, OpenWetClutch
 from dctctrl.components.gears import CompliantGearPair, RigidGearPair
 from dctctrl.components.loads import Engine, TorqueSource, VehicleLoad
 from dctctrl.components.rotational import Inertia, LossToGround, Shaft
-from dctctrl.components.synchronizer import LashedSynchronizer, LockedSynchronizer, OpenSynchronizer
-from dctctrl.components.translational import Bearing, Mass
+from dctctrl.components.hydraulics import Chamber, Piston, SolenoidValve
+from dctctrl.components.synchronizer import (ChamferContact, ConeClutch, LashedSynchronizer, LockedSynchronizer,
+                                             OpenSynchronizer)
+from dctctrl.components.translational import Bearing, Detent, EndStop, Mass
 
 __all__ = [
     "Bearing",
+    "Chamber",
+    "ChamferContact",
+    "ConeClutch",
+    "Detent",
+    "EndStop",
+    "Piston",
+    "SolenoidValve",
     "Body",
     "CompliantGearPair",
     "Component",

@@ -136,14 +136,14 @@ class Component:
 
 
 class RigidCoupling(Component):
-    """A rigid kinematic coupling ``theta_a = ratio * theta_b`` (no loss, no storage)."""
+    """A rigid kinematic coupling ``theta_a = ratio * theta_b + offset`` (no loss, no storage)."""
 
-    def __init__(self, name: str, a: str, b: str, ratio=1.0):
+    def __init__(self, name: str, a: str, b: str, ratio=1.0, offset=0.0):
         super().__init__(name)
-        self.a, self.b, self.ratio = a, b, ratio
+        self.a, self.b, self.ratio, self.offset = a, b, ratio, offset
 
     def constraints(self):
-        return [Constraint(self.a, self.b, self.ratio)]
+        return [Constraint(self.a, self.b, self.ratio, self.offset)]
 
 
 class TwoFlange(Component):
@@ -180,7 +180,8 @@ def contact_force(delta, ddelta, k, c, lash):
     Penetration ``pen = delta -+ lash/2`` beyond the dead zone, 0 inside. The
     damping force ``c*ddelta`` is clipped at ``-k*pen`` so that the contact force
     never changes sign against the penetration (a separating contact does not
-    stick), as in the Modelica Standard Library's ElastoBacklash. The spring part
+    stick), as in the Modelica Standard Library's ElastoBacklash; without lash it
+    is a plain spring-damper, as there. The spring part
     is continuous at the contact boundary; the damping acts only in contact.
     """
     half = lash / 2
@@ -188,7 +189,20 @@ def contact_force(delta, ddelta, k, c, lash):
     pen = ca.if_else(closing, delta - half, ca.if_else(opening, delta + half, 0))
     # clip only with strict penetration: at the boundary itself the contact then
     # linearises as the plain spring-damper (the lash-free linearisation relies on it)
-    damping = ca.if_else(pen > 0, ca.fmax(c * ddelta, -k * pen),
+    clipped = ca.if_else(pen > 0, ca.fmax(c * ddelta, -k * pen),
                          ca.if_else(pen < 0, ca.fmin(c * ddelta, -k * pen),
                                     ca.if_else(closing + opening, c * ddelta, 0)))
+    damping = ca.if_else(half > 0, clipped, c * ddelta)  # no lash: a plain spring-damper
     return k * pen + damping, 0.5 * k * pen**2, damping * ddelta
+
+
+def unilateral_contact(pen, dpen, k, c):
+    """One-sided penalty contact: pushes with ``k*pen + c*dpen`` while ``pen > 0``, never pulls.
+
+    Returns ``(force, potential, dissipation)`` like :func:`contact_force`; ``pen``
+    [m or rad] is the penetration, positive in contact.
+    """
+    closed = pen > 0
+    depth = ca.fmax(pen, 0)
+    damping = ca.if_else(closed, ca.fmax(c * dpen, -k * depth), 0)
+    return k * depth + damping, 0.5 * k * depth**2, damping * dpen
