@@ -111,11 +111,13 @@ class Model:
         self.state = s
 
         Q = [ca.SX(0) for _ in range(n)]
+        body_load = {b: ca.SX(0) for b in bodies}
         for comp in graph.components:
             for body, load in comp.loads(s).items():
                 if body not in bodies:
                     raise ValueError(f"component {comp.name!r} acts on unknown body {body!r}")
                 Q[owner[body]] += ratio_expr[body] * load
+                body_load[body] += load
         M = [ca.SX(0) for _ in range(n)]
         for b, body in bodies.items():
             M[owner[b]] += ratio_expr[b] ** 2 * body.inertia
@@ -129,6 +131,9 @@ class Model:
         x = ca.vertcat(q, qd, z)
         self.x_sym, self.u_sym, self.p_sym = x, u, p_sym
         self.xdot_expr = ca.vertcat(qd, Q / M, *zdot)
+        qdd = Q / M
+        # torque (force) the rigid constraints exert on each body: J*theta_ddot - sum of component loads
+        self.constraint_load = {b: bodies[b].inertia * ratio_expr[b] * qdd[owner[b]] - body_load[b] for b in bodies}
         self.f = ca.Function("f", [x, u, p_sym], [self.xdot_expr], ["x", "u", "p"], ["xdot"])
         self.mass = ca.Function("mass", [p_sym], [M], ["p"], ["M"])
         self.body_inertia = ca.Function("body_inertia", [p_sym], [ca.vertcat(*[b.inertia for b in bodies.values()])])

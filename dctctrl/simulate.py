@@ -1,0 +1,501 @@
+"""Hybrid simulation of a synchronizer engagement: chained per-stage CasADi integrations.
+
+One entry point, :func:`simulate`. Each stage of :data:`dctctrl.powertrain.STAGES`
+is its own assembled model (its own couplings, hence its own coordinates). A
+stage is integrated with CVODES on a fixed output grid; after every chunk the
+stage's switching indicators are checked on the grid, and a sign change
+(+ to -) is located to ``event_tol`` seconds by Brent's method on a second,
+time-scaled integrator started from the last grid point. At the event the state
+is carried into the next stage's model body by body: positions are kept, and the
+speed of each new coordinate conserves the momentum of the bodies it gathers (a
+perfectly plastic impact where a coupling closes with relative speed).
+
+Indicators are written to *decrease* through zero at their event (the direction
+CVODES-style root finding reports reliably).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import brentq
+
+from dctctrl import metrics
+from dctctrl.assembly import Model
+from dctctrl.errors import InputError, SolverError
+from dctctrl.linear import rigid_body_pattern
+from dctctrl.params import PowertrainParams
+from dctctrl.powertrain import STAGE_PARAMETERS, VARIANTS, build, propshaft_bodies
+from dctctrl.profiles import Profile
+
+
+@dataclass(frozen=True)
+class Options:
+    """Solver settings.
+
+    Attributes
+    ----------
+    rtol, atol : relative and absolute tolerance of CVODES.
+    dt_out : output sample period [s] (also the event-detection grid).
+    chunk : output samples per integrator call.
+    post_lockup : simulated time after full engagement [s] (the clonk window plus margin).
+    t_max : give up if full engagement has not happened by then [s].
+    event_tol : event-time tolerance [s].
+    """
+
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    dt_out: float = 1e-5
+    chunk: int = 200
+    post_lockup: float = 0.11
+    t_max: float = 1.0
+    event_tol: float = 1e-12
+
+
+#: Named output signals and their units.
+SIGNAL_UNITS = {
+    "p_L": "Pa", "valve_opening": "-", "p_A": "Pa", "p_B": "Pa", "x_sleeve": "m", "v_sleeve": "m/s",
+    "F_piston": "N", "F_axial": "N", "T_cone": "N m", "slip": "rad/s", "film": "m",
+    "kinetic": "J", "potential": "J",
+}
+
+
+@dataclass
+class Result:
+    """A simulated engagement: named signals on one time base, stages, events and audit."""
+
+    model: str
+    variant: str
+    profile: Profile
+    chamfer: int
+    t: np.ndarray
+    signals: dict
+    units: dict
+    stages: list
+    events: list
+    lockup: dict
+    audit: dict
+    options: Options
+    propshaft: list = field(default_factory=list)
+    rigid_ratios: dict = field(default_factory=dict)
+
+    @property
+    def engagement_time_s(self) -> float:
+        return metrics.engagement_time(self.stages, final_stage="engaged")
+
+    def clonk(self) -> metrics.Clonk:
+        """The clonk metric of BRIEF section 4 on the propshaft element speeds."""
+        speeds = np.column_stack([self.signals[f"omega_{b}"] for b in self.propshaft])
+        ratios = np.array([self.rigid_ratios[b] for b in self.propshaft])
+        return metrics.clonk(self.t, speeds, self.signals["omega_T"], ratios, self.lockup["t_s"])
+
+
+class _Stage:
+    """One stage model with its integrators, indicators and output map."""
+
+    def __init__(self, params, variant, name, profile, throttle, opts: Options):
+        self.name = name
+        self.model = m = build(params, variant, f"stage:{name}")
+        t = ca.SX.sym("t")
+        t0 = ca.SX.sym("t0")
+        h = ca.SX.sym("h")
+        p = m.p_sym
+        u_of = {"throttle": throttle, "T_e": 0.0, "p_L": profile.expr(t0 + t)}
+        u = ca.vertcat(*[u_of[n] for n in m.input_names])
+        xdot = ca.substitute(m.xdot_expr, m.u_sym, u)
+        kin, pot, diss, pin = (ca.substitute(e, m.u_sym, u) for e in m.energy(m.x_sym, m.u_sym, p))
+        stored = ca.substitute(m.stored_power(m.x_sym, m.u_sym, p), m.u_sym, u)
+        quad = ca.vertcat(pin, diss, stored)
+        sopts = dict(abstol=opts.atol, reltol=opts.rtol, max_num_steps=200000, quad_err_con=True)
+        grid = opts.dt_out * np.arange(1, opts.chunk + 1)
+        self.F = ca.integrator(f"F_{name}", "cvodes", {"x": m.x_sym, "p": ca.vertcat(p, t0), "t": t, "ode": xdot,
+                                                      "quad": quad}, 0.0, grid, sopts)
+        tau = ca.SX.sym("tau")
+        scaled = {"x": m.x_sym, "p": ca.vertcat(p, t0, h), "t": tau,
+                  "ode": h * ca.substitute(xdot, t, h * tau), "quad": h * ca.substitute(quad, t, h * tau)}
+        self.Fh = ca.integrator(f"Fh_{name}", "cvodes", scaled, 0.0, 1.0, sopts)
+        self.u_fn = ca.Function("u", [t, t0], [u])
+        self.indicators = self._indicators(params, u)
+        self.g = ca.Function("g", [m.x_sym, p, t, t0], [ca.vertcat(*[e for _, e, _ in self.indicators])
+                                                           if self.indicators else ca.SX(0, 1)])
+        self.out_names, out = self._outputs(u, kin, pot)
+        self.out = ca.Function("out", [m.x_sym, p, t, t0], [ca.vertcat(*out)])
+
+    def comp(self, name):
+        return next((c for c in self.model.graph.components if c.name == name), None)
+
+    def _indicators(self, params, u):
+        """``(name, expression, next stage)``: each decreases through zero at its event."""
+        m, s = self.model, self.model.state
+        s = type(s)(s.theta, s.omega, {n: u[i] for i, n in enumerate(m.input_names)}, s.z)
+        sy = params.synchronizer
+        x = s.theta["sleeve"]
+        slip = s.omega["P2"] - s.omega["R2"]
+        P = dict(zip(m.p_names, [m.p_sym[i] for i in range(len(m.p_names))]))
+        if self.name == "free_fly_1":
+            return [("cone contact", P["synchronizer.ring_gap"] - x, "cone_wiping")]
+        if self.name == "cone_wiping":
+            return [("film dry", s.z["cone.film"] - P["synchronizer.film_dry"], "blocking"),
+                    ("slip zero", P["stage.cone_sign"] * slip, "cone_lock")]
+        if self.name == "blocking":
+            return [("slip zero", P["stage.cone_sign"] * slip, "cone_lock")]
+        if self.name == "ring_unblocking":
+            chamfer = self.comp("ring_chamfer")
+            T_cone = ca.substitute(m.constraint_load["R2"], m.u_sym, u)
+            limit = (P["synchronizer.mu_static"] * chamfer.axial_force(s) * P["synchronizer.cone_radius"]
+                     / ca.sin(P["synchronizer.cone_angle"]))
+            self.cone_torque = T_cone
+            return [("ring passed", P["synchronizer.ring_gap"] + P["synchronizer.ring_chamfer_length"] - x,
+                     "free_fly_2"),
+                    ("cone breaks loose", limit - ca.fabs(T_cone), "cone_slip")]
+        if self.name == "free_fly_2":
+            return [("dog contact", P["synchronizer.gear_gap"] - x, "dog_indexing")]
+        if self.name == "dog_indexing":
+            rest = (1 - P["synchronizer.dog_hit_fraction"]) * P["synchronizer.dog_chamfer_length"]
+            return [("gear trapped", P["synchronizer.gear_gap"] + rest - x, "engaged")]
+        return []
+
+    def _outputs(self, u, kin, pot):
+        m, s = self.model, self.model.state
+        s = type(s)(s.theta, s.omega, {n: u[i] for i, n in enumerate(m.input_names)}, s.z)
+        names, out = [], []
+
+        def add(name, expr):
+            names.append(name)
+            out.append(ca.SX(expr) if not isinstance(expr, ca.SX) else expr)
+
+        for b in m.body_names:
+            add(f"omega_{b}", s.omega[b])
+            add(f"theta_{b}", s.theta[b])
+        add("p_L", s.u["p_L"])
+        add("valve_opening", s.z["valve_apply.opening"])
+        add("p_A", s.z["chamber_A.pressure"])
+        add("p_B", s.z["chamber_B.pressure"])
+        add("x_sleeve", s.theta["sleeve"])
+        add("v_sleeve", s.omega["sleeve"])
+        add("F_piston", self.comp("piston").pressure_force(s))
+        chamfer = self.comp("ring_chamfer") or self.comp("dog_chamfer")
+        add("F_axial", chamfer.axial_force(s) if chamfer else 0.0)
+        cone = self.comp("cone")
+        if cone is not None:
+            add("T_cone", cone.torque(s)[0])
+        else:
+            add("T_cone", ca.substitute(m.constraint_load["R2"], m.u_sym, u))
+        add("slip", s.omega["P2"] - s.omega["S2"])
+        add("film", s.z["cone.film"] if "cone.film" in s.z else 0.0)
+        add("kinetic", kin)
+        add("potential", pot)
+        return names, out
+
+
+class Simulator:
+    """Builds the stage models of one parameter set, variant and profile once; runs engagements."""
+
+    def __init__(self, params: PowertrainParams, profile: Profile, variant: str = "no-backlash",
+                 options: Options | None = None):
+        if variant not in VARIANTS:
+            raise InputError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
+        if profile.max_pressure() > params.actuator.p_max:
+            raise InputError(f"{profile.source}: line pressure {profile.max_pressure() / 1e6:g} MPa exceeds "
+                             f"actuator.p_max = {params.actuator.p_max / 1e6:g} MPa of {params.source}")
+        self.params, self.profile, self.variant = params, profile, variant
+        self.opts = options or Options()
+        throttle = params.operating_point.throttle
+        names = [s for s in ("free_fly_1", "cone_wiping", "blocking", "ring_unblocking", "free_fly_2",
+                             "dog_indexing", "engaged")]
+        self.stages = {n: _Stage(params, variant, n, profile, throttle, self.opts) for n in names}
+
+    # ------------------------------------------------------------- state maps
+    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Steady state before the command: rigid driveline motion, the free gear dragged by clutch 2."""
+        st = self.stages["free_fly_1"]
+        m = st.model
+        p = m.p0.copy()
+        n = len(m.coordinates)
+        op = self.params.operating_point
+        # two rigid motions: the driveline, and the free gear branch turned only by clutch drag
+        lash_free = p.copy()
+        for i, name in enumerate(m.p_names):
+            if name.endswith(".lash"):
+                lash_free[i] = 0.0
+        K = np.asarray(ca.Function("K", [m.x_sym, m.u_sym, m.p_sym],
+                                   [ca.jacobian(m.xdot_expr[n:2 * n], m.x_sym[:n])])(
+            np.zeros(m.nx), np.zeros(m.nu), lash_free))
+        i_sleeve = m.coordinate_of("sleeve")[0]
+        rot = [i for i in range(n) if i != i_sleeve]  # the sleeve rests on its detent, apart from the rotation
+        null = np.zeros((n, 2))
+        null[rot] = np.linalg.svd(K[np.ix_(rot, rot)])[2][-2:].T
+        iT, iC2 = m.coordinate_of("T")[0], m.coordinate_of("C2")[0]
+        # combinations with (T, C2) components (1, 0) and (0, 1)
+        coef = np.linalg.solve(null[[iT, iC2], :], np.eye(2))
+        r_drive, r_branch = null @ coef[:, 0], null @ coef[:, 1]
+        for r in (r_drive, r_branch):
+            r[np.abs(r) < 1e-9 * np.abs(r).max()] = 0.0
+        r_drive /= m.coordinate_of("T")[1]
+        z_init = {"valve_apply.opening": 0.0, "chamber_A.pressure": 0.0, "chamber_B.pressure": 0.0,
+                  "cone.film": self.params.synchronizer.film_contact}
+        zi = np.array([z_init[s.name] for s in m.internal])
+        u0 = np.asarray(st.u_fn(0.0, 0.0)).ravel()
+        u0[m.input_names.index("p_L")] = 0.0
+        # unknowns: positions (n), branch speed, driveline acceleration; gauges theta_T = theta_C2 = 0
+        zsym = ca.SX.sym("z", n + 2)
+        qd = op.vehicle_speed * r_drive + zsym[n] * r_branch
+        xs = ca.vertcat(zsym[:n], qd, zi)
+        acc = m.f(xs, u0, m.p_sym)[n:2 * n]
+        res = ca.vertcat(acc - zsym[n + 1] * r_drive, zsym[iT], zsym[iC2])
+        res = ca.vertcat(res[:i_sleeve], res[i_sleeve + 1:])  # sleeve: held by detent at x = 0 below
+        newton = ca.Function("ss", [zsym, m.p_sym], [res, ca.jacobian(res, zsym)])
+        w_engine = op.vehicle_speed * r_drive[m.coordinate_of("D")[0]]
+        zk = np.zeros(n + 2)
+        zk[n] = w_engine
+        keep = [i for i in range(n + 2) if i != i_sleeve]
+
+        def solve(pv, zk, iters=30):
+            for _ in range(iters):
+                rk, J = (np.asarray(v) for v in newton(zk, pv))
+                step = np.linalg.lstsq(J[:, keep], rk.ravel(), rcond=None)[0]
+                zk = zk.copy()
+                zk[keep] -= step
+                if np.max(np.abs(step)) < 1e-13 * (1 + np.max(np.abs(zk))):
+                    return zk
+            raise SolverError("initial steady state did not converge; check the clutch-2 drag and losses")
+
+        zk = solve(lash_free, zk)
+        if np.any(lash_free != p):
+            # scale the twists until every lash is closed on its loaded side, then solve on that branch
+            zk = zk.copy()
+            zk[:n] *= 1e4
+            zk = solve(p, zk)
+        x0 = np.concatenate([zk[:n], op.vehicle_speed * r_drive + zk[n] * r_branch, zi])
+        x0[i_sleeve] = 0.0
+        return x0, p
+
+    @staticmethod
+    def transfer(old: Model, x_old, p_old, new: Model, p_new) -> tuple[np.ndarray, float]:
+        """Carry a state into another stage model; returns the new state and the kinetic energy lost [J]."""
+        theta, omega = (np.asarray(v).ravel() for v in old.body_motion(x_old, p_old))
+        th, om = dict(zip(old.body_names, theta)), dict(zip(old.body_names, omega))
+        J = dict(zip(new.body_names, np.asarray(new.body_inertia(p_new)).ravel()))
+        n = len(new.coordinates)
+        x = np.zeros(new.nx)
+        for i, c in enumerate(new.coordinates):
+            x[i] = th[c.name]  # the root body's position (ratio 1, offset 0)
+            num = sum(J[b] * s * om[b] for b, s in c.members.items())
+            den = sum(J[b] * s * s for b, s in c.members.items())
+            x[n + i] = num / den
+        zold = {s.name: x_old[2 * len(old.coordinates) + k] for k, s in enumerate(old.internal)}
+        for k, s in enumerate(new.internal):
+            x[2 * n + k] = zold.get(s.name, np.nan)
+        ke_old = float(old.energy(x_old, np.zeros(old.nu), p_old)[0])
+        ke_new = float(new.energy(x, np.zeros(new.nu), p_new)[0])
+        return x, ke_old - ke_new
+
+    # --------------------------------------------------------------- running
+    def run(self, chamfer: int = +1, progress=None) -> Result:
+        """Simulate one engagement from the pressure command (t = 0) to ``post_lockup`` after lock-up.
+
+        Parameters
+        ----------
+        chamfer : +1 or -1
+            Chamfer alignment: which dog-chamfer face the sleeve meets (the paper's lambda).
+        progress : callable(t_s, stage) or None
+            Called after each integration chunk.
+        """
+        if chamfer not in (+1, -1):
+            raise InputError(f"chamfer alignment must be + or -, got {chamfer!r}")
+        o = self.opts
+        x, p_first = self.initial_state()
+        stage = "free_fly_1"
+        st = self.stages[stage]
+        p = st.model.p0.copy()
+        sp = {name: STAGE_PARAMETERS[name] for name in STAGE_PARAMETERS}
+        sp["stage.dog_side"] = float(chamfer)
+        setp = lambda m, vals: self._with_stage_params(m, vals)  # noqa: E731
+        p = setp(st.model, sp)
+        t, ts, ys, stages, events = 0.0, [], [], [], []
+        quad = np.zeros(3)
+        lockup = {}
+        start = {"name": stage, "start_s": 0.0}
+        t_end = None
+        e_start = float(sum(np.asarray(st.model.energy(x, np.zeros(st.model.nu), p)[:2]).ravel()))
+        transition_loss = 0.0
+        breaks = [b for b in self.profile.breakpoints()]
+        ts.append(np.array([0.0]))
+        ys.append(np.asarray(st.out(x, p, 0.0, 0.0)).reshape(-1, 1))
+        names = st.out_names
+        while True:
+            horizon = (t_end if t_end is not None else o.t_max) - t
+            if horizon <= 1e-15:
+                break
+            nb = min(o.chunk, max(1, int(math.ceil(horizon / o.dt_out - 1e-9))))
+            nxt_break = next((b for b in breaks if b > t + 1e-15), None)
+            try:
+                res = st.F(x0=x, p=np.concatenate([p, [t]]))
+            except RuntimeError as exc:
+                raise SolverError(f"CVODES failed in stage {stage} after t = {t:.6f} s ({str(exc).splitlines()[0]}); "
+                                  "try a looser --rtol/--atol or a smoother pressure profile") from None
+            X = np.asarray(res["xf"])[:, :nb]
+            Q = np.asarray(res["qf"])[:, :nb]
+            tg = t + o.dt_out * np.arange(1, nb + 1)
+            if nxt_break is not None and nxt_break < tg[-1] - 1e-15:
+                # stop the chunk exactly at a profile breakpoint
+                h = nxt_break - t
+                k = int(np.searchsorted(tg, nxt_break))
+                rh = st.Fh(x0=x, p=np.concatenate([p, [t, h]]))
+                X = np.column_stack([X[:, :k], np.asarray(rh["xf"])])
+                Q = np.column_stack([Q[:, :k], np.asarray(rh["qf"])])
+                tg = np.concatenate([tg[:k], [nxt_break]])
+            fired = None
+            if st.indicators:
+                G = np.column_stack([np.asarray(st.g(x, p, 0.0, t)).ravel()]
+                                    + [np.asarray(st.g(X[:, k], p, tg[k] - t, t)).ravel() for k in range(len(tg))])
+                if np.any(G[:, 0] <= 0):  # already past at the start of the stage
+                    fired = (0, np.where(G[:, 0] <= 0)[0])
+                for k in range(1, G.shape[1]):
+                    crossed = np.where((G[:, k - 1] > 0) & (G[:, k] <= 0))[0]
+                    if fired is None and crossed.size:
+                        fired = (k, crossed)
+            if fired is None:
+                self._store(ts, ys, st, X, p, tg, t)
+                quad += Q[:, -1]
+                x, t = X[:, -1], tg[-1]
+                if progress:
+                    progress(t, stage)
+                continue
+            k, which = fired
+            x_prev = x if k <= 1 else X[:, k - 2]
+            t_prev = t if k <= 1 else tg[k - 2]
+            q_prev = np.zeros(3) if k <= 1 else Q[:, k - 2]
+            if k == 0:
+                t_ev, x_ev, q_ev, idx = t, x, np.zeros(3), int(which[0])
+            else:
+                t_ev, x_ev, q_ev, idx = self._locate(st, x_prev, p, t, t_prev, tg[k - 1], which)
+                q_ev = q_prev + q_ev
+            if k > 1:
+                self._store(ts, ys, st, X[:, :k - 1], p, tg[:k - 1], t)
+            self._store(ts, ys, st, x_ev.reshape(-1, 1), p, np.array([t_ev]), t)
+            quad += q_ev
+            name, _, nxt = st.indicators[idx]
+            events.append({"name": name, "t_s": t_ev, "from": stage, "to": nxt})
+            stages.append({**start, "end_s": t_ev})
+            if nxt == "cone_slip":
+                raise SolverError(
+                    f"the cone broke loose during ring unblocking at t = {t_ev:.6f} s: the index torque exceeds "
+                    "the static cone torque; raise synchronizer.mu_static or the chamfer angle")
+            if nxt == "cone_lock":
+                stages.append({"name": "cone_lock", "start_s": t_ev, "end_s": t_ev})
+                nxt = "ring_unblocking"
+            # stage parameters from the state at the event
+            th = dict(zip(st.model.body_names, np.asarray(st.model.body_motion(x_ev, p)[0]).ravel()))
+            om = dict(zip(st.model.body_names, np.asarray(st.model.body_motion(x_ev, p)[1]).ravel()))
+            if nxt == "cone_wiping":
+                sp["stage.ring_anchor"] = th["R2"] - th["S2"]
+                sp["stage.cone_sign"] = float(np.sign(om["P2"] - om["R2"]) or 1.0)
+                sp["stage.ring_side"] = sp["stage.cone_sign"]
+            elif nxt == "ring_unblocking":
+                sp["stage.cone_offset"] = th["R2"] - th["P2"]
+            elif nxt == "free_fly_2":
+                sp["stage.ring_offset"] = th["R2"] - th["S2"]
+            elif nxt == "dog_indexing":
+                sp["stage.dog_anchor"] = th["P2"] - th["S2"]
+            elif nxt == "engaged":
+                sp["stage.gear_offset"] = th["P2"] - th["S2"]
+                lockup = {"t_s": t_ev, "slip_before_rad_s": om["P2"] - om["S2"]}
+                t_end = t_ev + o.post_lockup
+            new = self.stages[nxt]
+            p_new = setp(new.model, sp)
+            x_new, ke_loss = self.transfer(st.model, x_ev, p, new.model, p_new)
+            z_defaults = {"cone.film": self.params.synchronizer.film_contact}
+            for kk, s in enumerate(new.model.internal):
+                if np.isnan(x_new[2 * len(new.model.coordinates) + kk]):
+                    x_new[2 * len(new.model.coordinates) + kk] = z_defaults.get(s.name, 0.0)
+            e_old = float(sum(np.asarray(st.model.energy(x_ev, np.zeros(st.model.nu), p)[:2]).ravel()))
+            e_new = float(sum(np.asarray(new.model.energy(x_new, np.zeros(new.model.nu), p_new)[:2]).ravel()))
+            transition_loss += e_old - e_new
+            if nxt == "engaged":
+                lockup.update(self._impulse(st.model, x_ev, p, new.model, x_new, p_new, ke_loss))
+            stage, st, x, p, t = nxt, new, x_new, p_new, t_ev
+            start = {"name": stage, "start_s": t_ev}
+            self._store(ts, ys, st, x.reshape(-1, 1), p, np.array([t]), t)
+            if progress:
+                progress(t, stage)
+        if not lockup:
+            raise SolverError(f"no full engagement within t_max = {o.t_max:g} s (last stage {stage}); "
+                              "raise the line pressure or check the synchronizer geometry")
+        stages.append({**start, "end_s": t})
+        e_end = float(sum(np.asarray(st.model.energy(x, np.zeros(st.model.nu), p)[:2]).ravel()))
+        w_in, w_diss, e_fluid = quad
+        balance = w_in - (w_diss + transition_loss) - (e_end - e_start + e_fluid)
+        audit = {"work_in_j": w_in, "dissipated_j": w_diss, "transition_loss_j": transition_loss,
+                 "stored_change_j": e_end - e_start + e_fluid, "residual_j": balance,
+                 "residual_rel": balance / max(abs(w_in), 1e-300)}
+        t_all = np.concatenate(ts)
+        Y = np.concatenate(ys, axis=1)
+        signals = {n: Y[i] for i, n in enumerate(names)}
+        units = {n: SIGNAL_UNITS.get(n, "rad/s" if n.startswith("omega_") else "rad") for n in names}
+        units.update({"omega_sleeve": "m/s", "theta_sleeve": "m"})
+        r = rigid_body_pattern(build(self.params, self.variant))
+        ref = build(self.params, self.variant)
+        ratios = {b: ref.coordinate_of(b)[1] * r[ref.coordinate_of(b)[0]] for b in propshaft_bodies(self.params)}
+        return Result(self.params.name, self.variant, self.profile, chamfer, t_all, signals, units, stages, events,
+                      lockup, audit, o, propshaft_bodies(self.params), ratios)
+
+    @staticmethod
+    def _with_stage_params(m: Model, values: dict) -> np.ndarray:
+        p = m.p0.copy()
+        for name, v in values.items():
+            p[m.p_names.index(name)] = v
+        return p
+
+    def _store(self, ts, ys, st, X, p, tg, t0):
+        Y = np.column_stack([np.asarray(st.out(X[:, k], p, tg[k] - t0, t0)).ravel() for k in range(X.shape[1])])
+        ts.append(np.asarray(tg, float))
+        ys.append(Y)
+
+    def _locate(self, st, x_prev, p, t_chunk, t_prev, t_next, which):
+        """Earliest zero of the fired indicators in (t_prev, t_next] by Brent's method."""
+
+        def state_at(h):
+            if h <= 0:
+                return x_prev, np.zeros(3)
+            r = st.Fh(x0=x_prev, p=np.concatenate([p, [t_prev, h]]))
+            return np.asarray(r["xf"]).ravel(), np.asarray(r["qf"]).ravel()
+
+        def g(h, i):
+            xh, _ = state_at(h)
+            return float(np.asarray(st.g(xh, p, 0.0, t_prev + h)).ravel()[i])
+
+        H = t_next - t_prev
+        best = None
+        for i in which:
+            if g(H, i) > 0:
+                continue
+            h = brentq(g, 0.0, H, args=(i,), xtol=self.opts.event_tol, maxiter=200) if g(0.0, i) > 0 else 0.0
+            if best is None or h < best[0]:
+                best = (h, int(i))
+        h, i = best
+        # the state just past the zero so that the indicator is <= 0 in the new stage's eyes
+        h = min(H, h + self.opts.event_tol)
+        xh, qh = state_at(h)
+        return t_prev + h, xh, qh, i
+
+    @staticmethod
+    def _impulse(old, x_old, p_old, new, x_new, p_new, ke_loss) -> dict:
+        """Lock-up impulse of the gear side, referred to the synchronizer [N m s]."""
+        i, s_p2 = old.coordinate_of("P2")
+        J = dict(zip(old.body_names, np.asarray(old.body_inertia(p_old)).ravel()))
+        members = old.coordinates[i].members
+        j_eq = sum(J[b] * (s / s_p2) ** 2 for b, s in members.items())
+        w_before = float(np.asarray(old.body_motion(x_old, p_old)[1]).ravel()[old.body_names.index("P2")])
+        w_after = float(np.asarray(new.body_motion(x_new, p_new)[1]).ravel()[new.body_names.index("P2")])
+        return {"impulse_nms": abs(j_eq * (w_after - w_before)), "gear_side_inertia_kgm2": j_eq,
+                "impact_energy_loss_j": ke_loss}
+
+
+def simulate(params: PowertrainParams, profile: Profile, variant: str = "no-backlash", chamfer: int = +1,
+             options: Options | None = None, progress=None) -> Result:
+    """Simulate one synchronizer-2 engagement; see :class:`Simulator`."""
+    return Simulator(params, profile, variant, options).run(chamfer, progress)
