@@ -1,4 +1,4 @@
-"""Command line: ``dctctrl modes | bode | calibrate | run EXPERIMENT``.
+"""Command line: ``dctctrl simulate | modes | bode | calibrate | run EXPERIMENT``.
 
 The only module that parses arguments, prints and sets exit codes:
 
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from dctctrl import calibrate as cal
-from dctctrl import linear, params, report
+from dctctrl import linear, params, profiles, report, simulate
 from dctctrl.errors import InputError, SolverError
 from dctctrl.powertrain import build, propshaft_bodies
 
@@ -163,6 +163,39 @@ def cmd_calibrate(args) -> None:
           + f"{res.message}\nresults: {out}" + (f"\nsaved model: {args.save_model}" if args.save_model else ""))
 
 
+def _profile(args, p):
+    if args.pressure is not None and args.profile is not None:
+        raise InputError("give either --pressure or --profile, not both")
+    if args.profile is not None:
+        prof = profiles.load_profile(profiles.resolve_profile(args.profile))
+    else:
+        prof = profiles.from_pressure(profiles.parse_pressure(args.pressure or "2MPa"))
+    profiles.check_limit(prof, p.actuator.p_max, prof.source if args.profile else "--pressure")
+    return prof
+
+
+def _options(args) -> simulate.Options:
+    return simulate.Options(rtol=args.rtol, atol=args.atol)
+
+
+def cmd_simulate(args) -> None:
+    p = _load(args.model)
+    variant = _variant(args)
+    prof = _profile(args, p)
+    res = simulate.simulate(p, prof, variant, chamfer=+1 if args.chamfer == "+" else -1, options=_options(args))
+    tag = f"{prof.max_pressure() / 1e6:g}MPa" if prof.kind == "constant" else Path(prof.source).stem
+    out = Path(args.out) if args.out else RESULTS_DIR / "simulate" / f"{p.name}-{variant}-{tag}"
+    summary = {**res.summary(), "results_dir": str(out)}
+    with report.results_folder(out) as tmp:
+        files = report.save_trajectories(res, tmp, ("npz", *args.format))
+        report.plot_engagement(res, tmp / "engagement.png")
+        report.plot_spectra(res, tmp / "spectra.png")
+        report.write_json(tmp / "summary.json", summary)
+        (tmp / "report.md").write_text(report.engagement_report(res, summary, files + ["summary.json"]))
+    _emit(args, summary, f"{p.name} ({variant}), {prof.describe()}: engagement {1e3 * res.engagement_time_s:.2f} ms, "
+                         f"clonk max {summary['clonk']['max_rad_s']:.4g} rad/s; results: {out}")
+
+
 def cmd_run(args) -> None:
     path = EXPERIMENTS_DIR / f"{args.experiment}.py"
     if not path.exists():
@@ -232,6 +265,17 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--max-nfev", type=_positive_int, default=500, help="evaluation budget (default 500)")
     sp.add_argument("--save-model", help="also write the calibrated TOML to this path")
     sp.set_defaults(func=cmd_calibrate)
+
+    sp = sub.add_parser("simulate", help="simulate a synchronizer engagement")
+    common(sp)
+    sp.add_argument("--pressure", help="constant line pressure, e.g. 2MPa, 20bar, 2e6Pa (default 2MPa)")
+    sp.add_argument("--profile", help="pressure profile TOML (a file or a name in controllers/)")
+    sp.add_argument("--chamfer", choices=["+", "-"], default="+", help="dog chamfer alignment (default +)")
+    sp.add_argument("--rtol", type=_positive_float, default=simulate.Options.rtol, help="relative tolerance")
+    sp.add_argument("--atol", type=_positive_float, default=simulate.Options.atol, help="absolute tolerance")
+    sp.add_argument("--format", action="append", choices=["csv", "mat"], default=[],
+                    help="also write trajectories as CSV or MAT (repeatable)")
+    sp.set_defaults(func=cmd_simulate)
 
     sp = sub.add_parser("run", help="run an experiment from experiments/")
     sp.add_argument("experiment", help="experiment name (file stem in experiments/)")

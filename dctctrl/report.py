@@ -134,3 +134,112 @@ def bode_rows(resp: dict, inputs: list[str], outputs: list[str]):
             cols += [np.abs(h), np.degrees(np.unwrap(np.angle(h)))]
     rows = np.column_stack([resp["f_hz"], *cols])
     return header, [[f"{v:.8g}" for v in row] for row in rows]
+
+
+STAGE_COLORS = {"free_fly_1": "0.92", "cone_wiping": "#fde0c5", "blocking": "#f9c89b", "cone_lock": "k",
+                "ring_unblocking": "#c6dbef", "free_fly_2": "0.85", "dog_indexing": "#c7e9c0", "engaged": "white"}
+
+
+def _shade_stages(ax, stages, label=False):
+    for s in stages:
+        if s["end_s"] > s["start_s"] and s["name"] != "engaged":
+            ax.axvspan(1e3 * s["start_s"], 1e3 * s["end_s"], color=STAGE_COLORS.get(s["name"], "0.9"), alpha=0.8,
+                       lw=0, label=s["name"] if label else None)
+
+
+def plot_engagement(res, path: Path) -> None:
+    """Sleeve/hub and gear speeds (paper's Figs. 2/3), sleeve travel, forces, pressures; stages shaded."""
+    t = 1e3 * res.t
+    sig = res.signals
+    fig, axes = plt.subplots(4, 1, figsize=(10, 11), sharex=True)
+    ax = axes[0]
+    _shade_stages(ax, res.stages, label=True)
+    ax.plot(t, sig["omega_S2"], label="sleeve / hub S2")
+    ax.plot(t, sig["omega_P2"], label="gear P2")
+    ax.plot(t, sig["omega_R2"], "--", lw=0.8, label="blocker ring")
+    ax.set_ylabel("speed [rad/s]")
+    ax.legend(fontsize=7, ncol=4, loc="upper right")
+    ax.set_title(f"{res.model} ({res.variant}), {res.profile.describe()}, chamfer {'+' if res.chamfer > 0 else '-'}: "
+                 f"engagement {1e3 * res.engagement_time_s:.1f} ms")
+    ax = axes[1]
+    _shade_stages(ax, res.stages)
+    ax.plot(t, 1e3 * sig["x_sleeve"], "k")
+    ax.set_ylabel("sleeve travel [mm]")
+    ax = axes[2]
+    _shade_stages(ax, res.stages)
+    ax.plot(t, sig["F_piston"], label="piston pressure force")
+    ax.plot(t, sig["F_axial"], label="sleeve axial force on chamfers")
+    ax.set_ylabel("force [N]")
+    ax.legend(fontsize=7)
+    ax = axes[3]
+    _shade_stages(ax, res.stages)
+    ax.plot(t, 1e-6 * sig["p_L"], "k--", label="line p_L")
+    ax.plot(t, 1e-6 * sig["p_A"], label="apply chamber p_A")
+    ax.plot(t, 1e-6 * sig["p_B"], label="release chamber p_B")
+    ax.set_ylabel("pressure [MPa]")
+    ax.set_xlabel("time since pressure command [ms]")
+    ax.legend(fontsize=7)
+    for a in axes:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_spectra(res, path: Path) -> None:
+    """Amplitude spectra of the propshaft element speeds after lock-up (paper's Figs. 4/5)."""
+    from dctctrl import metrics
+
+    fig, axes = plt.subplots(len(res.propshaft), 1, figsize=(9, 2.3 * len(res.propshaft)), sharex=True)
+    t0 = res.lockup["t_s"]
+    for ax, b in zip(np.atleast_1d(axes), res.propshaft):
+        y = res.signals[f"omega_{b}"] - res.signals["omega_T"] * res.rigid_ratios[b]
+        f, a = metrics.amplitude_spectrum(res.t, y, t0, metrics.CLONK_WINDOW_S)
+        ax.semilogy(f, a + 1e-12)
+        ax.axvspan(*CLONK_BAND_HZ, color="orange", alpha=0.12)
+        ax.set_ylabel(f"|{b}| [rad/s]")
+        ax.grid(which="both", alpha=0.3)
+        ax.set_xlim(0, 6000)
+    np.atleast_1d(axes)[-1].set_xlabel("frequency [Hz]")
+    np.atleast_1d(axes)[0].set_title(f"Propshaft element speed spectra, 100 ms after lock-up: {res.model} "
+                                     f"({res.variant}), {res.profile.describe()}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def save_trajectories(res, folder: Path, formats=("npz",)) -> list[str]:
+    """Write the named signals: NPZ always, CSV and/or MAT on request. Returns the file names."""
+    names = ["t", *res.signals]
+    data = {"t": res.t, **res.signals}
+    units = {"t": "s", **res.units}
+    files = ["trajectories.npz"]
+    np.savez_compressed(folder / "trajectories.npz", **data, units=json.dumps(units))
+    if "csv" in formats:
+        header = [f"{n} [{units[n]}]" for n in names]
+        write_csv(folder / "trajectories.csv", header, np.column_stack([data[n] for n in names]).tolist())
+        files.append("trajectories.csv")
+    if "mat" in formats:
+        import scipy.io
+
+        scipy.io.savemat(folder / "trajectories.mat", {**{n.replace(".", "_"): data[n] for n in names},
+                                                        "units": json.dumps(units)})
+        files.append("trajectories.mat")
+    return files
+
+
+def engagement_report(res, summary: dict, files: list[str]) -> str:
+    rows = [[s["name"], f"{1e3 * s['start_s']:.3f}", f"{1e3 * s['end_s']:.3f}",
+             f"{1e3 * (s['end_s'] - s['start_s']):.3f}"] for s in summary["stages"]]
+    c = summary["clonk"]
+    return (f"# Synchronizer engagement: {res.model} ({res.variant})\n\n"
+            f"Profile: {res.profile.describe()}; chamfer alignment {summary['chamfer']}.\n\n"
+            f"* engagement time: **{1e3 * summary['engagement_time_s']:.2f} ms**\n"
+            f"* lock-up impulse: {summary['lockup_impulse_nms']:.4g} N m s\n"
+            f"* second-bump ratio: {summary['second_bump_ratio']:.3f} (industry target <= 1/3)\n"
+            f"* clonk (RMS 300-5000 Hz, 100 ms after lock-up) per element [rad/s]: "
+            + ", ".join(f"{v:.4g}" for v in c["elements_rad_s"]) + f"; max {c['max_rad_s']:.4g}\n"
+            f"* energy audit residual: {100 * summary['energy_audit']['residual_rel']:.2e} % of the work in\n\n"
+            + markdown_table(["stage", "start [ms]", "end [ms]", "duration [ms]"], rows)
+            + "\n![engagement](engagement.png)\n\n![spectra](spectra.png)\n\n"
+            + "Data: " + ", ".join(f"[{f}]({f})" for f in files) + "\n")

@@ -25,6 +25,7 @@ from scipy.optimize import brentq
 
 from dctctrl import metrics
 from dctctrl.assembly import Model
+from dctctrl.components import LashedSynchronizer
 from dctctrl.errors import InputError, SolverError
 from dctctrl.linear import rigid_body_pattern
 from dctctrl.params import PowertrainParams
@@ -58,7 +59,7 @@ class Options:
 #: Named output signals and their units.
 SIGNAL_UNITS = {
     "p_L": "Pa", "valve_opening": "-", "p_A": "Pa", "p_B": "Pa", "x_sleeve": "m", "v_sleeve": "m/s",
-    "F_piston": "N", "F_axial": "N", "T_cone": "N m", "slip": "rad/s", "film": "m",
+    "F_piston": "N", "F_axial": "N", "T_cone": "N m", "slip": "rad/s", "T_dog": "N m", "film": "m",
     "kinetic": "J", "potential": "J",
 }
 
@@ -85,6 +86,47 @@ class Result:
     @property
     def engagement_time_s(self) -> float:
         return metrics.engagement_time(self.stages, final_stage="engaged")
+
+    def stage_window(self, *names) -> tuple[float, float]:
+        return metrics.stage_window(self.stages, *names)
+
+    def lockup_impulse_nms(self) -> float:
+        """Angular impulse through the dog teeth at lock-up [N m s].
+
+        No backlash: the plastic impact of gear and hub (momentum exchange). With
+        backlash: the largest |integral of the dog-teeth torque| within 5 ms of
+        the trap, i.e. the momentum the first tooth impacts carry.
+        """
+        if self.variant == "no-backlash":
+            return float(self.lockup["impulse_nms"])
+        t0 = self.lockup["t_s"]
+        sel = (self.t >= t0) & (self.t <= t0 + 5e-3)
+        t, T = self.t[sel], self.signals["T_dog"][sel]
+        integral = np.concatenate([[0.0], np.cumsum(0.5 * (T[1:] + T[:-1]) * np.diff(t))])
+        return float(np.max(np.abs(integral)))
+
+    def second_bump_ratio(self) -> float:
+        """Peak sleeve axial force in dog indexing over the peak during synchronization (blocking)."""
+        return metrics.second_bump_ratio(self.t, self.signals["F_axial"], self.stage_window("blocking"),
+                                         self.stage_window("dog_indexing"))
+
+    def summary(self) -> dict:
+        """The JSON contract of ``dctctrl simulate``."""
+        c = self.clonk()
+        return {
+            "model": self.model, "variant": self.variant, "pressure_pa": self.profile.max_pressure(),
+            "profile": self.profile.to_dict(), "chamfer": "+" if self.chamfer > 0 else "-",
+            "engagement_time_s": self.engagement_time_s,
+            "stages": [{"name": s["name"], "start_s": float(s["start_s"]), "end_s": float(s["end_s"])}
+                       for s in self.stages],
+            "events": [{**e, "t_s": float(e["t_s"])} for e in self.events],
+            "lockup_impulse_nms": self.lockup_impulse_nms(),
+            "slip_at_lockup_rad_s": float(self.lockup["slip_before_rad_s"]),
+            "second_bump_ratio": self.second_bump_ratio(),
+            "clonk": {"elements_rad_s": [float(v) for v in c.elements_rad_s], "max_rad_s": float(c.max_rad_s)},
+            "energy_audit": {k: float(v) for k, v in self.audit.items()},
+            "solver": {"rtol": self.options.rtol, "atol": self.options.atol, "dt_out_s": self.options.dt_out},
+        }
 
     def clonk(self) -> metrics.Clonk:
         """The clonk metric of BRIEF section 4 on the propshaft element speeds."""
@@ -185,6 +227,13 @@ class _Stage:
         else:
             add("T_cone", ca.substitute(m.constraint_load["R2"], m.u_sym, u))
         add("slip", s.omega["P2"] - s.omega["S2"])
+        teeth = self.comp("sync2")
+        if teeth is None:
+            add("T_dog", 0.0)
+        elif isinstance(teeth, LashedSynchronizer):
+            add("T_dog", teeth.loads(s)["S2"])
+        else:  # rigid: the constraint torque the gear exerts on the hub side
+            add("T_dog", -ca.substitute(m.constraint_load["P2"], m.u_sym, u))
         add("film", s.z["cone.film"] if "cone.film" in s.z else 0.0)
         add("kinetic", kin)
         add("potential", pot)
