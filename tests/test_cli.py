@@ -79,6 +79,16 @@ def _bad_model(tmp_path, old, new):
     (lambda t: ["calibrate", "--fit", "crank.kk"], "crank.kk"),
     (lambda t: ["calibrate", "--targets", str(t / "none.csv")], "none.csv"),
     (lambda t: ["run", "nosuchexperiment"], "nosuchexperiment"),
+    (lambda t: ["simulate", "--pressure", "-1MPa"], "--pressure"),
+    (lambda t: ["simulate", "--pressure", "20MPa"], "p_max"),
+    (lambda t: ["simulate", "--pressure", "two"], "--pressure"),
+    (lambda t: ["simulate", "--pressure", "nan"], "--pressure"),
+    (lambda t: ["simulate", "--profile", str(t / "nope.toml")], "nope.toml"),
+    (lambda t: ["simulate", "--pressure", "2MPa", "--profile", "step"], "--profile"),
+    (lambda t: ["simulate", "--chamfer", "x"], "--chamfer"),
+    (lambda t: ["simulate", "--rtol", "-1"], "--rtol"),
+    (lambda t: ["simulate", "--format", "xlsx"], "--format"),
+    (lambda t: ["simulate", _bad_model(t, "p_max = 1.2e7", "p_max = 1.2e9")], "actuator.p_max"),
 ])
 def test_bad_input_exits_2_with_one_line_and_no_results(tmp_path, capsys, make_args, needle):
     out = tmp_path / "results_here"
@@ -119,3 +129,24 @@ def test_experiments_quick_mode(tmp_path, capsys, experiment):
     assert any(p.suffix == ".png" for p in out.iterdir()) and any(p.suffix == ".md" for p in out.iterdir())
     if experiment == "table1":
         assert summary["no-backlash"]["within_2pct"] == 13
+
+
+def test_simulate_json_contract(tmp_path, capsys):
+    out = tmp_path / "sim"
+    assert main(["simulate", "--pressure", "100bar", "--rtol", "1e-6", "--atol", "1e-8", "--format", "csv",
+                 "--format", "mat", "--out", str(out), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    for key in ("model", "variant", "pressure_pa", "engagement_time_s", "stages", "lockup_impulse_nms",
+                "second_bump_ratio", "clonk", "results_dir"):
+        assert key in data, key
+    assert data["pressure_pa"] == pytest.approx(10e6)
+    assert len(data["clonk"]["elements_rad_s"]) == 4
+    assert data["clonk"]["max_rad_s"] == pytest.approx(max(data["clonk"]["elements_rad_s"]))
+    assert [s["name"] for s in data["stages"]][-1] == "engaged"
+    assert data["engagement_time_s"] == pytest.approx(data["stages"][-1]["start_s"])
+    for name in ("trajectories.npz", "trajectories.csv", "trajectories.mat", "engagement.png", "spectra.png",
+                 "summary.json", "report.md"):
+        assert (out / name).stat().st_size > 0
+    import scipy.io
+    mat = scipy.io.loadmat(out / "trajectories.mat")
+    assert "omega_SH1" in mat and "t" in mat

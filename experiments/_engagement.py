@@ -1,0 +1,231 @@
+"""Shared pieces of the engagement experiments (fig2_fig4, fig3_fig5, chamfer_alignment, ...).
+
+Not an experiment itself: the leading underscore keeps it out of ``dctctrl run``.
+The experiment files load it with :func:`load` (they are themselves loaded by
+file location, so ``experiments`` is not a package).
+
+Every number here comes from the :class:`dctctrl.simulate.Result` methods and
+:mod:`dctctrl.metrics` (the clonk metric, the spectra and the band energy are
+defined there once); this module only runs cases, tabulates and plots.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from dctctrl import metrics, profiles, report  # noqa: E402
+from dctctrl.simulate import Options, Result, Simulator  # noqa: E402
+
+#: Quick-mode solver settings (about 3-4 s a run).
+QUICK_OPTIONS = Options(rtol=1e-6, atol=1e-8)
+#: Full-mode solver settings: the simulator defaults (the tightest level of the convergence study).
+FULL_OPTIONS = Options()
+#: The band of the paper's Fig. 5 discussion ("more frequencies ... between 1000 and 3000 Hz").
+BAND_1_3_KHZ = (1000.0, 3000.0)
+CLONK_BAND_HZ = metrics.CLONK_BAND_HZ
+#: Stages with a duration, in order (cone_lock is an instant).
+TIMED_STAGES = ("free_fly_1", "cone_wiping", "blocking", "ring_unblocking", "free_fly_2", "dog_indexing")
+
+
+def log(msg: str) -> None:
+    """Progress on stderr (stdout belongs to ``dctctrl ... --json``)."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+@dataclass
+class Case:
+    """One simulated engagement and its label."""
+
+    label: str
+    pressure_pa: float
+    variant: str
+    chamfer: int
+    result: Result
+    wall_s: float
+
+
+def run_cases(p, pressure_pa: float, variant: str, options: Options, chamfers=(+1,), label: str = "") -> list[Case]:
+    """One :class:`Simulator` for (params, constant pressure, variant, options), one run per chamfer."""
+    t0 = time.perf_counter()
+    sim = Simulator(p, profiles.constant(pressure_pa), variant, options)
+    build = time.perf_counter() - t0
+    out = []
+    for c in chamfers:
+        t1 = time.perf_counter()
+        res = sim.run(c)
+        wall = time.perf_counter() - t1 + (build if not out else 0.0)
+        lab = label or f"{variant} {pressure_pa / 1e6:g} MPa chamfer {'+' if c > 0 else '-'}"
+        log(f"  {lab}: engagement {1e3 * res.engagement_time_s:.2f} ms, clonk max "
+            f"{res.clonk().max_rad_s:.4g} rad/s ({wall:.1f} s)")
+        out.append(Case(lab, pressure_pa, variant, c, res, wall))
+    return out
+
+
+def run_one(p, pressure_pa: float, variant: str, options: Options, chamfer: int = +1, label: str = "") -> Case:
+    return run_cases(p, pressure_pa, variant, options, (chamfer,), label)[0]
+
+
+# ------------------------------------------------------------------ measures
+
+def element_speeds(res: Result) -> np.ndarray:
+    """Propshaft element speeds with the rigid-body motion removed (as in the clonk metric), shape (n, 4)."""
+    speeds = np.column_stack([res.signals[f"omega_{b}"] for b in res.propshaft])
+    ratios = np.array([res.rigid_ratios[b] for b in res.propshaft])
+    return metrics.remove_rigid_body(speeds, res.signals["omega_T"], ratios)
+
+
+def spectra(res: Result) -> tuple[np.ndarray, np.ndarray]:
+    """Amplitude spectra of the propshaft element speeds over the clonk window after lock-up (Figs. 4/5)."""
+    return metrics.amplitude_spectrum(res.t, element_speeds(res), res.lockup["t_s"], metrics.CLONK_WINDOW_S)
+
+
+def band_energy(res: Result, band=BAND_1_3_KHZ) -> np.ndarray:
+    """Band energy of each element's spectrum [(rad/s)^2] (:func:`dctctrl.metrics.band_energy`)."""
+    f, a = spectra(res)
+    return np.atleast_1d(metrics.band_energy(f, a, band))
+
+
+def peak_frequencies(res: Result, band=CLONK_BAND_HZ) -> list[float]:
+    """Frequency of the largest spectral line of each element inside ``band`` [Hz]."""
+    f, a = spectra(res)
+    sel = (f >= band[0]) & (f <= band[1])
+    return [float(f[sel][np.argmax(a[sel, k])]) for k in range(a.shape[1])]
+
+
+def stage_durations_ms(res: Result) -> dict:
+    d = {n: 0.0 for n in TIMED_STAGES}
+    for s in res.stages:
+        if s["name"] in d:
+            d[s["name"]] += 1e3 * (float(s["end_s"]) - float(s["start_s"]))
+    return d
+
+
+def measures(res: Result) -> dict:
+    """The numbers every engagement table reports (JSON-able floats)."""
+    c = res.clonk()
+    return {
+        "engagement_time_ms": 1e3 * res.engagement_time_s,
+        "clonk_elements_rad_s": [float(v) for v in c.elements_rad_s],
+        "clonk_max_rad_s": float(c.max_rad_s),
+        "lockup_impulse_nms": float(res.lockup_impulse_nms()),
+        "slip_at_lockup_rad_s": float(res.lockup["slip_before_rad_s"]),
+        "second_bump_ratio": float(res.second_bump_ratio()),
+        "band_energy_1_3khz": [float(v) for v in band_energy(res)],
+        "peak_hz": peak_frequencies(res),
+        "stage_ms": stage_durations_ms(res),
+        "energy_residual_rel": float(res.audit["residual_rel"]),
+    }
+
+
+def options_dict(o: Options) -> dict:
+    return {"rtol": o.rtol, "atol": o.atol, "dt_out_s": o.dt_out, "event_tol_s": o.event_tol}
+
+
+#: CSV columns of :func:`measure_row`, after the caller's leading columns.
+MEASURE_HEADER = (["engagement_time_ms"] + [f"clonk_SH{k} [rad/s]" for k in range(1, 5)] + ["clonk_max [rad/s]"]
+                  + ["lockup_impulse [N m s]", "slip_at_lockup [rad/s]", "second_bump_ratio"]
+                  + [f"E_1_3kHz_SH{k} [(rad/s)^2]" for k in range(1, 5)]
+                  + [f"peak_SH{k} [Hz]" for k in range(1, 5)]
+                  + [f"{n} [ms]" for n in TIMED_STAGES] + ["energy_residual_rel"])
+
+
+def measure_row(m: dict) -> list[str]:
+    return ([f"{m['engagement_time_ms']:.4f}"] + [f"{v:.5g}" for v in m["clonk_elements_rad_s"]]
+            + [f"{m['clonk_max_rad_s']:.5g}", f"{m['lockup_impulse_nms']:.5g}", f"{m['slip_at_lockup_rad_s']:.4f}",
+               f"{m['second_bump_ratio']:.4f}"]
+            + [f"{v:.5g}" for v in m["band_energy_1_3khz"]] + [f"{v:.0f}" for v in m["peak_hz"]]
+            + [f"{m['stage_ms'][n]:.4f}" for n in TIMED_STAGES] + [f"{m['energy_residual_rel']:.3g}"])
+
+
+# ------------------------------------------------------------------ figures
+
+def _shade(ax, stages):
+    for s in stages:
+        if s["end_s"] > s["start_s"] and s["name"] != "engaged":
+            ax.axvspan(1e3 * s["start_s"], 1e3 * s["end_s"], color=report.STAGE_COLORS.get(s["name"], "0.9"),
+                       alpha=0.8, lw=0, label=s["name"])
+
+
+def plot_speeds(cases: list[Case], path: Path, title: str, after_ms: float = 40.0, ncols: int = 2) -> None:
+    """Sleeve/hub and gear speeds against time, one panel per case (the paper's Figs. 2 and 3)."""
+    n = len(cases)
+    ncols = min(ncols, n)
+    nrows = -(-n // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(6.5 * ncols, 3.6 * nrows), squeeze=False)
+    for ax, c in zip(axes.flat, cases):
+        r = c.result
+        t = 1e3 * r.t
+        _shade(ax, r.stages)
+        ax.plot(t, r.signals["omega_S2"], lw=1.0, label="sleeve / hub S2")
+        ax.plot(t, r.signals["omega_P2"], lw=1.0, label="gear P2")
+        ax.plot(t, r.signals["omega_R2"], "--", lw=0.7, color="0.4", label="blocker ring R2")
+        t_lock = 1e3 * r.lockup["t_s"]
+        ax.axvline(t_lock, color="k", lw=0.8, ls=":")
+        ax.set_xlim(0, t_lock + after_ms)
+        sel = r.t <= r.lockup["t_s"] + 1e-3 * after_ms
+        lo = min(r.signals["omega_S2"][sel].min(), r.signals["omega_P2"][sel].min())
+        hi = max(r.signals["omega_S2"][sel].max(), r.signals["omega_P2"][sel].max())
+        pad = 0.08 * (hi - lo)
+        ax.set_ylim(lo - pad, hi + pad)
+        ax.set_title(f"{c.label}: engagement {1e3 * r.engagement_time_s:.1f} ms", fontsize=10)
+        ax.set_xlabel("time since pressure command [ms]")
+        ax.set_ylabel("speed [rad/s]")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    uniq = dict(zip(labels, handles))
+    fig.legend(list(uniq.values()), list(uniq.keys()), loc="lower center", ncol=min(len(uniq), 6), fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.06 if nrows > 1 else 0.1, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_spectra(series: list[tuple[str, Result, dict]], path: Path, title: str, extra_band=None) -> None:
+    """Amplitude spectra of the 4 propshaft element speeds, one panel per element, one line per series.
+
+    ``series``: ``(label, result, matplotlib line kwargs)``. The clonk band is shaded orange,
+    ``extra_band`` (e.g. 1-3 kHz) hatched.
+    """
+    fig, axes = plt.subplots(4, 1, figsize=(10, 11), sharex=True)
+    for label, res, kw in series:
+        f, a = spectra(res)
+        for k, ax in enumerate(axes):
+            ax.semilogy(f, a[:, k] + 1e-12, lw=0.8, label=label, **kw)
+    for k, ax in enumerate(axes):
+        ax.axvspan(*CLONK_BAND_HZ, color="orange", alpha=0.12, label="clonk band 300-5000 Hz")
+        if extra_band:
+            ax.axvspan(*extra_band, facecolor="none", edgecolor="0.5", hatch="//", lw=0, alpha=0.5,
+                       label=f"{extra_band[0]:g}-{extra_band[1]:g} Hz")
+        ax.set_xlim(0, 6000)
+        ax.set_ylim(bottom=1e-6)
+        ax.set_ylabel(f"element {k + 1} (SH{k + 1})\namplitude [rad/s]")
+        ax.grid(which="both", alpha=0.3)
+    axes[-1].set_xlabel("frequency [Hz]")
+    handles, labels = axes[0].get_legend_handles_labels()
+    uniq = dict(zip(labels, handles))
+    axes[0].legend(list(uniq.values()), list(uniq.keys()), fontsize=7, ncol=4, loc="upper right")
+    axes[0].set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def pressure_colors(pressures_mpa) -> dict:
+    cmap = plt.get_cmap("viridis")
+    n = max(len(pressures_mpa) - 1, 1)
+    return {p: cmap(0.9 * i / n) for i, p in enumerate(sorted(pressures_mpa))}
+
+
+def fmt(v, spec=".4g") -> str:
+    return format(v, spec)

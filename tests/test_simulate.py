@@ -1,0 +1,116 @@
+"""Engagement simulation: the paper's engagement times, convergence, energy, stick/slip, events."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import casadi as ca
+
+from dctctrl import params, profiles
+from dctctrl.errors import SolverError
+from dctctrl.powertrain import STAGES
+from dctctrl.simulate import Options, Simulator
+
+FAST = Options(rtol=1e-7, atol=1e-9)
+
+
+def run(p, pressure, variant="no-backlash", chamfer=+1, options=FAST):
+    return Simulator(p, profiles.constant(pressure), variant, options).run(chamfer)
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return params.reference()
+
+
+@pytest.fixture(scope="module")
+def runs(ref):
+    """No-backlash engagements at 1-5 and 10 MPa."""
+    return {mpa: run(ref, mpa * 1e6) for mpa in (1, 2, 3, 4, 5, 10)}
+
+
+def test_engagement_times_match_paper_section_4_1(runs):
+    t = {mpa: 1e3 * r.engagement_time_s for mpa, r in runs.items()}
+    assert 120 <= t[1] <= 160, t
+    assert 50 <= t[2] <= 70, t
+    assert 15 <= t[10] <= 25, t
+    seq = [t[m] for m in (1, 2, 3, 4, 5, 10)]
+    assert all(a > b for a, b in zip(seq, seq[1:])), seq
+
+
+def test_every_stage_transition_fires_in_order(runs, ref):
+    expected = list(STAGES)
+    for r in [*runs.values(), run(ref, 10e6, chamfer=-1), run(ref, 10e6, "backlash")]:
+        assert [s["name"] for s in r.stages] == expected
+        for a, b in zip(r.stages, r.stages[1:]):
+            assert b["start_s"] == a["end_s"]
+
+
+def test_energy_audit_closes_within_one_percent(runs):
+    for r in runs.values():
+        a = r.audit
+        assert a["work_in_j"] > 0
+        assert abs(a["residual_j"]) < 0.01 * a["work_in_j"], a
+
+
+def test_tightening_tolerances_tenfold_converges(ref, runs):
+    """10 MPa, no backlash: 1e-7 -> 1e-8 moves engagement time < 0.5% and clonk < 5%."""
+    base = runs[10]
+    tight = run(ref, 10e6, options=Options(rtol=1e-8, atol=1e-10))
+    assert abs(base.engagement_time_s / tight.engagement_time_s - 1) < 0.005
+    assert abs(base.clonk().max_rad_s / tight.clonk().max_rad_s - 1) < 0.05
+
+
+def _unblocking(r):
+    t0, t1 = r.stage_window("ring_unblocking")
+    return (r.t > t0) & (r.t < t1)
+
+
+def _static_limit(p, r, sel):
+    s = p.synchronizer
+    return s.mu_static * r.signals["F_axial"][sel] * s.cone_radius / np.sin(s.cone_angle)
+
+
+def test_cone_lock_is_exact_stick(ref, runs):
+    """While the cone is locked the ring-gear slip is zero to round-off and the torque stays below the limit."""
+    r = runs[2]
+    sel = _unblocking(r)
+    assert sel.sum() > 100
+    slip = r.signals["omega_R2"][sel] - r.signals["omega_P2"][sel]
+    assert np.max(np.abs(slip)) < 1e-9 * np.max(np.abs(r.signals["omega_P2"]))
+    assert np.all(np.abs(r.signals["T_cone"][sel]) < _static_limit(ref, r, sel))
+
+
+def test_cone_unlocks_exactly_when_the_static_limit_is_exceeded(ref, runs):
+    r = runs[10]
+    sel = _unblocking(r)
+    ratio = np.max(np.abs(r.signals["T_cone"][sel]) / _static_limit(ref, r, sel))
+    mu = ref.synchronizer.mu_static
+    holds = params.replace(ref, {"synchronizer.mu_static": mu * ratio * 1.02})
+    assert [s["name"] for s in run(holds, 10e6).stages][-1] == "engaged"
+    slips = params.replace(ref, {"synchronizer.mu_static": mu * ratio * 0.98})
+    with pytest.raises(SolverError, match="broke loose"):
+        run(slips, 10e6)
+
+
+def test_first_stage_agrees_with_scipy_radau(ref):
+    """The free-fly stage from the initial state: CVODES against scipy's Radau on the same f."""
+    sim = Simulator(ref, profiles.constant(2e6), "no-backlash", Options(rtol=1e-10, atol=1e-12, chunk=200))
+    st = sim.stages["free_fly_1"]
+    x0, _ = sim.initial_state()
+    p = sim._with_stage_params(st.model, {})
+    t_end = 200 * 1e-5
+    xf = np.asarray(st.F(x0=x0, p=np.concatenate([p, [0.0]]))["xf"])[:, -1]
+    t = ca.SX.sym("t")
+    u = st.u_fn(t, 0.0)
+    f = ca.Function("rhs", [t, st.model.x_sym], [st.model.f(st.model.x_sym, u, p)])
+    jac = ca.Function("rhs_jac", [t, st.model.x_sym], [ca.jacobian(f(t, st.model.x_sym), st.model.x_sym)])
+    sol = solve_ivp(lambda tt, x: np.asarray(f(tt, x)).ravel(), (0, t_end), x0, method="Radau", rtol=1e-10,
+                    atol=1e-12, jac=lambda tt, x: np.asarray(jac(tt, x)))
+    assert sol.success
+    scale = np.maximum(np.abs(xf), 1e-6 * np.max(np.abs(xf)))
+    assert np.max(np.abs(sol.y[:, -1] - xf) / scale) < 1e-5
+
+
+def test_backlash_carries_more_clonk_than_no_backlash_at_10_mpa(ref, runs):
+    assert run(ref, 10e6, "backlash").clonk().max_rad_s > runs[10].clonk().max_rad_s
