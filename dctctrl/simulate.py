@@ -140,6 +140,7 @@ class _Stage:
 
     def __init__(self, params, variant, name, profile, throttle, opts: Options):
         self.name = name
+        self._maps = {}
         self.model = m = build(params, variant, f"stage:{name}")
         t = ca.SX.sym("t")
         t0 = ca.SX.sym("t0")
@@ -165,6 +166,14 @@ class _Stage:
                                                            if self.indicators else ca.SX(0, 1)])
         self.out_names, out = self._outputs(u, kin, pot)
         self.out = ca.Function("out", [m.x_sym, p, t, t0], [ca.vertcat(*out)])
+
+    def evaluate(self, fn, X, p, tau, t0):
+        """``fn(x, p, t, t0)`` on every column of ``X`` at once (columns x times ``tau``)."""
+        key = (fn.name(), X.shape[1])
+        if key not in self._maps:
+            self._maps[key] = fn.map(X.shape[1])
+        n = X.shape[1]
+        return np.asarray(self._maps[key](X, np.tile(p[:, None], (1, n)), tau.reshape(1, -1), np.full((1, n), t0)))
 
     def comp(self, name):
         return next((c for c in self.model.graph.components if c.name == name), None)
@@ -399,8 +408,7 @@ class Simulator:
                 tg = np.concatenate([tg[:k], [nxt_break]])
             fired = None
             if st.indicators:
-                G = np.column_stack([np.asarray(st.g(x, p, 0.0, t)).ravel()]
-                                    + [np.asarray(st.g(X[:, k], p, tg[k] - t, t)).ravel() for k in range(len(tg))])
+                G = st.evaluate(st.g, np.column_stack([x, X]), p, np.concatenate([[0.0], tg - t]), t)
                 if np.any(G[:, 0] <= 0):  # already past at the start of the stage
                     fired = (0, np.where(G[:, 0] <= 0)[0])
                 for k in range(1, G.shape[1]):
@@ -500,7 +508,7 @@ class Simulator:
         return p
 
     def _store(self, ts, ys, st, X, p, tg, t0):
-        Y = np.column_stack([np.asarray(st.out(X[:, k], p, tg[k] - t0, t0)).ravel() for k in range(X.shape[1])])
+        Y = st.evaluate(st.out, X, p, np.asarray(tg, float) - t0, t0)
         ts.append(np.asarray(tg, float))
         ys.append(Y)
 
