@@ -27,6 +27,7 @@ from dctctrl import metrics
 from dctctrl.assembly import Model
 from dctctrl.components import LashedSynchronizer
 from dctctrl.errors import InputError, SolverError
+from dctctrl.integrators import Cvodes, StageODE
 from dctctrl.linear import rigid_body_pattern
 from dctctrl.params import PowertrainParams
 from dctctrl.powertrain import STAGE_PARAMETERS, VARIANTS, build, propshaft_bodies
@@ -45,6 +46,7 @@ class Options:
     post_lockup : simulated time after full engagement [s] (the clonk window plus margin).
     t_max : give up if full engagement has not happened by then [s].
     event_tol : event-time tolerance [s].
+    integrator : :class:`dctctrl.integrators.Cvodes` (default) or :class:`dctctrl.integrators.Scipy`.
     """
 
     rtol: float = 1e-8
@@ -54,6 +56,7 @@ class Options:
     post_lockup: float = 0.11
     t_max: float = 1.0
     event_tol: float = 1e-12
+    integrator: object = None  # a method from dctctrl.integrators; None: Cvodes()
 
 
 #: Named output signals and their units.
@@ -144,7 +147,6 @@ class _Stage:
         self.model = m = build(params, variant, f"stage:{name}")
         t = ca.SX.sym("t")
         t0 = ca.SX.sym("t0")
-        h = ca.SX.sym("h")
         p = m.p_sym
         u_of = {"throttle": throttle, "T_e": 0.0, "p_L": profile.expr(t0 + t)}
         u = ca.vertcat(*[u_of[n] for n in m.input_names])
@@ -152,14 +154,8 @@ class _Stage:
         kin, pot, diss, pin = (ca.substitute(e, m.u_sym, u) for e in m.energy(m.x_sym, m.u_sym, p))
         stored = ca.substitute(m.stored_power(m.x_sym, m.u_sym, p), m.u_sym, u)
         quad = ca.vertcat(pin, diss, stored)
-        sopts = dict(abstol=opts.atol, reltol=opts.rtol, max_num_steps=200000, quad_err_con=True)
-        grid = opts.dt_out * np.arange(1, opts.chunk + 1)
-        self.F = ca.integrator(f"F_{name}", "cvodes", {"x": m.x_sym, "p": ca.vertcat(p, t0), "t": t, "ode": xdot,
-                                                      "quad": quad}, 0.0, grid, sopts)
-        tau = ca.SX.sym("tau")
-        scaled = {"x": m.x_sym, "p": ca.vertcat(p, t0, h), "t": tau,
-                  "ode": h * ca.substitute(xdot, t, h * tau), "quad": h * ca.substitute(quad, t, h * tau)}
-        self.Fh = ca.integrator(f"Fh_{name}", "cvodes", scaled, 0.0, 1.0, sopts)
+        self.ode = StageODE(name, m.x_sym, ca.vertcat(p, t0), t, xdot, quad)
+        self.integ = (opts.integrator or Cvodes()).build(self.ode, opts.dt_out, opts.chunk, opts.rtol, opts.atol)
         self.u_fn = ca.Function("u", [t, t0], [u])
         self.indicators = self._indicators(params, u)
         self.g = ca.Function("g", [m.x_sym, p, t, t0], [ca.vertcat(*[e for _, e, _ in self.indicators])
@@ -391,21 +387,18 @@ class Simulator:
             nb = min(o.chunk, max(1, int(math.ceil(horizon / o.dt_out - 1e-9))))
             nxt_break = next((b for b in breaks if b > t + 1e-15), None)
             try:
-                res = st.F(x0=x, p=np.concatenate([p, [t]]))
-            except RuntimeError as exc:
-                raise SolverError(f"CVODES failed in stage {stage} after t = {t:.6f} s ({str(exc).splitlines()[0]}); "
-                                  "try a looser --rtol/--atol or a smoother pressure profile") from None
-            X = np.asarray(res["xf"])[:, :nb]
-            Q = np.asarray(res["qf"])[:, :nb]
-            tg = t + o.dt_out * np.arange(1, nb + 1)
-            if nxt_break is not None and nxt_break < tg[-1] - 1e-15:
-                # stop the chunk exactly at a profile breakpoint
-                h = nxt_break - t
-                k = int(np.searchsorted(tg, nxt_break))
-                rh = st.Fh(x0=x, p=np.concatenate([p, [t, h]]))
-                X = np.column_stack([X[:, :k], np.asarray(rh["xf"])])
-                Q = np.column_stack([Q[:, :k], np.asarray(rh["qf"])])
-                tg = np.concatenate([tg[:k], [nxt_break]])
+                X, Q = st.integ.grid(x, np.concatenate([p, [t]]), nb)
+                tg = t + o.dt_out * np.arange(1, nb + 1)
+                if nxt_break is not None and nxt_break < tg[-1] - 1e-15:
+                    # stop the chunk exactly at a profile breakpoint
+                    k = int(np.searchsorted(tg, nxt_break))
+                    xb, qb = st.integ.advance(x, np.concatenate([p, [t]]), nxt_break - t)
+                    X, Q = np.column_stack([X[:, :k], xb]), np.column_stack([Q[:, :k], qb])
+                    tg = np.concatenate([tg[:k], [nxt_break]])
+            except (RuntimeError, SolverError) as exc:
+                raise SolverError(f"integration failed in stage {stage} after t = {t:.6f} s "
+                                  f"({str(exc).splitlines()[0]}); try a looser --rtol/--atol or a smoother "
+                                  "pressure profile") from None
             fired = None
             if st.indicators:
                 G = st.evaluate(st.g, np.column_stack([x, X]), p, np.concatenate([[0.0], tg - t]), t)
@@ -518,8 +511,7 @@ class Simulator:
         def state_at(h):
             if h <= 0:
                 return x_prev, np.zeros(3)
-            r = st.Fh(x0=x_prev, p=np.concatenate([p, [t_prev, h]]))
-            return np.asarray(r["xf"]).ravel(), np.asarray(r["qf"]).ravel()
+            return st.integ.advance(x_prev, np.concatenate([p, [t_prev]]), h)
 
         def g(h, i):
             xh, _ = state_at(h)

@@ -100,7 +100,7 @@ def test_first_stage_agrees_with_scipy_radau(ref):
     x0, _ = sim.initial_state()
     p = sim._with_stage_params(st.model, {})
     t_end = 200 * 1e-5
-    xf = np.asarray(st.F(x0=x0, p=np.concatenate([p, [0.0]]))["xf"])[:, -1]
+    xf = st.integ.grid(x0, np.concatenate([p, [0.0]]), 200)[0][:, -1]
     t = ca.SX.sym("t")
     u = st.u_fn(t, 0.0)
     f = ca.Function("rhs", [t, st.model.x_sym], [st.model.f(st.model.x_sym, u, p)])
