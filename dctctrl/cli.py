@@ -196,6 +196,24 @@ def cmd_simulate(args) -> None:
                          f"clonk max {summary['clonk']['max_rad_s']:.4g} rad/s; results: {out}")
 
 
+def cmd_bench(args) -> None:
+    from dctctrl import bench
+
+    p = _load(args.model)
+    out = Path(args.out) if args.out else RESULTS_DIR / "bench" / p.name
+    res = bench.run(p, quick=args.quick, progress=lambda msg: print(msg, file=sys.stderr))
+    summary = {**res["summary"], "results_dir": str(out)}
+    keys = ["case", "method", "wall_s", "engagement_time_rel", "clonk_rel", "final_state_rel"]
+    rows = [[r.get(k, "") if not isinstance(r.get(k), float) else f"{r[k]:.4g}" for k in keys] for r in res["rows"]]
+    with report.results_folder(out) as tmp:
+        report.write_csv(tmp / "bench.csv", keys, rows)
+        report.write_json(tmp / "summary.json", summary)
+        (tmp / "report.md").write_text(f"# Simulation benchmark: {p.name}\n\nMeasured in one run on this machine.\n\n"
+                                       + report.markdown_table(keys, rows)
+                                       + f"\n```json\n{json.dumps(res['summary'], indent=2)}\n```\n")
+    _emit(args, summary, report.markdown_table(keys, rows) + f"results: {out}")
+
+
 def cmd_run(args) -> None:
     path = EXPERIMENTS_DIR / f"{args.experiment}.py"
     if not path.exists():
@@ -210,6 +228,28 @@ def cmd_run(args) -> None:
         summary["results_dir"] = str(out)
         report.write_json(tmp / "summary.json", summary)
     _emit(args, summary, f"{args.experiment}: results in {out}")
+
+
+def cmd_sweep(args) -> None:
+    """A grid of engagements; Ctrl-C (exit 130) or a dead worker (exit 3) keep the finished runs for a resume."""
+    from dctctrl import sweep
+
+    if args.backlash and args.variant is not None:
+        raise InputError("give either --backlash or --variant, not both (--backlash is --variant backlash)")
+    variant = "backlash" if args.backlash else (args.variant or sweep.DEFAULT_VARIANT)
+    grid = sweep.make_grid(args.model, pressure=args.pressure, chamfer=args.chamfer, variant=variant,
+                           param=args.param, rtol=args.rtol, atol=args.atol)
+    out = Path(args.out) if args.out else RESULTS_DIR / "sweep" / grid.model
+    try:
+        summary = sweep.run_sweep(grid, out, workers=args.workers, scheduler=args.scheduler)
+    except sweep.SweepStopped as exc:
+        print(exc, file=sys.stderr)
+        raise SystemExit(exc.exit_code) from None
+    c = summary["counts"]
+    rate = f", {summary['runs_per_second']:.3g} runs/s" if summary["runs_per_second"] else ""
+    _emit(args, summary, f"{grid.model}: {c['ok']} of {c['total']} runs ok ({c['computed']} computed, "
+                         f"{c['resumed']} resumed, {c['failed']} failed) in {summary['wall_s']:.1f} s on "
+                         f"{summary['workers']} workers{rate}; results: {out}")
 
 
 def _positive_float(text: str) -> float:
@@ -277,12 +317,35 @@ def make_parser() -> argparse.ArgumentParser:
                     help="also write trajectories as CSV or MAT (repeatable)")
     sp.set_defaults(func=cmd_simulate)
 
+    sp = sub.add_parser("bench", help="benchmark the simulator against the paper's solver and scipy")
+    sp.add_argument("model", nargs="?", help="parameter file or name in models/ (default: reference)")
+    sp.add_argument("--quick", action="store_true", help="smoke run: one case, short window")
+    sp.add_argument("--out", help="results folder")
+    sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    sp.set_defaults(func=cmd_bench)
+
     sp = sub.add_parser("run", help="run an experiment from experiments/")
     sp.add_argument("experiment", help="experiment name (file stem in experiments/)")
     sp.add_argument("--quick", action="store_true", help="small, fast version (smoke test)")
     sp.add_argument("--out", help="results folder")
     sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sp.set_defaults(func=cmd_run)
+
+    sp = sub.add_parser("sweep", help="a grid of engagements in parallel (local processes or a Dask cluster)")
+    common(sp)
+    sp.add_argument("--pressure", default="1MPa:10MPa:10",
+                    help="line pressures: LO:HI:N (N points, ends included) or a list, e.g. 1MPa,2.5MPa "
+                    "(default 1MPa:10MPa:10)")
+    sp.add_argument("--chamfer", default="+,-", help="chamfer alignments, e.g. + or +,- (default +,-; "
+                    "write --chamfer=-,+ when the list starts with -)")
+    sp.add_argument("--variant", help="model variants, e.g. no-backlash,backlash (default both)")
+    sp.add_argument("--param", action="append", default=[], metavar="SECTION.FIELD=VALUES",
+                    help="also sweep a parameter: v1,v2,... or LO:HI:N (repeatable)")
+    sp.add_argument("--workers", type=_positive_int, help="local worker processes (default 2)")
+    sp.add_argument("--scheduler", help="run on a Dask distributed cluster: scheduler address tcp://host:port")
+    sp.add_argument("--rtol", type=_positive_float, default=simulate.Options.rtol, help="relative tolerance")
+    sp.add_argument("--atol", type=_positive_float, default=simulate.Options.atol, help="absolute tolerance")
+    sp.set_defaults(func=cmd_sweep)
     return ap
 
 

@@ -154,10 +154,12 @@ class _Stage:
         kin, pot, diss, pin = (ca.substitute(e, m.u_sym, u) for e in m.energy(m.x_sym, m.u_sym, p))
         stored = ca.substitute(m.stored_power(m.x_sym, m.u_sym, p), m.u_sym, u)
         quad = ca.vertcat(pin, diss, stored)
-        self.ode = StageODE(name, m.x_sym, ca.vertcat(p, t0), t, xdot, quad)
-        self.integ = (opts.integrator or Cvodes()).build(self.ode, opts.dt_out, opts.chunk, opts.rtol, opts.atol)
         self.u_fn = ca.Function("u", [t, t0], [u])
         self.indicators = self._indicators(params, u)
+        # a stage without events runs in one call: no solver restarts
+        self.chunk = opts.chunk if self.indicators else int(math.ceil(opts.post_lockup / opts.dt_out))
+        self.ode = StageODE(name, m.x_sym, ca.vertcat(p, t0), t, xdot, quad)
+        self.integ = (opts.integrator or Cvodes()).build(self.ode, opts.dt_out, self.chunk, opts.rtol, opts.atol)
         self.g = ca.Function("g", [m.x_sym, p, t, t0], [ca.vertcat(*[e for _, e, _ in self.indicators])
                                                            if self.indicators else ca.SX(0, 1)])
         self.out_names, out = self._outputs(u, kin, pot)
@@ -384,7 +386,7 @@ class Simulator:
             horizon = (t_end if t_end is not None else o.t_max) - t
             if horizon <= 1e-15:
                 break
-            nb = min(o.chunk, max(1, int(math.ceil(horizon / o.dt_out - 1e-9))))
+            nb = min(st.chunk, max(1, int(math.ceil(horizon / o.dt_out - 1e-9))))
             nxt_break = next((b for b in breaks if b > t + 1e-15), None)
             try:
                 X, Q = st.integ.grid(x, np.concatenate([p, [t]]), nb)

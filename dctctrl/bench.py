@@ -1,0 +1,135 @@
+"""Simulation benchmark: our simulator against the paper's solver settings and tuned scipy.
+
+All timings come from one run of this module, side by side on the same machine,
+and are reported as ratios (the machines are shared and noisy). Accuracy is
+measured against a tight-tolerance reference run of our simulator: relative
+error of the engagement time, of the clonk metric and of the final state.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace as dc_replace
+
+import numpy as np
+
+from dctctrl import params as params_mod
+from dctctrl import profiles
+from dctctrl.integrators import Scipy
+from dctctrl.simulate import Options, Simulator
+
+#: The paper's MATLAB ode45 settings (section 4): max step 1e-6 s (1e-7 s with backlash).
+PAPER = {"no-backlash": Scipy("RK45", max_step=1e-6, rtol=1e-4, atol=1e-7),
+         "backlash": Scipy("RK45", max_step=1e-7, rtol=1e-4, atol=1e-7)}
+#: Candidates for the best-tuned scipy method (implicit, with the exact Jacobian).
+TUNED = [("LSODA", 1e-7), ("BDF", 1e-7), ("Radau", 1e-7), ("BDF", 1e-8)]
+FINAL_SIGNALS = ("omega_SH1", "omega_SH2", "omega_SH3", "omega_SH4", "omega_T", "x_sleeve")
+
+
+def _timed(params, pressure, variant, options):
+    sim = Simulator(params, profiles.constant(pressure), variant, options)
+    t0 = time.perf_counter()
+    res = sim.run(+1)
+    return res, time.perf_counter() - t0
+
+
+def _accuracy(res, ref) -> dict:
+    final = np.array([res.signals[s][-1] for s in FINAL_SIGNALS])
+    final_ref = np.array([ref.signals[s][-1] for s in FINAL_SIGNALS])
+    scale = np.maximum(np.abs(final_ref), 1e-3)
+    return {"engagement_time_rel": abs(res.engagement_time_s / ref.engagement_time_s - 1),
+            "clonk_rel": abs(res.clonk().max_rad_s / ref.clonk().max_rad_s - 1),
+            "final_state_rel": float(np.max(np.abs(final - final_ref) / scale))}
+
+
+def _no_worse(a: dict, b: dict) -> bool:
+    """``a`` is at least as accurate as ``b`` in engagement time and clonk (10% slack on the latter)."""
+    return a["engagement_time_rel"] <= max(b["engagement_time_rel"], 1e-6) and a["clonk_rel"] <= max(
+        1.1 * b["clonk_rel"], 1e-3)
+
+
+#: Simulated window over which the paper's method is timed [s]. Its step is capped
+#: at max_step, so its cost grows linearly with simulated time; the full-run cost
+#: is that measured rate times the engagement's simulated duration.
+PAPER_WINDOW = 0.005
+
+
+def paper_cost(params, pressure, variant, opts, method: Scipy, sim_time: float) -> tuple[float, float]:
+    """Extrapolated wall time of ``method`` over ``sim_time`` and the measured wall per simulated second."""
+    sim = Simulator(params, profiles.constant(pressure), variant, dc_replace(opts, integrator=method))
+    st = sim.stages["free_fly_1"]
+    x0, _ = sim.initial_state()
+    p = np.concatenate([sim._with_stage_params(st.model, {}), [0.0]])
+    nb = int(round(PAPER_WINDOW / opts.dt_out))
+    t0 = time.perf_counter()
+    st.integ.grid(x0, p, nb)
+    rate = (time.perf_counter() - t0) / PAPER_WINDOW
+    return rate * sim_time, rate
+
+
+def refine_propshaft(p, elements: int):
+    """The same uniform propshaft in ``elements`` lumps: total inertia and total compliance kept."""
+    n0 = p.propshaft.elements
+    return params_mod.replace(p, {
+        "propshaft.elements": elements,
+        "propshaft.J_element": p.propshaft.J_element * n0 / elements,
+        "propshaft.k_element": p.propshaft.k_element * (elements + 1) / (n0 + 1),
+        "propshaft.c_element": p.propshaft.c_element * (elements + 1) / (n0 + 1),
+    })
+
+
+def run(params, quick: bool = False, progress=print) -> dict:
+    """Measure everything; returns the rows and the JSON summary of ``dctctrl bench``."""
+    ours_opts = Options()
+    variants = ["no-backlash"] if quick else ["no-backlash", "backlash"]
+    pressures = [10e6] if quick else [2e6, 10e6]
+    paper_methods = PAPER
+    tuned = TUNED[1:2] if quick else TUNED
+    rows, summary = [], {"speedup_vs_paper_method": {}, "speedup_vs_best_scipy": {}, "realtime_factor": {},
+                         "accuracy": {}}
+    for variant in variants:
+        for pressure in pressures:
+            key = f"{variant}@{pressure / 1e6:g}MPa"
+            ref, _ = _timed(params, pressure, variant, dc_replace(ours_opts, rtol=1e-10, atol=1e-12))
+            ours, w_ours = _timed(params, pressure, variant, ours_opts)
+            acc_ours = _accuracy(ours, ref)
+            sim_time = float(ours.t[-1])
+            rows.append({"case": key, "method": "dctctrl CVODES", "wall_s": w_ours, **acc_ours})
+            progress(f"{key}: dctctrl {w_ours:.2f} s")
+            w_paper, rate = paper_cost(params, pressure, variant, ours_opts, paper_methods[variant], sim_time)
+            rows.append({"case": key, "method": f"paper: RK45 max_step {paper_methods[variant].max_step:g} "
+                         f"(extrapolated from a {1e3 * PAPER_WINDOW:g} ms window)", "wall_s": w_paper,
+                         "wall_per_simulated_s": rate})
+            progress(f"{key}: paper RK45 {w_paper:.1f} s (extrapolated)")
+            best = None
+            for method, rtol in tuned:
+                opts = dc_replace(ours_opts, integrator=Scipy(method, rtol=rtol, atol=rtol * 1e-2))
+                try:
+                    res, w = _timed(params, pressure, variant, opts)
+                except Exception as exc:  # a method that fails is reported, not fatal
+                    rows.append({"case": key, "method": f"scipy {method} rtol {rtol:g}", "wall_s": float("nan"),
+                                 "error": str(exc).splitlines()[0]})
+                    continue
+                acc = _accuracy(res, ref)
+                rows.append({"case": key, "method": f"scipy {method} rtol {rtol:g}", "wall_s": w, **acc})
+                progress(f"{key}: scipy {method} {rtol:g} {w:.2f} s")
+                if _no_worse(acc, acc_ours) and (best is None or w < best[1]):
+                    best = (f"{method} rtol {rtol:g}", w)
+            summary["speedup_vs_paper_method"][key] = w_paper / w_ours
+            summary["speedup_vs_best_scipy"][key] = (best[1] / w_ours) if best else None
+            summary["realtime_factor"][key] = sim_time / w_ours
+            summary["accuracy"][key] = {"dctctrl": acc_ours,
+                                        "best_scipy": best[0] if best else "none reached our accuracy"}
+    # cost growth with propshaft refinement
+    sizes = [4, 8] if quick else [4, 8, 16, 32]
+    walls, nxs = [], []
+    for n in sizes:
+        p = refine_propshaft(params, n)
+        res, w = _timed(p, 10e6, "no-backlash", ours_opts)
+        walls.append(w)
+        nxs.append(Simulator(p, profiles.constant(10e6), "no-backlash", ours_opts).stages["engaged"].model.nx)
+        rows.append({"case": f"propshaft {n} elements", "method": "dctctrl CVODES", "wall_s": w, "nx": nxs[-1]})
+        progress(f"propshaft {n}: {w:.2f} s, nx {nxs[-1]}")
+    summary["dof_exponent"] = float(np.polyfit(np.log(nxs), np.log(walls), 1)[0])
+    summary["dof_scaling"] = [{"elements": n, "nx": x, "wall_s": w} for n, x, w in zip(sizes, nxs, walls)]
+    return {"rows": rows, "summary": summary}

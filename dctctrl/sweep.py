@@ -1,0 +1,752 @@
+"""Sweeps: a grid of engagements run in parallel, streamed to one CSV table, resumable.
+
+A grid is the product of line pressures, chamfer alignments, model variants and
+any number of swept parameters (``--param section.field=v1,v2``) of one parameter
+file. Every grid point is a :class:`Case` with a stable :attr:`Case.case_id` (a
+hash of everything that changes its result: the parameter file's text, the
+overrides, variant, pressure, chamfer and solver tolerances).
+
+:func:`run_case` is the worker: a top-level, picklable function that runs one
+case and returns one flat row; a failing case becomes a row whose ``status`` is
+the error message, never an exception. Workers keep the last few
+:class:`~dctctrl.simulate.Simulator` objects, so the two chamfer alignments of one
+pressure share one build when they land on the same process.
+
+:func:`run_sweep` executes the cases on a local
+:class:`concurrent.futures.ProcessPoolExecutor` (default) or on an existing Dask
+distributed cluster (``scheduler="tcp://host:port"``). Each row is appended to
+``sweep.csv`` in the results folder and flushed to disk as soon as its run
+finishes, so an interrupt (Ctrl-C) or a killed worker loses no finished run; a
+new sweep over the same folder skips the cases that are already there with
+status ``ok``. ``summary.json``, ``sweep.png`` and ``report.md`` are written when
+the sweep completes.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import math
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+import tomllib
+from collections import OrderedDict
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dctctrl import params as params_mod
+from dctctrl import profiles
+from dctctrl.errors import InputError
+from dctctrl.powertrain import VARIANTS, propshaft_bodies
+
+SWEEP_CSV = "sweep.csv"
+SUMMARY_FILES = ("summary.json", "sweep.png", "report.md")
+#: How long to wait for a Dask scheduler (and for its first worker) [s].
+CONNECT_TIMEOUT_S = 10.0
+#: Simulators kept per worker process.
+CACHE_SIZE = 4
+DEFAULT_PRESSURE = "1MPa:10MPa:10"
+DEFAULT_CHAMFER = "+,-"
+DEFAULT_VARIANT = ",".join(VARIANTS)
+#: Result columns after the case fields; ``clonk_<body>_rad_s`` columns are inserted per propshaft element.
+META_COLUMNS = ["wall_s", "cpu_s", "worker", "status"]
+
+
+class SweepStopped(Exception):
+    """The sweep stopped early (interrupt, dead worker); finished runs are in the CSV.
+
+    ``str(exc)`` is the one line to print; ``exit_code`` is 130 for an interrupt, 3 for a dead worker.
+    """
+
+    def __init__(self, message: str, exit_code: int, kept: int, total: int):
+        super().__init__(message)
+        self.exit_code, self.kept, self.total = exit_code, kept, total
+
+
+# ----------------------------------------------------------------------------- grid
+
+
+@dataclass(frozen=True)
+class Case:
+    """One grid point: a parameter file (by content), overrides, variant, pressure, chamfer, tolerances."""
+
+    model: str
+    source: str
+    model_sha: str
+    variant: str
+    pressure_pa: float
+    chamfer: str
+    overrides: tuple = ()
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    model_toml: str = field(default="", repr=False, compare=False)
+
+    @property
+    def case_id(self) -> str:
+        key = json.dumps([self.model_sha, self.variant, repr(float(self.pressure_pa)), self.chamfer,
+                          [[n, repr(float(v))] for n, v in self.overrides], repr(self.rtol), repr(self.atol)])
+        digest = hashlib.sha256(key.encode()).hexdigest()[:10]
+        return f"{self.variant}{self.chamfer}{self.pressure_pa / 1e6:g}MPa-{digest}"
+
+    @property
+    def sim_key(self) -> tuple:
+        """What one :class:`~dctctrl.simulate.Simulator` is built for (everything but the chamfer)."""
+        return (self.model_sha, self.overrides, self.variant, float(self.pressure_pa), self.rtol, self.atol)
+
+    def fields(self) -> dict:
+        return {"case_id": self.case_id, "model": self.model, "variant": self.variant,
+                "pressure_pa": float(self.pressure_pa), "chamfer": self.chamfer,
+                **{n: float(v) for n, v in self.overrides}, "rtol": self.rtol, "atol": self.atol}
+
+
+@dataclass
+class Grid:
+    """The product of pressures x chamfers x variants x swept parameters of one parameter file."""
+
+    model: str
+    source: str
+    model_sha: str
+    model_toml: str
+    bodies: list
+    pressures: list
+    chamfers: list
+    variants: list
+    sweep_params: dict
+    rtol: float
+    atol: float
+
+    def combos(self) -> list[tuple]:
+        """Every combination of the swept parameters as ``((name, value), ...)``."""
+        names = list(self.sweep_params)
+        return [tuple(zip(names, vals)) for vals in itertools.product(*self.sweep_params.values())]
+
+    def cases(self) -> list[Case]:
+        return [Case(self.model, self.source, self.model_sha, v, p, c, combo, self.rtol, self.atol, self.model_toml)
+                for v in self.variants for combo in self.combos() for p in self.pressures for c in self.chamfers]
+
+    def header(self) -> list[str]:
+        clonk = [f"clonk_{b}_rad_s" for b in self.bodies]
+        return (["case_id", "model", "variant", "pressure_pa", "chamfer", *self.sweep_params, "rtol", "atol",
+                 "engagement_time_s", *clonk, "clonk_max_rad_s", "lockup_impulse_nms", "second_bump_ratio",
+                 *META_COLUMNS])
+
+    def describe(self) -> dict:
+        return {"pressures_pa": self.pressures, "chamfers": self.chamfers, "variants": self.variants,
+                "params": self.sweep_params, "rtol": self.rtol, "atol": self.atol}
+
+
+def _clean(x: float) -> float:
+    """Round to 12 significant digits so that '2.5MPa' and a linspace point give one case id."""
+    return float(f"{x:.12g}") + 0.0
+
+
+def _split(text: str, option: str) -> list[str]:
+    items = [s.strip() for s in str(text).split(",")]
+    if not items or any(not s for s in items):
+        raise InputError(f"{option}: empty item in {text!r}; write a comma-separated list")
+    if len(set(items)) != len(items):
+        raise InputError(f"{option}: repeated value in {text!r}")
+    return items
+
+
+def _range_or_list(text: str, option: str, read) -> list[float]:
+    """``lo:hi:n`` (n points, ends included) or ``a,b,c``; ``read(item)`` turns an item into a float."""
+    text = str(text).strip()
+    if ":" in text:
+        parts = [s.strip() for s in text.split(":")]
+        if len(parts) != 3:
+            raise InputError(f"{option}: cannot read range {text!r}; write LO:HI:N (N points, ends included)")
+        lo, hi = read(parts[0]), read(parts[1])
+        try:
+            n = int(parts[2])
+        except ValueError:
+            raise InputError(f"{option}: the point count {parts[2]!r} in {text!r} is not an integer") from None
+        if n < 2:
+            raise InputError(f"{option}: a range needs at least 2 points, got {n} in {text!r}")
+        if not hi > lo:
+            raise InputError(f"{option}: the range {text!r} must go from low to high")
+        values = [_clean(v) for v in np.linspace(lo, hi, n)]
+    else:
+        values = [_clean(read(s)) for s in _split(text, option)]
+    if len(set(values)) != len(values):
+        raise InputError(f"{option}: repeated value in {text!r}")
+    return values
+
+
+def parse_pressures(text: str, option: str = "--pressure") -> list[float]:
+    """``"1MPa:10MPa:10"`` (10 points, ends included) or ``"1MPa,2.5MPa"`` -> pressures [Pa], each > 0."""
+
+    def read(item):
+        p = profiles.parse_pressure(item, option)
+        if p <= 0:
+            raise InputError(f"{option}: pressure {item!r} must be positive for an engagement")
+        return p
+
+    return _range_or_list(text, option, read)
+
+
+def parse_chamfers(text: str, option: str = "--chamfer") -> list[str]:
+    """``"+,-"`` -> ``["+", "-"]``."""
+    items = _split(text, option)
+    for s in items:
+        if s not in ("+", "-"):
+            raise InputError(f"{option}: chamfer alignment must be + or -, got {s!r}")
+    return items
+
+
+def parse_variants(text: str, option: str = "--variant") -> list[str]:
+    """``"no-backlash,backlash"`` -> a list of model variants."""
+    items = _split(text, option)
+    for s in items:
+        if s not in VARIANTS:
+            raise InputError(f"{option}: unknown variant {s!r} (known: {', '.join(VARIANTS)})")
+    return items
+
+
+def parse_param(text: str, p: params_mod.PowertrainParams, option: str = "--param") -> tuple[str, list[float]]:
+    """``"section.field=v1,v2"`` or ``"section.field=lo:hi:n"`` -> ``(name, values)``, checked against ``p``."""
+    name, eq, values = str(text).partition("=")
+    name = name.strip()
+    if not eq or not name or not values.strip():
+        raise InputError(f"{option} {text!r}: write section.field=v1,v2,... or section.field=lo:hi:n")
+    known = params_mod.flat(p)
+    if name not in known:
+        section = name.partition(".")[0]
+        same = [n for n in known if n.startswith(section + ".")]
+        hint = (f"known in [{section}]: {', '.join(n.partition('.')[2] for n in same)}" if same
+                else f"known sections: {', '.join(params_mod.SECTIONS)}")
+        raise InputError(f"{option} {name}: unknown parameter '{name}' in {p.source} ({hint})")
+
+    def read(item):
+        try:
+            v = float(item)
+        except ValueError:
+            raise InputError(f"{option} {name}: {item!r} is not a number") from None
+        if not math.isfinite(v):
+            raise InputError(f"{option} {name}: {item!r} is not finite")
+        return v
+
+    vals = _range_or_list(values, f"{option} {name}", read)
+    for v in vals:
+        try:
+            params_mod.replace(p, {name: v})
+        except InputError as exc:
+            raise InputError(f"{option} {name}={v:g}: {exc}") from None
+    return name, vals
+
+
+def make_grid(model: str | Path | None = None, pressure: str = DEFAULT_PRESSURE, chamfer: str = DEFAULT_CHAMFER,
+              variant: str = DEFAULT_VARIANT, param: list[str] | tuple = (), rtol: float = 1e-8,
+              atol: float = 1e-10) -> Grid:
+    """Validate a sweep specification against the parameter file; raises :class:`InputError` (one line)."""
+    path = params_mod.resolve_model(model)
+    p = params_mod.load(path)
+    text = Path(path).read_text(encoding="utf-8")
+    sweep_params = {}
+    for item in param:
+        name, vals = parse_param(item, p)
+        if name in sweep_params:
+            raise InputError(f"--param {name}: given twice; put all its values in one --param")
+        sweep_params[name] = vals
+    pressures = parse_pressures(pressure)
+    chamfers = parse_chamfers(chamfer)
+    variants = parse_variants(variant)
+    grid = Grid(p.name, p.source, hashlib.sha256(text.encode()).hexdigest()[:16], text, propshaft_bodies(p),
+                pressures, chamfers, variants, sweep_params, float(rtol), float(atol))
+    for combo in grid.combos():
+        q = p
+        if combo:
+            try:
+                q = params_mod.replace(p, dict(combo))
+            except InputError as exc:
+                shown = ", ".join(f"{n}={v:g}" for n, v in combo)
+                raise InputError(f"--param {shown}: {exc}") from None
+        profiles.check_limit(profiles.constant(max(pressures)), q.actuator.p_max, "--pressure")
+    return grid
+
+
+# ----------------------------------------------------------------------------- worker
+
+_SIMULATORS: OrderedDict = OrderedDict()
+_PARAMS: dict = {}
+
+
+def _simulator(case: Case):
+    from dctctrl.simulate import Options, Simulator
+
+    key = case.sim_key
+    if key in _SIMULATORS:
+        _SIMULATORS.move_to_end(key)
+        return _SIMULATORS[key]
+    pkey = (case.model_sha, case.overrides)
+    if pkey not in _PARAMS:
+        p = params_mod.from_dict(tomllib.loads(case.model_toml), name=case.model, source=case.source)
+        _PARAMS[pkey] = params_mod.replace(p, dict(case.overrides)) if case.overrides else p
+    sim = Simulator(_PARAMS[pkey], profiles.constant(case.pressure_pa), case.variant,
+                    Options(rtol=case.rtol, atol=case.atol))
+    _SIMULATORS[key] = sim
+    while len(_SIMULATORS) > CACHE_SIZE:
+        _SIMULATORS.popitem(last=False)
+    return sim
+
+
+def _message(exc: BaseException) -> str:
+    from dctctrl.errors import SolverError
+
+    text = (str(exc).strip().splitlines() or [""])[0]
+    if isinstance(exc, SolverError):
+        return f"solver error: {text}"
+    if isinstance(exc, InputError):
+        return f"input error: {text}"
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def run_case(case: Case) -> dict:
+    """Run one engagement; returns the flat row (``status`` "ok" or the error message). Never raises."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    row = case.fields()
+    try:
+        res = _simulator(case).run(+1 if case.chamfer == "+" else -1)
+        clonk = res.clonk()
+        row["engagement_time_s"] = float(res.engagement_time_s)
+        for b, v in zip(res.propshaft, clonk.elements_rad_s):
+            row[f"clonk_{b}_rad_s"] = float(v)
+        row.update(clonk_max_rad_s=float(clonk.max_rad_s), lockup_impulse_nms=res.lockup_impulse_nms(),
+                   second_bump_ratio=float(res.second_bump_ratio()), status="ok")
+    except Exception as exc:  # a failing case is a row, not the end of the sweep
+        row["status"] = _message(exc)
+    row.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0,
+               worker=f"{socket.gethostname()}:{os.getpid()}")
+    return row
+
+
+def _worker_init() -> None:
+    """Local pool workers: the parent handles Ctrl-C; anything printed goes to stderr, never into --json."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        sys.stdout.flush()
+        os.dup2(2, 1)
+    except OSError:  # pragma: no cover - no usable stderr
+        pass
+
+
+# ----------------------------------------------------------------------------- engines
+
+
+class _LocalEngine:
+    """A process pool on this machine."""
+
+    kind = "local"
+
+    def __init__(self, workers: int):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.workers = workers
+        self.address = None
+        # spawn: the parent holds CasADi and the progress-bar thread, which fork would copy mid-state
+        self.ex = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                      initializer=_worker_init)
+
+    def submit(self, case):
+        return self.ex.submit(run_case, case)
+
+    def as_completed(self, futures):
+        from concurrent.futures import as_completed
+
+        return as_completed(futures)
+
+    def result(self, fut):
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            return fut.result()
+        except BrokenProcessPool:
+            raise _WorkerDied("a worker process died (killed or crashed)") from None
+
+    def abort(self):
+        """Cancel what has not started and stop the workers now (their unfinished runs are lost anyway)."""
+        procs = list((getattr(self.ex, "_processes", None) or {}).values())  # before shutdown forgets them
+        self.ex.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+        for proc in procs:
+            proc.join(5)
+
+    def close(self):
+        self.ex.shutdown(wait=True)
+
+
+class _DaskEngine:
+    """An existing Dask distributed cluster, reached through its scheduler."""
+
+    kind = "dask"
+
+    def __init__(self, address: str):
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise InputError("--scheduler needs Dask distributed: pip install 'dctctrl[dask]'") from None
+        try:
+            self.client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            text = (str(exc).splitlines() or [""])[0] or type(exc).__name__
+            raise InputError(f"--scheduler {address}: cannot reach the Dask scheduler ({text})") from None
+        try:
+            self.client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError):
+            self.client.close()
+            raise InputError(f"--scheduler {address}: the Dask cluster has no workers "
+                             f"(none joined within {CONNECT_TIMEOUT_S:g} s)") from None
+        self.address = address
+        self.workers = int(sum(self.client.nthreads().values()))
+
+    def submit(self, case):
+        return self.client.submit(run_case, case, pure=False)
+
+    def as_completed(self, futures):
+        from dask.distributed import as_completed
+
+        return as_completed(futures)
+
+    def result(self, fut):
+        return fut.result()
+
+    def abort(self):
+        self.close()
+
+    def close(self):
+        try:
+            self.client.close()
+        except Exception:  # noqa: BLE001 - closing a lost connection
+            pass
+
+
+class _WorkerDied(Exception):
+    pass
+
+
+def _order(cases: list[Case], workers: int) -> list[Case]:
+    """Longest first (backlash, low pressure), the chamfers of one Simulator close together.
+
+    Groups are taken ``workers`` at a time and their chamfers interleaved
+    (a+, b+, a-, b-): a worker that finishes ``a+`` first picks up ``a-`` and
+    reuses its Simulator.
+    """
+    groups: OrderedDict = OrderedDict()
+    for c in cases:
+        groups.setdefault(c.sim_key, []).append(c)
+    keys = sorted(groups, key=lambda k: (k[2] != "backlash", k[3]))
+    ordered = []
+    for i in range(0, len(keys), max(workers, 1)):
+        block = [groups[k] for k in keys[i:i + max(workers, 1)]]
+        for j in range(max(len(g) for g in block)):
+            ordered += [g[j] for g in block if j < len(g)]
+    return ordered
+
+
+# ----------------------------------------------------------------------------- table
+
+
+@contextmanager
+def _hold_sigint():
+    """Defer Ctrl-C until a row is completely on disk."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    old = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if caught and old is not signal.SIG_IGN:
+        raise KeyboardInterrupt
+
+
+def _fsync_write(path: Path, header: list[str], rows: list[dict]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, header, restval="", extrasaction="ignore", lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def read_rows(path: Path) -> tuple[list[str], list[dict]]:
+    """The header and the complete rows of a sweep CSV (a torn last line, cut by a crash, is dropped)."""
+    path = Path(path)
+    if not path.exists():
+        return [], []
+    text = path.read_text(encoding="utf-8", errors="replace")
+    if not text.endswith("\n"):
+        text = text[:text.rfind("\n") + 1]
+    reader = csv.reader(text.splitlines())
+    header = next(reader, [])
+    rows = [dict(zip(header, r)) for r in reader if len(r) == len(header)]
+    return header, [r for r in rows if r.get("status") and r.get("case_id")]
+
+
+class _Table:
+    """``sweep.csv``: existing rows are kept; every new row is appended and fsynced."""
+
+    def __init__(self, path: Path, header: list[str], grid_ids: set):
+        self.path = path
+        old_header, old_rows = read_rows(path)
+        self.done = {r["case_id"]: r for r in old_rows if r.get("status") == "ok" and r.get("case_id") in grid_ids}
+        # drop failed rows of the grid (they are rerun) and torn lines; keep everything else
+        keep = [r for r in old_rows if r.get("case_id") not in grid_ids or r.get("case_id") in self.done]
+        seen, dedup = set(), []
+        for r in keep:
+            if r.get("status") == "ok" and r["case_id"] in self.done:
+                if r["case_id"] in seen:
+                    continue
+                seen.add(r["case_id"])
+            dedup.append(r)
+        self.header = header + [c for c in old_header if c not in header]
+        raw = path.read_bytes() if path.exists() else b""
+        clean = (old_header == self.header and raw.endswith(b"\n")
+                 and raw.count(b"\n") == len(dedup) + 1 and len(dedup) == len(old_rows))
+        if not clean:
+            _fsync_write(path, self.header, dedup)
+        self.fh = open(path, "a", newline="")
+        self.writer = csv.DictWriter(self.fh, self.header, restval="", extrasaction="ignore", lineterminator="\n")
+
+    def append(self, row: dict) -> None:
+        with _hold_sigint():
+            self.writer.writerow(row)
+            self.fh.flush()
+            os.fsync(self.fh.fileno())
+
+    def close(self):
+        self.fh.close()
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler: str | None = None,
+              progress: bool | None = None) -> dict:
+    """Run every case of ``grid`` not yet in ``out/sweep.csv``; returns the summary (also ``summary.json``).
+
+    Parameters
+    ----------
+    grid : from :func:`make_grid`.
+    out : the results folder; created if missing, and resumed if it holds a ``sweep.csv``.
+    workers : local worker processes (default 2); not with ``scheduler``.
+    scheduler : a Dask scheduler address (``tcp://host:port``): run on that cluster instead.
+    progress : show a tqdm progress bar on stderr (default: when stderr is a terminal).
+
+    Raises
+    ------
+    InputError
+        Bad ``workers``/``scheduler``, Dask missing or the scheduler unreachable (before anything is written).
+    SweepStopped
+        Ctrl-C (``exit_code`` 130) or a dead local worker (3); the finished rows are in ``sweep.csv``.
+    """
+    if scheduler is not None and workers is not None:
+        raise InputError("--workers sets the local pool; a Dask cluster (--scheduler) brings its own workers")
+    workers = 2 if workers is None else int(workers)
+    if workers < 1:
+        raise InputError(f"--workers must be a positive integer, got {workers}")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    table_path = out / SWEEP_CSV
+    if table_path.exists():
+        header = read_rows(table_path)[0]
+        if "case_id" not in header or "status" not in header:
+            raise InputError(f"{table_path}: not a dctctrl sweep table (no case_id/status columns)")
+    cases = grid.cases()
+    ids = {c.case_id for c in cases}
+    todo_count = len(ids - _done_ids(table_path, ids))
+    engine = None
+    if todo_count:  # connect first: an unreachable scheduler is bad input, reported before anything is written
+        engine = _DaskEngine(scheduler) if scheduler else _LocalEngine(min(workers, todo_count))
+    try:
+        return _execute(grid, cases, ids, out, table_path, engine, progress)
+    except KeyboardInterrupt:  # outside the run loop: while preparing the table or writing the summary
+        kept = len(_done_ids(table_path, ids))
+        raise SweepStopped(f"interrupted: {kept} of {len(cases)} runs are kept in {table_path}; "
+                           "run the same command again to resume", 130, kept, len(cases)) from None
+    finally:
+        if engine is not None:
+            engine.abort()
+
+
+def _execute(grid, cases, ids, out, table_path, engine, progress) -> dict:
+    from tqdm import tqdm
+
+    total = len(cases)
+    out.mkdir(parents=True, exist_ok=True)
+    table = _Table(table_path, grid.header(), ids)
+    resumed = set(table.done)
+    todo = [c for c in cases if c.case_id not in resumed]
+    if todo:
+        for name in SUMMARY_FILES:  # stale until this sweep completes
+            (out / name).unlink(missing_ok=True)
+    new_rows: list[dict] = []
+    failed = 0
+    t_start = time.perf_counter()
+    bar = tqdm(total=total, initial=len(resumed), unit="run", desc="sweep", file=sys.stderr,
+               disable=(None if progress is None else not progress), dynamic_ncols=True)
+    try:
+        if todo:
+            futures = {engine.submit(c): c for c in _order(todo, engine.workers)}
+            for fut in engine.as_completed(list(futures)):
+                case = futures[fut]
+                try:
+                    row = engine.result(fut)
+                except _WorkerDied:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - e.g. Dask KilledWorker: the case failed, the sweep goes on
+                    row = {**case.fields(), "status": _message(exc), "worker": ""}
+                table.append(row)
+                new_rows.append(row)
+                failed += row["status"] != "ok"
+                bar.update(1)
+                bar.set_postfix(failed=failed, refresh=False)
+    except (KeyboardInterrupt, _WorkerDied) as exc:
+        bar.close()
+        table.close()
+        engine.abort()
+        kept = len(resumed) + sum(r["status"] == "ok" for r in new_rows)
+        where = f"{kept} of {total} runs are kept in {table_path}; run the same command again to resume"
+        if isinstance(exc, KeyboardInterrupt):
+            raise SweepStopped(f"interrupted: {where}", 130, kept, total) from None
+        raise SweepStopped(f"sweep stopped: {exc}; {where}", 3, kept, total) from None
+    wall = time.perf_counter() - t_start
+    bar.close()
+    table.close()
+    if engine is not None:
+        engine.close()
+    return _finish(grid, out, table_path, ids, resumed, new_rows, wall, engine)
+
+
+def _done_ids(table_path: Path, ids: set) -> set:
+    return {r["case_id"] for r in read_rows(table_path)[1] if r.get("status") == "ok" and r.get("case_id") in ids}
+
+
+def _num(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _finish(grid: Grid, out: Path, table_path: Path, ids: set, resumed: set, new_rows: list, wall: float,
+            engine) -> dict:
+    rows = {}
+    for r in read_rows(table_path)[1]:  # the latest row of each grid case
+        if r.get("case_id") in ids:
+            rows[r["case_id"]] = r
+    order = [c.case_id for c in grid.cases()]
+    rows = [rows[i] for i in order if i in rows]
+    ok = [r for r in rows if r["status"] == "ok"]
+    failed = [{"case_id": r["case_id"], "status": r["status"]} for r in rows if r["status"] != "ok"]
+    computed = len(new_rows)
+    stats = {}
+    for r in new_rows:
+        s = stats.setdefault(r.get("worker") or "?", {"runs": 0, "busy_s": 0.0, "cpu_s": 0.0})
+        s["runs"] += 1
+        s["busy_s"] += 0.0 if math.isnan(_num(r.get("wall_s"))) else _num(r["wall_s"])
+        s["cpu_s"] += 0.0 if math.isnan(_num(r.get("cpu_s"))) else _num(r["cpu_s"])
+    worker_stats = [{"worker": w, **s, "busy_fraction": s["busy_s"] / wall if wall > 0 else None,
+                     "cpu_fraction": s["cpu_s"] / wall if wall > 0 else None} for w, s in sorted(stats.items())]
+    n_workers = engine.workers if engine is not None else 0
+    cpu_total = sum(s["cpu_s"] for s in stats.values())
+    summary = {
+        "model": grid.model, "source": grid.source, "grid": grid.describe(),
+        "counts": {"total": len(order), "ok": len(ok), "failed": len(failed), "resumed": len(resumed),
+                   "computed": computed},
+        "wall_s": wall, "runs_per_second": computed / wall if computed and wall > 0 else None,
+        "engine": engine.kind if engine is not None else None,
+        "scheduler": engine.address if engine is not None else None, "workers": n_workers,
+        "cpu_s": cpu_total,
+        "cpu_utilisation": cpu_total / (wall * n_workers) if computed and n_workers and wall > 0 else None,
+        "worker_stats": worker_stats, "failed": failed,
+        "files": [SWEEP_CSV, *SUMMARY_FILES], "results_dir": str(out),
+    }
+    _plot(grid, ok, out / "sweep.png")
+    _atomic_text(out / "report.md", _report(grid, summary, rows))
+    _atomic_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _series(grid: Grid, rows: list[dict]) -> dict:
+    """``{label: (pressures_mpa, engagement_ms, clonk_max)}``: one line per variant, chamfer and parameter set."""
+    lines: OrderedDict = OrderedDict()
+    for r in rows:
+        label = f"{r['variant']}, chamfer {r['chamfer']}" + "".join(
+            f", {n}={_num(r.get(n)):g}" for n in grid.sweep_params)
+        lines.setdefault(label, []).append((_num(r["pressure_pa"]) / 1e6, 1e3 * _num(r["engagement_time_s"]),
+                                            _num(r["clonk_max_rad_s"])))
+    return {k: tuple(np.array(v)[np.argsort(np.array(v)[:, 0])].T) for k, v in lines.items()}
+
+
+def _plot(grid: Grid, ok: list[dict], path: Path) -> None:
+    from dctctrl import report  # noqa: F401 - selects the Agg backend
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    for label, (p, t, c) in _series(grid, ok).items():
+        style = "-o" if "no-backlash" in label else "--s"
+        axes[0].plot(p, t, style, ms=4, label=label)
+        axes[1].plot(p, c, style, ms=4, label=label)
+    axes[0].set_ylabel("engagement time [ms]")
+    axes[1].set_ylabel("clonk max (RMS 300-5000 Hz) [rad/s]")
+    axes[1].set_xlabel("line pressure [MPa]")
+    axes[0].set_title(f"Sweep of {grid.model}: {len(ok)} engagements")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    if ok:
+        axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _report(grid: Grid, summary: dict, rows: list[dict]) -> str:
+    from dctctrl.report import markdown_table
+
+    c = summary["counts"]
+    pnames = list(grid.sweep_params)
+    table = [[r["variant"], r["chamfer"], f"{_num(r['pressure_pa']) / 1e6:g}", *[f"{_num(r.get(n)):g}" for n in pnames],
+              *(["", "", "", ""] if r["status"] != "ok" else
+                [f"{1e3 * _num(r['engagement_time_s']):.2f}", f"{_num(r['clonk_max_rad_s']):.4g}",
+                 f"{_num(r['lockup_impulse_nms']):.4g}", f"{_num(r['second_bump_ratio']):.3f}"]),
+              r["status"]] for r in rows]
+    rps = summary["runs_per_second"]
+    workers = markdown_table(["worker", "runs", "busy [s]", "CPU [s]", "busy / wall"],
+                             [[w["worker"], w["runs"], f"{w['busy_s']:.1f}", f"{w['cpu_s']:.1f}",
+                               f"{w['busy_fraction']:.2f}"] for w in summary["worker_stats"]])
+    return (f"# Sweep: {grid.model}\n\nParameters: `{grid.source}`; solver rtol {grid.rtol:g}, atol {grid.atol:g}.\n\n"
+            f"* runs: {c['total']} in the grid, {c['ok']} ok, {c['failed']} failed; {c['computed']} computed now, "
+            f"{c['resumed']} resumed from an earlier run\n"
+            f"* wall time {summary['wall_s']:.1f} s on {summary['workers']} {summary['engine'] or 'no'} workers"
+            + (f", {rps:.3f} runs/s" if rps else "") + "\n\n"
+            + (workers + "\n" if summary["worker_stats"] else "")
+            + "![engagement time and clonk vs pressure](sweep.png)\n\n"
+            + markdown_table(["variant", "chamfer", "p [MPa]", *pnames, "engagement [ms]", "clonk max [rad/s]",
+                              "lock-up impulse [N m s]", "second bump", "status"], table)
+            + f"\nData: [{SWEEP_CSV}]({SWEEP_CSV}), [summary.json](summary.json)\n")

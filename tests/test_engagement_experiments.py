@@ -1,0 +1,116 @@
+"""Smoke tests of the engagement experiments in quick mode.
+
+Each experiment file is loaded by location, as ``dctctrl run`` does, and its
+``run(tmp_path, quick=True)`` is checked for its files and a sensible summary.
+Every test simulates engagements (about 5-15 s each on two cores, under a minute
+for the file); set ``DCTCTRL_SKIP_SLOW=1`` to skip them.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+
+import pytest
+
+from dctctrl import params
+
+EXPERIMENTS = params.MODELS_DIR.parent / "experiments"
+
+slow = pytest.mark.skipif(os.environ.get("DCTCTRL_SKIP_SLOW") == "1",
+                          reason="simulates engagements; DCTCTRL_SKIP_SLOW=1")
+
+
+def _run(name, tmp_path):
+    spec = importlib.util.spec_from_file_location(f"dctctrl_experiment_{name}", EXPERIMENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    summary = module.run(tmp_path, quick=True)
+    json.dumps(summary)  # JSON-able, as cmd_run writes it
+    return summary
+
+
+def _files(tmp_path, *names):
+    for n in names:
+        f = tmp_path / n
+        assert f.exists() and f.stat().st_size > 0, n
+
+
+def _sane_case(c, t_lo_ms, t_hi_ms):
+    assert t_lo_ms < c["engagement_time_ms"] < t_hi_ms
+    assert len(c["clonk_elements_rad_s"]) == 4
+    assert all(math.isfinite(v) and v > 0 for v in c["clonk_elements_rad_s"])
+    assert c["clonk_max_rad_s"] == pytest.approx(max(c["clonk_elements_rad_s"]))
+    assert c["lockup_impulse_nms"] > 0
+    assert all(v > 0 for v in c["band_energy_1_3khz"])
+    assert abs(sum(c["stage_ms"].values()) - c["engagement_time_ms"]) < 1e-6 * c["engagement_time_ms"] + 1e-9
+    assert abs(c["energy_residual_rel"]) < 1e-2
+
+
+@slow
+def test_fig2_fig4(tmp_path):
+    s = _run("fig2_fig4", tmp_path)
+    _files(tmp_path, "fig2_speeds.png", "fig4_spectra.png", "fig2_fig4.csv", "fig2_fig4.md")
+    assert s["pressures_mpa"] == [2, 10]
+    by_p = {c["pressure_mpa"]: c for c in s["cases"]}
+    _sane_case(by_p[2], 40, 100)
+    _sane_case(by_p[10], 10, 35)
+    assert by_p[10]["engagement_time_ms"] < by_p[2]["engagement_time_ms"]
+    assert by_p[10]["paper"]["paper_ms"] == 20.0
+    assert len((tmp_path / "fig2_fig4.csv").read_text().strip().splitlines()) == 3
+    assert "§4.1" in (tmp_path / "fig2_fig4.md").read_text()
+
+
+@slow
+def test_fig3_fig5(tmp_path):
+    s = _run("fig3_fig5", tmp_path)
+    _files(tmp_path, "fig3_speeds.png", "fig5_spectra.png", "variants_spectra.png", "band_energy.png",
+           "fig3_fig5.csv", "band_energy_1_3khz.csv", "fig3_fig5.md")
+    assert [c["pressure_mpa"] for c in s["backlash"]] == [10]
+    _sane_case(s["backlash"][0], 10, 40)
+    _sane_case(s["no_backlash"][0], 10, 40)
+    (cmp,) = s["band_1_3khz"]
+    assert cmp["pressure_mpa"] == 10 and len(cmp["ratio"]) == 4
+    assert all(r > 0 for r in cmp["ratio"])
+    assert isinstance(s["backlash_more_1_3khz_energy"], bool)
+
+
+@slow
+def test_chamfer_alignment(tmp_path):
+    s = _run("chamfer_alignment", tmp_path)
+    _files(tmp_path, "chamfer_alignment.csv", "chamfer_alignment.md", "chamfer_alignment.png", "chamfer_speeds.png")
+    assert {(c["variant"], c["pressure_mpa"], c["chamfer"]) for c in s["cases"]} == {
+        ("no-backlash", 10, "+"), ("no-backlash", 10, "-")}
+    for c in s["cases"]:
+        _sane_case(c, 10, 40)
+    plus, minus = sorted(s["cases"], key=lambda c: c["chamfer"] != "+")
+    # the two alignments index the gear in opposite directions
+    assert plus["slip_at_lockup_rad_s"] * minus["slip_at_lockup_rad_s"] < 0
+    assert len(s["differences"]) == 1
+
+
+@slow
+def test_mesh_nonlinearity(tmp_path):
+    s = _run("mesh_nonlinearity", tmp_path)
+    _files(tmp_path, "mesh_nonlinearity.csv", "mesh_nonlinearity.md", "mesh_nonlinearity.png")
+    assert len(s["cases"]) == 3
+    assert sum(c["reference"] for c in s["cases"]) == 1
+    assert {c["mesh_c_factor"] for c in s["cases"]} == {0.0, 1.0}
+    for c in s["cases"]:
+        _sane_case(c, 10, 40)
+        assert c["band_energy_1_3khz_sum"] == pytest.approx(sum(c["band_energy_1_3khz"]))
+
+
+@slow
+def test_convergence(tmp_path):
+    s = _run("convergence", tmp_path)
+    _files(tmp_path, "convergence.csv", "convergence.md", "convergence.png")
+    assert [c["level"] for c in s["cases"]] == ["base", "10x", "100x"]
+    assert s["cases"][-1]["rel_change_engagement"] == 0.0
+    for c in s["cases"]:
+        assert 10 < c["engagement_time_ms"] < 35
+        assert 0 <= c["rel_change_engagement"] < 0.05 and 0 <= c["rel_change_clonk_max"] < 0.5
+    assert [st["step"] for st in s["steps"]] == ["base -> 10x", "10x -> 100x"]
+    assert set(s["targets"]["holds_at_base"]) == {"engagement", "clonk_max", "clonk_every_element"}
