@@ -263,14 +263,15 @@ def make_grid(model: str | Path | None = None, pressure: str = DEFAULT_PRESSURE,
     grid = Grid(p.name, p.source, hashlib.sha256(text.encode()).hexdigest()[:16], text, propshaft_bodies(p),
                 pressures, chamfers, variants, sweep_params, float(rtol), float(atol))
     for combo in grid.combos():
-        q = p
+        q, shown = p, ", ".join(f"{n}={v:g}" for n, v in combo)
         if combo:
             try:
                 q = params_mod.replace(p, dict(combo))
             except InputError as exc:
-                shown = ", ".join(f"{n}={v:g}" for n, v in combo)
                 raise InputError(f"--param {shown}: {exc}") from None
-        profiles.check_limit(profiles.constant(max(pressures)), q.actuator.p_max, "--pressure")
+        if max(pressures) > q.actuator.p_max:
+            raise InputError(f"--pressure: {max(pressures) / 1e6:g} MPa exceeds actuator.p_max = "
+                             f"{q.actuator.p_max / 1e6:g} MPa of {p.source}" + (f" (with {shown})" if combo else ""))
     return grid
 
 

@@ -65,7 +65,8 @@ def run(out: Path, quick: bool = False) -> dict:
         m = E.measures(c.result)
         entries.append({"variant": v, "pressure_mpa": mpa, "chamfer": _sign(ch), **m, "wall_s": c.wall_s})
         rows.append([v, f"{mpa:g}", _sign(ch)] + E.measure_row(m))
-        table.append([v, f"{mpa:g}", _sign(ch), f"{m['engagement_time_ms']:.2f}", f"{m['stage_ms']['dog_indexing']:.3f}",
+        table.append([v, f"{mpa:g}", _sign(ch), f"{m['engagement_time_ms']:.2f}",
+                      f"{m['stage_ms']['dog_indexing']:.3f}",
                       f"{m['slip_at_lockup_rad_s']:+.2f}", f"{m['lockup_impulse_nms']:.4g}",
                       f"{m['clonk_max_rad_s']:.3g}", f"{m['second_bump_ratio']:.3f}"])
     report.write_csv(out / "chamfer_alignment.csv", header, rows)
@@ -77,10 +78,12 @@ def run(out: Path, quick: bool = False) -> dict:
             a = next(e for e in entries if e["variant"] == v and e["pressure_mpa"] == mpa and e["chamfer"] == "+")
             b = next(e for e in entries if e["variant"] == v and e["pressure_mpa"] == mpa and e["chamfer"] == "-")
             diffs.append({"variant": v, "pressure_mpa": mpa,
-                          "engagement_ms_minus_minus_plus": b["engagement_time_ms"] - a["engagement_time_ms"],
-                          "abs_slip_plus": abs(a["slip_at_lockup_rad_s"]), "abs_slip_minus": abs(b["slip_at_lockup_rad_s"]),
+                          "engagement_ms_minus_vs_plus": b["engagement_time_ms"] - a["engagement_time_ms"],
+                          "abs_slip_plus": abs(a["slip_at_lockup_rad_s"]),
+                          "abs_slip_minus": abs(b["slip_at_lockup_rad_s"]),
                           "clonk_ratio_minus_over_plus": b["clonk_max_rad_s"] / a["clonk_max_rad_s"],
-                          "impulse_ratio_minus_over_plus": b["lockup_impulse_nms"] / max(a["lockup_impulse_nms"], 1e-300)})
+                          "impulse_ratio_minus_over_plus":
+                              b["lockup_impulse_nms"] / max(a["lockup_impulse_nms"], 1e-300)})
 
     # figure 1: measures against pressure
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5))
@@ -136,9 +139,11 @@ def run(out: Path, quick: bool = False) -> dict:
           "\n## Chamfer - against chamfer +\n\n",
           report.markdown_table(["variant", "p [MPa]", "engagement - minus + [ms]", "abs(slip) + / - [rad/s]",
                                  "clonk ratio -/+", "impulse ratio -/+"],
-                                [[d["variant"], f"{d['pressure_mpa']:g}", f"{d['engagement_ms_minus_minus_plus']:+.3f}",
+                                [[d["variant"], f"{d['pressure_mpa']:g}",
+                                  f"{d['engagement_ms_minus_vs_plus']:+.3f}",
                                   f"{d['abs_slip_plus']:.2f} / {d['abs_slip_minus']:.2f}",
-                                  f"{d['clonk_ratio_minus_over_plus']:.3f}", f"{d['impulse_ratio_minus_over_plus']:.3f}"]
+                                  f"{d['clonk_ratio_minus_over_plus']:.3f}",
+                                  f"{d['impulse_ratio_minus_over_plus']:.3f}"]
                                  for d in diffs]),
           "\n![measures](chamfer_alignment.png)\n\n![speeds](chamfer_speeds.png)\n\n"
           "Data: [chamfer_alignment.csv](chamfer_alignment.csv)\n"]

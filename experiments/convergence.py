@@ -1,7 +1,7 @@
 """Convergence study: engagement time and clonk under tightening solver tolerances (brief, section 4).
 
 Run: ``dctctrl run convergence [--quick]``. Each case (variant, constant line
-pressure, chamfer +) is simulated at three tolerance levels, each a fresh
+pressure, chamfer +) is simulated at three (full mode: four) tolerance levels, each a fresh
 :class:`Simulator` (the tolerances are baked into its integrators):
 
 * base: rtol 1e-6, atol 1e-8;
@@ -11,11 +11,12 @@ pressure, chamfer +) is simulated at three tolerance levels, each a fresh
 
 Reported: the relative change of the engagement time, the clonk max (and every
 element) and the lock-up impulse against the tightest run (1000x in full mode,
-100x in quick mode), and the change of each 10x tightening step. Targets (brief, section 4), checked without asserting:
-tightening the tolerances 10x moves the engagement time by < 0.5 % and the clonk
-metric by < 5 %. "Holds at base" uses the step base -> 10x, "holds at 10x" the step
-10x -> 100x (and "holds at 100x" the step 100x -> 1000x in full mode). Writes ``convergence.csv``, ``convergence.md`` and ``convergence.png``
-(relative change against rtol, log-log).
+100x in quick mode), and the change of each 10x tightening step. Targets (brief,
+section 4), checked without asserting: tightening the tolerances 10x moves the
+engagement time by < 0.5 % and the clonk metric by < 5 %. "Holds at base" uses
+the step base -> 10x, "holds at 10x" the step 10x -> 100x, "holds at 100x" (full
+mode) the step 100x -> 1000x. Writes ``convergence.csv``, ``convergence.md`` and
+``convergence.png`` (relative change against rtol, log-log).
 
 Quick mode: 10 MPa, no-backlash only. Full mode: 2 and 10 MPa, both variants.
 """
@@ -122,7 +123,8 @@ def run(out: Path, quick: bool = False) -> dict:
     # figure: relative change against the tightest run, log-log
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
     for i, (variant, mpa) in enumerate(cases):
-        sel = [e for e in entries if e["variant"] == variant and e["pressure_mpa"] == mpa and e["level"] != ref_level[0]]
+        sel = [e for e in entries
+               if e["variant"] == variant and e["pressure_mpa"] == mpa and e["level"] != ref_level[0]]
         r = [e["rtol"] for e in sel]
         lab = f"{variant} {mpa:g} MPa"
         axes[0].loglog(r, [max(e["rel_change_engagement"], FLOOR) for e in sel], "o-", color=f"C{i}", label=lab)
@@ -149,8 +151,9 @@ def run(out: Path, quick: bool = False) -> dict:
     md = [f"# Convergence study, {p.name}\n\n",
           "Chamfer +, constant line pressure, output grid 10 us, event tolerance 1e-12 s. Each level is a fresh "
           f"simulator. Relative changes are against the tightest level, {ref_level[0]} (rtol {ref_level[1]:g}, "
-          f"atol {ref_level[2]:g}){'; 1000x is a diagnostic level beyond the three of the brief' if len(levels) > 3 else ''}."
-          "\n\n",
+          f"atol {ref_level[2]:g})"
+          + ("; 1000x is a diagnostic level beyond the three of the brief" if len(levels) > 3 else "")
+          + ".\n\n",
           report.markdown_table(
               ["variant", "p [MPa]", "level", "rtol", "engagement [ms]", "clonk max [rad/s]", "lock-up impulse [N m s]",
                "d engagement", "d clonk max", "d clonk SH1..SH4", "d impulse", "wall [s]"],

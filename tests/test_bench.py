@@ -1,0 +1,24 @@
+"""Smoke test of the benchmark machinery (speed itself is measured by the benchmark, not by tests)."""
+
+import math
+
+from dctctrl import bench, params
+
+
+def test_refined_propshaft_keeps_total_inertia_and_compliance():
+    p = params.reference()
+    q = bench.refine_propshaft(p, 16)
+    assert q.propshaft.elements == 16
+    assert math.isclose(16 * q.propshaft.J_element, 4 * p.propshaft.J_element)
+    assert math.isclose(17 / q.propshaft.k_element, 5 / p.propshaft.k_element)
+
+
+def test_quick_benchmark_reports_every_field():
+    res = bench.run(params.reference(), quick=True, progress=lambda msg: None)
+    s = res["summary"]
+    key = "no-backlash@10MPa"
+    for field in ("speedup_vs_paper_method", "speedup_vs_best_scipy", "realtime_factor", "accuracy"):
+        assert key in s[field]
+    assert s["accuracy"][key]["dctctrl"]["engagement_time_rel"] < 1e-3
+    assert math.isfinite(s["dof_exponent"])
+    assert {r["method"].split()[0] for r in res["rows"]} >= {"dctctrl", "paper:", "scipy"}
