@@ -338,18 +338,22 @@ def load(path: str | Path) -> PowertrainParams:
         One line naming the file and the offending field.
     """
     path = Path(path)
+    return from_dict(read_toml(path, "parameter file"), name=path.stem, source=str(path))
+
+
+def read_toml(path: Path, what: str) -> dict:
+    """Read a TOML file; any failure is one :class:`InputError` line naming the file."""
     source = str(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise InputError(f"{source}: cannot read parameter file ({exc.strerror})") from None
+        raise InputError(f"{source}: cannot read {what} ({exc.strerror})") from None
     except UnicodeDecodeError as exc:
         raise InputError(f"{source}: not a UTF-8 text file (byte {exc.start})") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{source}: invalid TOML: {exc}") from None
-    return from_dict(data, name=path.stem, source=source)
+        raise InputError(f"{source}: invalid TOML: {' '.join(str(exc).split())}") from None
 
 
 def from_dict(data: dict, name: str = "model", source: str = "<memory>") -> PowertrainParams:

@@ -51,7 +51,6 @@ from __future__ import annotations
 import math
 import numbers
 import re
-import tomllib
 from dataclasses import dataclass, field, fields
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
@@ -61,6 +60,7 @@ import casadi as ca
 import numpy as np
 
 from dctctrl.errors import InputError
+from dctctrl.params import read_toml
 
 #: Directory of the profiles shipped with the package source tree.
 CONTROLLERS_DIR = Path(__file__).resolve().parent.parent / "controllers"
@@ -611,16 +611,7 @@ def load_profile(path: str | Path) -> Profile:
     """
     path = Path(path)
     source = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"{source}: cannot read profile file ({exc.strerror})") from None
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{source}: not a UTF-8 text file (byte {exc.start})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{source}: invalid TOML: {' '.join(str(exc).split())}") from None
+    data = read_toml(path, "profile file")
     for key in data:
         if key != "profile":
             raise InputError(f"{source}: unknown table [{key}]; a profile file holds one table [profile]")
