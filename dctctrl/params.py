@@ -315,6 +315,19 @@ def _check_consistency(p: PowertrainParams) -> None:
             f"{src}: engine.torque_nm must have {len(e.speed_grid_rad_s)} rows (speeds) of "
             f"{len(e.throttle_grid)} values (throttles)"
         )
+    sy = p.synchronizer
+    trap = sy.gear_gap + (1 - sy.dog_hit_fraction) * sy.dog_chamfer_length
+    order = [("synchronizer.ring_gap + ring_chamfer_length", sy.ring_gap + sy.ring_chamfer_length),
+             ("synchronizer.gear_gap", sy.gear_gap), ("the trap position gear_gap + (1-dog_hit_fraction)*"
+                                                      "dog_chamfer_length", trap),
+             ("synchronizer.travel", sy.travel)]
+    for (na, a), (nb, b) in zip(order, order[1:]):
+        if not a < b:
+            raise InputError(f"{src}: sleeve positions out of order: {na} = {a:g} m must be below {nb} = {b:g} m")
+    if sy.mu_static < sy.mu_dynamic:
+        raise InputError(f"{src}: synchronizer.mu_static = {sy.mu_static:g} is below mu_dynamic = {sy.mu_dynamic:g}")
+    if not sy.film_dry < sy.film_contact <= sy.film_free:
+        raise InputError(f"{src}: synchronizer films must satisfy film_dry < film_contact <= film_free")
     op = p.operating_point
     kinematic = op.vehicle_speed * p.gear1.ratio * p.final_drive.ratio_1
     if abs(kinematic - op.engine_speed) > 0.02 * op.engine_speed:

@@ -108,8 +108,14 @@ class Result:
         integral = np.concatenate([[0.0], np.cumsum(0.5 * (T[1:] + T[:-1]) * np.diff(t))])
         return float(np.max(np.abs(integral)))
 
-    def second_bump_ratio(self) -> float:
-        """Peak sleeve axial force in dog indexing over the peak during synchronization (blocking)."""
+    def second_bump_ratio(self) -> float | None:
+        """Peak sleeve axial force in dog indexing over the peak during synchronization (blocking).
+
+        ``None`` when a stage took no time (e.g. the slip vanished before the cone ran dry).
+        """
+        names = [s["name"] for s in self.stages if s["end_s"] > s["start_s"]]
+        if "blocking" not in names or "dog_indexing" not in names:
+            return None
         return metrics.second_bump_ratio(self.t, self.signals["F_axial"], self.stage_window("blocking"),
                                          self.stage_window("dog_indexing"))
 
@@ -239,8 +245,10 @@ class _Stage:
             add("T_dog", 0.0)
         elif isinstance(teeth, LashedSynchronizer):
             add("T_dog", teeth.loads(s)["S2"])
-        else:  # rigid: the constraint torque the gear exerts on the hub side
-            add("T_dog", -ca.substitute(m.constraint_load["P2"], m.u_sym, u))
+        else:
+            # rigid dog teeth: the hub S2 carries two constraints (teeth, ring lugs); the lug part is
+            # minus the constraint load on the ring, whose only constraint is the lugs
+            add("T_dog", ca.substitute(m.constraint_load["S2"] + m.constraint_load["R2"], m.u_sym, u))
         add("film", s.z["cone.film"] if "cone.film" in s.z else 0.0)
         add("kinetic", kin)
         add("potential", pot)
@@ -377,7 +385,7 @@ class Simulator:
         start = {"name": stage, "start_s": 0.0}
         t_end = None
         e_start = float(sum(np.asarray(st.model.energy(x, np.zeros(st.model.nu), p)[:2]).ravel()))
-        transition_loss = 0.0
+        impact_loss = release_loss = 0.0
         breaks = [b for b in self.profile.breakpoints()]
         ts.append(np.array([0.0]))
         ys.append(np.asarray(st.out(x, p, 0.0, 0.0)).reshape(-1, 1))
@@ -466,7 +474,8 @@ class Simulator:
                     x_new[2 * len(new.model.coordinates) + kk] = z_defaults.get(s.name, 0.0)
             e_old = float(sum(np.asarray(st.model.energy(x_ev, np.zeros(st.model.nu), p)[:2]).ravel()))
             e_new = float(sum(np.asarray(new.model.energy(x_new, np.zeros(new.model.nu), p_new)[:2]).ravel()))
-            transition_loss += e_old - e_new
+            impact_loss += ke_loss  # plastic impact where a coupling closes with relative speed
+            release_loss += (e_old - e_new) - ke_loss  # elastic energy of a contact that the new stage drops
             if nxt == "engaged":
                 lockup.update(self._impulse(st.model, x_ev, p, new.model, x_new, p_new, ke_loss))
             stage, st, x, p, t = nxt, new, x_new, p_new, t_ev
@@ -480,8 +489,9 @@ class Simulator:
         stages.append({**start, "end_s": t})
         e_end = float(sum(np.asarray(st.model.energy(x, np.zeros(st.model.nu), p)[:2]).ravel()))
         w_in, w_diss, e_fluid = quad
-        balance = w_in - (w_diss + transition_loss) - (e_end - e_start + e_fluid)
-        audit = {"work_in_j": w_in, "dissipated_j": w_diss, "transition_loss_j": transition_loss,
+        balance = w_in - (w_diss + impact_loss + release_loss) - (e_end - e_start + e_fluid)
+        audit = {"work_in_j": w_in, "dissipated_j": w_diss, "impact_loss_j": impact_loss,
+                 "contact_release_j": release_loss,
                  "stored_change_j": e_end - e_start + e_fluid, "residual_j": balance,
                  "residual_rel": balance / max(abs(w_in), 1e-300)}
         t_all = np.concatenate(ts)

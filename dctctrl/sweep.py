@@ -351,12 +351,25 @@ class _LocalEngine:
     def __init__(self, workers: int):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import forkserver
 
         self.workers = workers
         self.address = None
-        # spawn: the parent holds CasADi and the progress-bar thread, which fork would copy mid-state
-        self.ex = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                      initializer=_worker_init)
+        # forkserver, not fork: the parent holds CasADi and the progress-bar thread, which fork would copy
+        # mid-state. The server (started once per parent process) imports the simulator; each worker is a
+        # cheap fork of it, and the command line's own imports are not repeated in every worker.
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["dctctrl.sweep", "dctctrl.simulate"])
+        # started with SIGINT ignored, the server and every worker forked from it ignore a terminal's Ctrl-C
+        # from their first instruction: the parent handles it (this only blocks for the fork and exec)
+        main = threading.current_thread() is threading.main_thread()
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            forkserver.ensure_running()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, old)
+        self.ex = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init)
 
     def submit(self, case):
         return self.ex.submit(run_case, case)
@@ -418,7 +431,7 @@ class _DaskEngine:
     def as_completed(self, futures):
         from dask.distributed import as_completed
 
-        return as_completed(futures)
+        return as_completed(futures, loop=self.client.loop)
 
     def result(self, fut):
         return fut.result()

@@ -109,6 +109,10 @@ def stage_durations_ms(res: Result) -> dict:
     return d
 
 
+def _opt_float(v):
+    return None if v is None else float(v)
+
+
 def measures(res: Result) -> dict:
     """The numbers every engagement table reports (JSON-able floats)."""
     c = res.clonk()
@@ -118,7 +122,7 @@ def measures(res: Result) -> dict:
         "clonk_max_rad_s": float(c.max_rad_s),
         "lockup_impulse_nms": float(res.lockup_impulse_nms()),
         "slip_at_lockup_rad_s": float(res.lockup["slip_before_rad_s"]),
-        "second_bump_ratio": float(res.second_bump_ratio()),
+        "second_bump_ratio": _opt_float(res.second_bump_ratio()),
         "band_energy_1_3khz": [float(v) for v in band_energy(res)],
         "peak_hz": peak_frequencies(res),
         "stage_ms": stage_durations_ms(res),
@@ -141,7 +145,7 @@ MEASURE_HEADER = (["engagement_time_ms"] + [f"clonk_SH{k} [rad/s]" for k in rang
 def measure_row(m: dict) -> list[str]:
     return ([f"{m['engagement_time_ms']:.4f}"] + [f"{v:.5g}" for v in m["clonk_elements_rad_s"]]
             + [f"{m['clonk_max_rad_s']:.5g}", f"{m['lockup_impulse_nms']:.5g}", f"{m['slip_at_lockup_rad_s']:.4f}",
-               f"{m['second_bump_ratio']:.4f}"]
+               fmt(m["second_bump_ratio"], ".4f")]
             + [f"{v:.5g}" for v in m["band_energy_1_3khz"]] + [f"{v:.0f}" for v in m["peak_hz"]]
             + [f"{m['stage_ms'][n]:.4f}" for n in TIMED_STAGES] + [f"{m['energy_residual_rel']:.3g}"])
 
@@ -228,4 +232,5 @@ def pressure_colors(pressures_mpa) -> dict:
 
 
 def fmt(v, spec=".4g") -> str:
-    return format(v, spec)
+    """``format(v, spec)``, or ``-`` for a missing value (e.g. no second-bump ratio without a blocking stage)."""
+    return "-" if v is None else format(v, spec)

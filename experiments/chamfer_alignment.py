@@ -68,7 +68,7 @@ def run(out: Path, quick: bool = False) -> dict:
         table.append([v, f"{mpa:g}", _sign(ch), f"{m['engagement_time_ms']:.2f}",
                       f"{m['stage_ms']['dog_indexing']:.3f}",
                       f"{m['slip_at_lockup_rad_s']:+.2f}", f"{m['lockup_impulse_nms']:.4g}",
-                      f"{m['clonk_max_rad_s']:.3g}", f"{m['second_bump_ratio']:.3f}"])
+                      f"{m['clonk_max_rad_s']:.3g}", E.fmt(m["second_bump_ratio"], ".3f")])
     report.write_csv(out / "chamfer_alignment.csv", header, rows)
 
     # +/- differences per (variant, pressure)

@@ -80,7 +80,7 @@ def run(out: Path, quick: bool = False) -> dict:
                       f"{brief_fit_ms(mpa):.1f}",
                       ", ".join(f"{v:.3g}" for v in m["clonk_elements_rad_s"]), f"{m['clonk_max_rad_s']:.3g}",
                       f"{m['lockup_impulse_nms']:.4g}", f"{m['slip_at_lockup_rad_s']:+.2f}",
-                      f"{m['second_bump_ratio']:.3f}"])
+                      E.fmt(m["second_bump_ratio"], ".3f")])
     report.write_csv(out / "fig2_fig4.csv", ["pressure_mpa"] + E.MEASURE_HEADER, rows)
 
     E.plot_speeds(cases, out / "fig2_speeds.png",

@@ -70,7 +70,7 @@ def run(out: Path, quick: bool = False) -> dict:
         table.append([f"{mpa:g}", f"{m['engagement_time_ms']:.2f}",
                       ", ".join(f"{v:.3g}" for v in m["clonk_elements_rad_s"]), f"{m['clonk_max_rad_s']:.3g}",
                       f"{m['lockup_impulse_nms']:.4g}", f"{m['slip_at_lockup_rad_s']:+.2f}",
-                      f"{m['second_bump_ratio']:.3f}", ", ".join(f"{v:.0f}" for v in m["peak_hz"])])
+                      E.fmt(m["second_bump_ratio"], ".3f"), ", ".join(f"{v:.0f}" for v in m["peak_hz"])])
     report.write_csv(out / "fig3_fig5.csv", ["pressure_mpa"] + E.MEASURE_HEADER, rows)
     E.plot_speeds([bl[mpa] for mpa in pressures], out / "fig3_speeds.png",
                   f"Fig. 3: sleeve/hub and gear speeds, {p.name} (backlash), constant line pressure, chamfer +")

@@ -175,7 +175,11 @@ ARRAYS = [(s, f.name) for s, f in _fields() if f.type in ("tuple", tuple)]
 ALL_FIELDS = [(s, f.name) for s, f in _fields()]
 POSITIVE = [(s, k, m, i) for s, k, m, i in SCALARS if m["positive"]]
 #: Fields that enter the operating-point consistency rule (a change may trip it instead).
-COUPLED = {"gear1.ratio", "final_drive.ratio_1", "operating_point.engine_speed", "operating_point.vehicle_speed"}
+COUPLED = {"gear1.ratio", "final_drive.ratio_1", "operating_point.engine_speed", "operating_point.vehicle_speed",
+           # cross-field rules: sleeve positions in order, mu_static >= mu_dynamic, film thicknesses in order
+           *(f"synchronizer.{k}" for k in ("ring_gap", "ring_chamfer_length", "gear_gap", "dog_chamfer_length",
+                                           "dog_hit_fraction", "travel", "mu_static", "mu_dynamic", "film_free",
+                                           "film_contact", "film_dry"))}
 
 
 def test_catalogue_is_not_empty():
@@ -610,3 +614,15 @@ def test_two_wheels_are_lumped_in_parallel(params, models, variant):
         k = float(ca.Function("k", [model.p_sym], [comps[name].k])(model.p0))
         c = float(ca.Function("c", [model.p_sym], [comps[name].c])(model.p0))
         assert k == pytest.approx(2 * sec.k, rel=1e-14) and c == pytest.approx(2 * sec.c, rel=1e-14)
+
+
+@pytest.mark.parametrize("old, new, field", [
+    ("gear_gap = 0.00612", "gear_gap = 0.0035", "synchronizer.gear_gap"),
+    ("travel = 0.0085", "travel = 0.0063", "synchronizer.travel"),
+    ("mu_static = 0.12", "mu_static = 0.08", "synchronizer.mu_static"),
+    ("film_dry = 5.0e-6", "film_dry = 6.0e-5", "film_dry"),
+])
+def test_cross_field_rules(tmp_path, old, new, field):
+    assert old in REF_TEXT
+    msg = load_error(write(tmp_path, REF_TEXT.replace(old, new, 1)))
+    assert field in msg and "\n" not in msg

@@ -81,14 +81,16 @@ def test_cone_lock_is_exact_stick(ref, runs):
     assert np.all(np.abs(r.signals["T_cone"][sel]) < _static_limit(ref, r, sel))
 
 
-def test_cone_unlocks_exactly_when_the_static_limit_is_exceeded(ref, runs):
-    r = runs[10]
+def test_cone_unlocks_exactly_when_the_static_limit_is_exceeded(ref):
+    """mu_static enters only the stick test, so runs differing in it agree until the cone breaks loose."""
+    base = params.replace(ref, {"synchronizer.mu_dynamic": 0.07})  # keeps mu_dynamic <= mu_static below
+    r = run(base, 10e6)
     sel = _unblocking(r)
-    ratio = np.max(np.abs(r.signals["T_cone"][sel]) / _static_limit(ref, r, sel))
-    mu = ref.synchronizer.mu_static
-    holds = params.replace(ref, {"synchronizer.mu_static": mu * ratio * 1.02})
+    ratio = np.max(np.abs(r.signals["T_cone"][sel]) / _static_limit(base, r, sel))
+    mu = base.synchronizer.mu_static
+    holds = params.replace(base, {"synchronizer.mu_static": mu * ratio * 1.01})
     assert [s["name"] for s in run(holds, 10e6).stages][-1] == "engaged"
-    slips = params.replace(ref, {"synchronizer.mu_static": mu * ratio * 0.98})
+    slips = params.replace(base, {"synchronizer.mu_static": mu * ratio * 0.99})
     with pytest.raises(SolverError, match="broke loose"):
         run(slips, 10e6)
 

@@ -1,0 +1,252 @@
+"""Sweeps: grid specification, local pool vs Dask LocalCluster, resume, Ctrl-C and a killed worker."""
+
+import csv
+import json
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from dctctrl import sweep
+from dctctrl.cli import main
+from dctctrl.errors import InputError
+
+SMALL = dict(pressure="8MPa,10MPa", chamfer="+,-", variant="no-backlash", rtol=1e-6, atol=1e-8)
+SMALL_ARGS = ["--pressure", "8MPa,10MPa", "--chamfer", "+,-", "--variant", "no-backlash", "--rtol", "1e-6",
+              "--atol", "1e-8"]
+TIMING = ("wall_s", "cpu_s", "worker")
+
+
+def rows(folder):
+    return sweep.read_rows(Path(folder) / sweep.SWEEP_CSV)[1]
+
+
+def results(folder):
+    """``{case_id: row without timing columns}``."""
+    return {r["case_id"]: {k: v for k, v in r.items() if k not in TIMING} for r in rows(folder)}
+
+
+# ----------------------------------------------------------------------------- grid
+
+
+def test_pressure_ranges_lists_and_units():
+    assert sweep.parse_pressures("1MPa:10MPa:10") == [k * 1e6 for k in range(1, 11)]
+    assert sweep.parse_pressures("1MPa,2.5MPa") == [1e6, 2.5e6]
+    assert sweep.parse_pressures("10bar:40bar:4") == [1e6, 2e6, 3e6, 4e6]
+    # one grid point, one id, however it is spelled
+    assert sweep.parse_pressures("1MPa:4MPa:3")[1] == sweep.parse_pressures("2500kPa")[0]
+    assert sweep.parse_chamfers("+,-") == ["+", "-"]
+    assert sweep.parse_variants("no-backlash,backlash") == ["no-backlash", "backlash"]
+
+
+def test_default_grid_is_the_40_run_sweep_with_stable_ids():
+    g = sweep.make_grid()
+    cases = g.cases()
+    assert len(cases) == 40 and len({c.case_id for c in cases}) == 40
+    assert {c.variant for c in cases} == {"no-backlash", "backlash"} and {c.chamfer for c in cases} == {"+", "-"}
+    assert [c.case_id for c in sweep.make_grid().cases()] == [c.case_id for c in cases]
+    assert g.header()[:5] == ["case_id", "model", "variant", "pressure_pa", "chamfer"]
+    assert [h for h in g.header() if h.startswith("clonk_")] == [
+        "clonk_SH1_rad_s", "clonk_SH2_rad_s", "clonk_SH3_rad_s", "clonk_SH4_rad_s", "clonk_max_rad_s"]
+    c = sweep.Case("m", "m.toml", "0123456789abcdef", "backlash", 2e6, "-", (("synchronizer.mu_static", 0.12),),
+                   1e-8, 1e-10)
+    assert c.case_id == "backlash-2MPa-998581a04b"  # the hash scheme is part of the resume contract
+
+
+def test_param_sweep_is_validated_against_the_parameter_file():
+    g = sweep.make_grid(pressure="2MPa", chamfer="+", variant="no-backlash",
+                        param=["synchronizer.mu_static=0.1,0.12", "synchronizer.mu_chamfer=0.05:0.15:3"])
+    cases = g.cases()
+    assert len(cases) == 6
+    assert {dict(c.overrides)["synchronizer.mu_chamfer"] for c in cases} == {0.05, 0.1, 0.15}
+    assert "synchronizer.mu_static" in g.header() and "synchronizer.mu_chamfer" in g.header()
+    with pytest.raises(InputError, match=r"--param synchronizer\.mu_static=5: .*upper bound"):
+        sweep.make_grid(param=["synchronizer.mu_static=0.1,5"])
+    with pytest.raises(InputError, match=r"unknown parameter 'synchronizer\.mu_foo'"):
+        sweep.make_grid(param=["synchronizer.mu_foo=1"])
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--pressure", "1MPa:10MPa"], "--pressure: cannot read range"),
+    (["--pressure", "1MPa:10MPa:1"], "at least 2 points"),
+    (["--pressure", "2MPa,2MPa"], "repeated value"),
+    (["--pressure", "0Pa"], "must be positive"),
+    (["--pressure", "3furlongs"], "--pressure: unknown pressure unit"),
+    (["--pressure", "2MPa,,3MPa"], "--pressure: empty item"),
+    (["--pressure", "60MPa"], "exceeds actuator.p_max = 12 MPa"),
+    (["--chamfer", "+,x"], "--chamfer: chamfer alignment must be + or -"),
+    (["--variant", "stiff"], "--variant: unknown variant 'stiff'"),
+    (["--backlash", "--variant", "backlash"], "either --backlash or --variant"),
+    (["--param", "synchronizer.mu_foo=1"], "--param synchronizer.mu_foo: unknown parameter"),
+    (["--param", "synchronizer.mu_static=0.1,abc"], "'abc' is not a number"),
+    (["--param", "synchronizer.mu_static=9"], "--param synchronizer.mu_static=9"),
+    (["--param", "synchronizer.mu_static"], "write section.field=v1,v2"),
+    (["--workers", "0"], "--workers"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:9"], "--workers sets the local pool"),
+    (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler tcp://127.0.0.1:9: cannot reach the Dask scheduler"),
+])
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(args, needle, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sweep, "CONNECT_TIMEOUT_S", 1.0)
+    out = tmp_path / "sweep"
+    assert main(["sweep", *args, "--out", str(out)]) == 2
+    cap = capsys.readouterr()
+    assert cap.out == ""
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], cap.err
+    assert not out.exists()
+
+
+def test_missing_dask_is_a_clear_input_error(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)
+    g = sweep.make_grid(**SMALL)
+    with pytest.raises(InputError, match=r"pip install 'dctctrl\[dask\]'"):
+        sweep.run_sweep(g, tmp_path / "s", scheduler="tcp://127.0.0.1:9")
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_failing_case_is_a_row_not_an_exception():
+    case = sweep.make_grid(**SMALL).cases()[0]
+    bad = sweep.Case(case.model, case.source, case.model_sha, "stiff", case.pressure_pa, case.chamfer, (),
+                     case.rtol, case.atol, case.model_toml)
+    row = sweep.run_case(bad)
+    assert row["status"].startswith("input error: variant must be one of") and row["case_id"] == bad.case_id
+    assert "engagement_time_s" not in row and row["wall_s"] >= 0
+
+
+# ----------------------------------------------------------------------------- execution
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local") / "sweep"
+    summary = sweep.run_sweep(sweep.make_grid(**SMALL), out, workers=2, progress=False)
+    return out, summary
+
+
+def test_local_pool_runs_the_grid_and_writes_the_results_folder(local_sweep):
+    out, s = local_sweep
+    assert s["counts"] == {"total": 4, "ok": 4, "failed": 0, "resumed": 0, "computed": 4}
+    assert s["engine"] == "local" and s["workers"] == 2 and s["runs_per_second"] > 0
+    assert sum(w["runs"] for w in s["worker_stats"]) == 4
+    for name in ("sweep.csv", "summary.json", "sweep.png", "report.md"):
+        assert (out / name).stat().st_size > 0
+    assert json.loads((out / "summary.json").read_text())["counts"]["ok"] == 4
+    r = rows(out)
+    assert len(r) == 4 and all(x["status"] == "ok" for x in r)
+    t = {(x["pressure_pa"], x["chamfer"]): float(x["engagement_time_s"]) for x in r}
+    assert 0.015 < t[("10000000.0", "+")] < t[("8000000.0", "+")] < 0.03  # higher pressure engages faster
+    assert all(float(x["clonk_max_rad_s"]) == max(float(x[f"clonk_SH{k}_rad_s"]) for k in range(1, 5)) for x in r)
+
+
+def test_dask_local_cluster_gives_identical_results(local_sweep, tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    out_local, _ = local_sweep
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                  silence_logs=logging.ERROR) as cluster:
+        s = sweep.run_sweep(sweep.make_grid(**SMALL), tmp_path / "dask", scheduler=cluster.scheduler_address,
+                            progress=False)
+    assert s["engine"] == "dask" and s["workers"] == 2 and s["counts"]["ok"] == 4
+    assert results(tmp_path / "dask") == results(out_local)  # every number, to the last digit
+
+
+def test_resume_recomputes_only_missing_failed_and_torn_rows(local_sweep, tmp_path):
+    src, _ = local_sweep
+    out = tmp_path / "resume"
+    shutil.copytree(src, out)
+    lines = (out / "sweep.csv").read_text().splitlines(keepends=True)
+    header, data = lines[0], lines[1:]
+    failed = data[1].rsplit(",", 1)[0] + ",solver error: pretend\n"
+    torn = data[2][: len(data[2]) // 2]  # a crash in the middle of a write
+    (out / "sweep.csv").write_text(header + data[0] + failed + torn)
+    s = sweep.run_sweep(sweep.make_grid(**SMALL), out, workers=2, progress=False)
+    assert s["counts"] == {"total": 4, "ok": 4, "failed": 0, "resumed": 1, "computed": 3}
+    assert results(out) == results(src)
+    assert (out / "sweep.csv").read_text().count("\n") == 5
+    again = sweep.run_sweep(sweep.make_grid(**SMALL), out, progress=False)  # nothing left to do
+    assert again["counts"]["computed"] == 0 and again["counts"]["resumed"] == 4 and again["engine"] is None
+
+
+# ----------------------------------------------------------------------------- interruption
+
+STOP_ARGS = [*SMALL_ARGS, "--workers", "2"]
+
+
+def _start(out, cwd):
+    proc = subprocess.Popen([sys.executable, "-m", "dctctrl.cli", "sweep", *STOP_ARGS, "--out", str(out)],
+                            cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 90
+    while not (out / "sweep.csv").exists() or len(rows(out)) < 1:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no run finished in 90 s"
+        time.sleep(0.05)
+    return proc
+
+
+def _children(pid):
+    """``{child pid: command line}`` of ``pid``, from /proc."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == pid:
+            found[int(entry.name)] = cmd
+    return found
+
+
+def _pool_workers(pid):
+    """The pool's worker processes: children of the multiprocessing fork server that ``pid`` started."""
+    servers = [c for c, cmd in _children(pid).items() if "multiprocessing.forkserver" in cmd]
+    return [w for s in servers for w in _children(s)]
+
+
+def _check_stopped(proc, out, code, needle):
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == code, stderr
+    assert stdout == ""
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "run the same command again to resume" in lines[0], stderr
+    kept = rows(out)
+    assert 1 <= len(kept) < 4 and all(r["status"] == "ok" for r in kept)
+    assert f"{len(kept)} of 4 runs are kept" in lines[0]
+    text = (out / "sweep.csv").read_text()
+    assert text.endswith("\n") and text.count("\n") == len(kept) + 1  # whole rows only
+    assert not (out / "summary.json").exists()
+    return {r["case_id"]: r for r in kept}
+
+
+def _resume_completes(out, kept, capsys):
+    assert main(["sweep", *STOP_ARGS, "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["counts"] == {"total": 4, "ok": 4, "failed": 0, "resumed": len(kept), "computed": 4 - len(kept)}
+    final = {r["case_id"]: r for r in rows(out)}
+    assert len(final) == 4 and all(final[k] == v for k, v in kept.items())  # finished rows untouched
+
+
+def test_ctrl_c_keeps_finished_runs_and_resume_completes(tmp_path, capsys):
+    out = tmp_path / "sigint"
+    proc = _start(out, tmp_path)
+    proc.send_signal(signal.SIGINT)
+    kept = _check_stopped(proc, out, 130, "interrupted: ")
+    _resume_completes(out, kept, capsys)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the pool's workers")
+def test_killed_worker_keeps_finished_runs_and_resume_completes(tmp_path, capsys):
+    out = tmp_path / "sigkill"
+    proc = _start(out, tmp_path)
+    workers = _pool_workers(proc.pid)
+    assert len(workers) == 2, workers
+    os.kill(workers[0], signal.SIGKILL)
+    kept = _check_stopped(proc, out, 3, "a worker process died")
+    _resume_completes(out, kept, capsys)
