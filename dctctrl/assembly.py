@@ -134,6 +134,7 @@ class Model:
         qdd = Q / M
         # torque (force) the rigid constraints exert on each body: J*theta_ddot - sum of component loads
         self.constraint_load = {b: bodies[b].inertia * ratio_expr[b] * qdd[owner[b]] - body_load[b] for b in bodies}
+        self._ratio_expr = ratio_expr
         self.f = ca.Function("f", [x, u, p_sym], [self.xdot_expr], ["x", "u", "p"], ["xdot"])
         self.mass = ca.Function("mass", [p_sym], [M], ["p"], ["M"])
         self.body_inertia = ca.Function("body_inertia", [p_sym], [ca.vertcat(*[b.inertia for b in bodies.values()])])
@@ -158,6 +159,15 @@ class Model:
                 groups[c.group] += pot
         self.groups = list(groups)
         self.group_potential = ca.Function("group_potential", [x, p_sym], [ca.vertcat(*groups.values())])
+
+    def coupling_load(self, side: list[str], ref: str) -> ca.SX:
+        """Torque the rest of a rigid group exerts on the bodies ``side`` through the coupling cut off there.
+
+        ``side`` must be the bodies of one coordinate on one side of a rigid
+        coupling; the torque is referred to body ``ref`` (N m, or N for masses).
+        """
+        r = self._ratio_expr
+        return sum((r[b] / r[ref] * self.constraint_load[b] for b in side), ca.SX(0))
 
     # ------------------------------------------------------------------ names
     @property

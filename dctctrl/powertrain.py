@@ -50,12 +50,12 @@ from dctctrl.errors import InputError
 from dctctrl.params import PowertrainParams, flat
 
 VARIANTS = ("no-backlash", "backlash")
-#: Stages of a synchronizer-2 engagement, in order (BRIEF section 3). "cone_lock"
-#: is the instant the cone sticks; it has no dynamics of its own.
+#: Stages of a synchronizer-2 engagement, in order (BRIEF section 3). The cone may
+#: break loose again after locking; the simulation then returns to "blocking".
 STAGES = ("free_fly_1", "cone_wiping", "blocking", "cone_lock", "ring_unblocking", "free_fly_2", "dog_indexing",
           "engaged")
 #: Synchronizer-2 states for linear analysis (no actuator), then the engagement stages.
-SYNC_STATES = ("engaged", "open") + tuple(f"stage:{s}" for s in STAGES if s != "cone_lock")
+SYNC_STATES = ("engaged", "open") + tuple(f"stage:{s}" for s in STAGES)
 
 #: Values a simulation sets at each stage transition (positions at which couplings
 #: closed, sides of the chamfer faces); they enter the model as parameters so that
@@ -208,6 +208,7 @@ def synchronizer2_engagement(params: PowertrainParams, P: dict, stage: str, back
     free_fly_1        on its lugs         open: oil drag        --
     cone_wiping       on its lugs         squeeze-film drag     ring chamfer
     blocking          on its lugs         dry friction          ring chamfer
+    cone_lock         on its lugs         locked (static)       ring chamfer
     ring_unblocking   turned by chamfer   locked (static)       ring chamfer
     free_fly_2        on its lugs         open: oil drag        --
     dog_indexing      on its lugs         open: oil drag        dog chamfer
@@ -251,6 +252,8 @@ def synchronizer2_engagement(params: PowertrainParams, P: dict, stage: str, back
     elif stage in ("cone_wiping", "blocking"):
         comps += [ring_on_lugs, ring_chamfer, cone("wiping" if stage == "cone_wiping" else "dry",
                                                     ring_chamfer.axial_force)]
+    elif stage == "cone_lock":
+        comps += [ring_on_lugs, ring_chamfer, RigidCoupling("cone_lock", "R2", "P2", 1.0, P["stage.cone_offset"])]
     elif stage == "ring_unblocking":
         comps += [ring_chamfer, RigidCoupling("cone_lock", "R2", "P2", 1.0, P["stage.cone_offset"])]
     elif stage == "dog_indexing":

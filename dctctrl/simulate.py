@@ -30,7 +30,7 @@ from dctctrl.errors import InputError, SolverError
 from dctctrl.integrators import Cvodes, StageODE
 from dctctrl.linear import rigid_body_pattern
 from dctctrl.params import PowertrainParams
-from dctctrl.powertrain import STAGE_PARAMETERS, VARIANTS, build, propshaft_bodies
+from dctctrl.powertrain import STAGE_PARAMETERS, STAGES, VARIANTS, build, propshaft_bodies
 from dctctrl.profiles import Profile
 
 
@@ -47,6 +47,7 @@ class Options:
     t_max : give up if full engagement has not happened by then [s].
     event_tol : event-time tolerance [s].
     integrator : :class:`dctctrl.integrators.Cvodes` (default) or :class:`dctctrl.integrators.Scipy`.
+    max_events : stop with an error after this many stage changes (chattering).
     """
 
     rtol: float = 1e-8
@@ -57,6 +58,7 @@ class Options:
     t_max: float = 1.0
     event_tol: float = 1e-12
     integrator: object = None  # a method from dctctrl.integrators; None: Cvodes()
+    max_events: int = 200
 
 
 #: Named output signals and their units.
@@ -153,6 +155,7 @@ class _Stage:
         self.model = m = build(params, variant, f"stage:{name}")
         t = ca.SX.sym("t")
         t0 = ca.SX.sym("t0")
+        self.t_sym, self.t0_sym = t, t0
         p = m.p_sym
         u_of = {"throttle": throttle, "T_e": 0.0, "p_L": profile.expr(t0 + t)}
         u = ca.vertcat(*[u_of[n] for n in m.input_names])
@@ -192,20 +195,31 @@ class _Stage:
         P = dict(zip(m.p_names, [m.p_sym[i] for i in range(len(m.p_names))]))
         if self.name == "free_fly_1":
             return [("cone contact", P["synchronizer.ring_gap"] - x, "cone_wiping")]
+        # a cone that breaks loose starts sliding from zero slip: the 1 um/s margin (at the cone
+        # radius) keeps that start from reading as the next zero crossing
+        slip_zero = P["stage.cone_sign"] * slip + 1e-6 / P["synchronizer.cone_radius"]
         if self.name == "cone_wiping":
             return [("film dry", s.z["cone.film"] - P["synchronizer.film_dry"], "blocking"),
-                    ("slip zero", P["stage.cone_sign"] * slip, "cone_lock")]
+                    ("slip zero", slip_zero, "cone_lock")]
         if self.name == "blocking":
-            return [("slip zero", P["stage.cone_sign"] * slip, "cone_lock")]
-        if self.name == "ring_unblocking":
+            return [("slip zero", slip_zero, "cone_lock")]
+        if self.name in ("cone_lock", "ring_unblocking"):
             chamfer = self.comp("ring_chamfer")
-            T_cone = ca.substitute(m.constraint_load["R2"], m.u_sym, u)
             limit = (P["synchronizer.mu_static"] * chamfer.axial_force(s) * P["synchronizer.cone_radius"]
                      / ca.sin(P["synchronizer.cone_angle"]))
+            members = m.coordinates[m.coordinate_of("R2")[0]].members
+            gear_side = [b for b in members if b not in ("R2", "S2")]
+            T_cone = ca.substitute(m.coupling_load(gear_side, "P2"), m.u_sym, u)  # cone torque on the gear
             self.cone_torque = T_cone
+            loose = ("cone breaks loose", limit - ca.fabs(T_cone), "blocking")
+            if self.name == "cone_lock":
+                ring_side = [b for b in members if b != "S2"]
+                T_lug = ca.substitute(m.coupling_load(ring_side, "R2"), m.u_sym, u)  # lug torque on the ring
+                # the lugs can only hold the ring back against the drag: it leaves when they would pull
+                return [("ring leaves lugs", -P["stage.ring_side"] * T_lug, "ring_unblocking"), loose]
+            behind_lugs = P["stage.ring_side"] * (P["stage.ring_anchor"] - (s.theta["R2"] - s.theta["S2"]))
             return [("ring passed", P["synchronizer.ring_gap"] + P["synchronizer.ring_chamfer_length"] - x,
-                     "free_fly_2"),
-                    ("cone breaks loose", limit - ca.fabs(T_cone), "cone_slip")]
+                     "free_fly_2"), loose, ("ring back on lugs", 1e-7 + behind_lugs, "cone_lock")]
         if self.name == "free_fly_2":
             return [("dog contact", P["synchronizer.gear_gap"] - x, "dog_indexing")]
         if self.name == "dog_indexing":
@@ -235,10 +249,8 @@ class _Stage:
         chamfer = self.comp("ring_chamfer") or self.comp("dog_chamfer")
         add("F_axial", chamfer.axial_force(s) if chamfer else 0.0)
         cone = self.comp("cone")
-        if cone is not None:
-            add("T_cone", cone.torque(s)[0])
-        else:
-            add("T_cone", ca.substitute(m.constraint_load["R2"], m.u_sym, u))
+        # cone torque on the ring: the friction law while it slides, the constraint torque while locked
+        add("T_cone", cone.torque(s)[0] if cone is not None else -self.cone_torque)
         add("slip", s.omega["P2"] - s.omega["S2"])
         teeth = self.comp("sync2")
         if teeth is None:
@@ -268,8 +280,7 @@ class Simulator:
         self.params, self.profile, self.variant = params, profile, variant
         self.opts = options or Options()
         throttle = params.operating_point.throttle
-        names = [s for s in ("free_fly_1", "cone_wiping", "blocking", "ring_unblocking", "free_fly_2",
-                             "dog_indexing", "engaged")]
+        names = STAGES
         self.stages = {n: _Stage(params, variant, n, profile, throttle, self.opts) for n in names}
 
     # ------------------------------------------------------------- state maps
@@ -440,14 +451,10 @@ class Simulator:
             quad += q_ev
             name, _, nxt = st.indicators[idx]
             events.append({"name": name, "t_s": t_ev, "from": stage, "to": nxt})
+            if len(events) > o.max_events:
+                raise SolverError(f"more than {o.max_events} stage changes by t = {t_ev:.6f} s (last: {stage} -> {nxt},"
+                                  f" '{name}'): the stages chatter; check the synchronizer friction and geometry")
             stages.append({**start, "end_s": t_ev})
-            if nxt == "cone_slip":
-                raise SolverError(
-                    f"the cone broke loose during ring unblocking at t = {t_ev:.6f} s: the index torque exceeds "
-                    "the static cone torque; raise synchronizer.mu_static or the chamfer angle")
-            if nxt == "cone_lock":
-                stages.append({"name": "cone_lock", "start_s": t_ev, "end_s": t_ev})
-                nxt = "ring_unblocking"
             # stage parameters from the state at the event
             th = dict(zip(st.model.body_names, np.asarray(st.model.body_motion(x_ev, p)[0]).ravel()))
             om = dict(zip(st.model.body_names, np.asarray(st.model.body_motion(x_ev, p)[1]).ravel()))
@@ -455,8 +462,17 @@ class Simulator:
                 sp["stage.ring_anchor"] = th["R2"] - th["S2"]
                 sp["stage.cone_sign"] = float(np.sign(om["P2"] - om["R2"]) or 1.0)
                 sp["stage.ring_side"] = sp["stage.cone_sign"]
-            elif nxt == "ring_unblocking":
+            elif nxt == "cone_lock":
                 sp["stage.cone_offset"] = th["R2"] - th["P2"]
+                # back on the lugs: exactly at the lug position, so that leaving them is a fresh crossing
+                sp["stage.ring_offset"] = (sp["stage.ring_anchor"] if stage == "ring_unblocking"
+                                           else th["R2"] - th["S2"])
+            elif nxt == "blocking" and stage in ("cone_lock", "ring_unblocking"):
+                # the cone breaks loose: it slides the way the other torques on the gear push it
+                T = float(np.asarray(ca.Function("Tc", [st.model.x_sym, st.model.p_sym, st.t_sym, st.t0_sym],
+                                                 [st.cone_torque])(x_ev, p, 0.0, t_ev)).ravel()[0])
+                sp["stage.cone_sign"] = -float(np.sign(T) or 1.0)
+                sp["stage.ring_offset"] = th["R2"] - th["S2"]
             elif nxt == "free_fly_2":
                 sp["stage.ring_offset"] = th["R2"] - th["S2"]
             elif nxt == "dog_indexing":

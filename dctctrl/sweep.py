@@ -359,7 +359,8 @@ class _LocalEngine:
         # mid-state. The server (started once per parent process) imports the simulator; each worker is a
         # cheap fork of it, and the command line's own imports are not repeated in every worker.
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["dctctrl.sweep", "dctctrl.simulate"])
+        ctx.set_forkserver_preload(["dctctrl.sweep", "dctctrl.simulate"]
+                                   + (["dctctrl.cli"] if "dctctrl.cli" in sys.modules else []))
         # started with SIGINT ignored, the server and every worker forked from it ignore a terminal's Ctrl-C
         # from their first instruction: the parent handles it (this only blocks for the fork and exec)
         main = threading.current_thread() is threading.main_thread()
@@ -624,7 +625,8 @@ def _execute(grid, cases, ids, out, table_path, engine, progress) -> dict:
                disable=(None if progress is None else not progress), dynamic_ncols=True)
     try:
         if todo:
-            futures = {engine.submit(c): c for c in _order(todo, engine.workers)}
+            with _hold_sigint():  # the first submits start the workers: let them start before stopping them
+                futures = {engine.submit(c): c for c in _order(todo, engine.workers)}
             for fut in engine.as_completed(list(futures)):
                 case = futures[fut]
                 try:

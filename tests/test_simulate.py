@@ -39,11 +39,14 @@ def test_engagement_times_match_paper_section_4_1(runs):
 
 
 def test_every_stage_transition_fires_in_order(runs, ref):
-    expected = list(STAGES)
+    """Every stage is visited, first visits in the order of STAGES, ending engaged; no gaps."""
     for r in [*runs.values(), run(ref, 10e6, chamfer=-1), run(ref, 10e6, "backlash")]:
-        assert [s["name"] for s in r.stages] == expected
+        names = [s["name"] for s in r.stages]
+        first = sorted(set(names), key=names.index)
+        assert first == list(STAGES) and names[-1] == "engaged", names
         for a, b in zip(r.stages, r.stages[1:]):
             assert b["start_s"] == a["end_s"]
+        assert all(e["to"] == b["name"] for e, b in zip(r.events, r.stages[1:]))
 
 
 def test_energy_audit_closes_within_one_percent(runs):
@@ -61,9 +64,13 @@ def test_tightening_tolerances_tenfold_converges(ref, runs):
     assert abs(base.clonk().max_rad_s / tight.clonk().max_rad_s - 1) < 0.05
 
 
-def _unblocking(r):
-    t0, t1 = r.stage_window("ring_unblocking")
-    return (r.t > t0) & (r.t < t1)
+def _locked(r):
+    """Samples inside a stage with a locked cone (cone_lock, ring_unblocking), stage edges excluded."""
+    sel = np.zeros(r.t.shape, bool)
+    for s in r.stages:
+        if s["name"] in ("cone_lock", "ring_unblocking"):
+            sel |= (r.t > s["start_s"]) & (r.t < s["end_s"])
+    return sel
 
 
 def _static_limit(p, r, sel):
@@ -73,26 +80,26 @@ def _static_limit(p, r, sel):
 
 def test_cone_lock_is_exact_stick(ref, runs):
     """While the cone is locked the ring-gear slip is zero to round-off and the torque stays below the limit."""
-    r = runs[2]
-    sel = _unblocking(r)
-    assert sel.sum() > 100
-    slip = r.signals["omega_R2"][sel] - r.signals["omega_P2"][sel]
-    assert np.max(np.abs(slip)) < 1e-9 * np.max(np.abs(r.signals["omega_P2"]))
-    assert np.all(np.abs(r.signals["T_cone"][sel]) < _static_limit(ref, r, sel))
+    for r in (runs[2], runs[10]):
+        sel = _locked(r)
+        assert sel.sum() > 100
+        slip = r.signals["omega_R2"][sel] - r.signals["omega_P2"][sel]
+        assert np.max(np.abs(slip)) < 1e-9 * np.max(np.abs(r.signals["omega_P2"]))
+        assert np.all(np.abs(r.signals["T_cone"][sel]) <= _static_limit(ref, r, sel) * (1 + 1e-6))
 
 
-def test_cone_unlocks_exactly_when_the_static_limit_is_exceeded(ref):
-    """mu_static enters only the stick test, so runs differing in it agree until the cone breaks loose."""
-    base = params.replace(ref, {"synchronizer.mu_dynamic": 0.07})  # keeps mu_dynamic <= mu_static below
-    r = run(base, 10e6)
-    sel = _unblocking(r)
-    ratio = np.max(np.abs(r.signals["T_cone"][sel]) / _static_limit(base, r, sel))
-    mu = base.synchronizer.mu_static
-    holds = params.replace(base, {"synchronizer.mu_static": mu * ratio * 1.01})
-    assert [s["name"] for s in run(holds, 10e6).stages][-1] == "engaged"
-    slips = params.replace(base, {"synchronizer.mu_static": mu * ratio * 0.99})
-    with pytest.raises(SolverError, match="broke loose"):
-        run(slips, 10e6)
+def test_cone_unlocks_only_when_the_static_limit_is_reached(ref, runs):
+    """Each 'cone breaks loose' event sits where |T_cone| meets mu_static*F*R/sin(alpha)."""
+    seen = 0
+    for r in runs.values():
+        for e in r.events:
+            if e["name"] != "cone breaks loose":
+                continue
+            seen += 1
+            k = np.where(r.t == e["t_s"])[0][0]  # the sample stored at the event, before the transition
+            ratio = abs(r.signals["T_cone"][k]) / _static_limit(ref, r, np.array([k]))[0]
+            assert ratio == pytest.approx(1.0, abs=1e-4)
+    assert seen > 0
 
 
 def test_first_stage_agrees_with_scipy_radau(ref):
