@@ -246,8 +246,8 @@ COMPONENT_BOUNDS = {
     "clutch2.J": (0.005, 0.1),
     "final_drive.J_gear": (0.002, 0.2),
     "differential.J": (0.005, 0.3),
-    "propshaft.J_element": (2e-4, 0.02),
-    "propshaft.k_element": (5e4, 2e6),
+    "propshaft.J_element": (2e-5, 0.02),  # down to a 1/32 share of a shaft (refinement)
+    "propshaft.k_element": (5e4, 2e7),
 }
 
 #: Table name -> section dataclass, in file order.
