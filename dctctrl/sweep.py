@@ -526,22 +526,23 @@ class _Table:
     def __init__(self, path: Path, header: list[str], grid_ids: set):
         self.path = path
         old_header, old_rows = read_rows(path)
-        self.done = {r["case_id"]: r for r in old_rows if r.get("status") == "ok" and r.get("case_id") in grid_ids}
-        # drop failed rows of the grid (they are rerun) and torn lines; keep everything else
-        keep = [r for r in old_rows if r.get("case_id") not in grid_ids or r.get("case_id") in self.done]
-        seen, dedup = set(), []
-        for r in keep:
-            if r.get("status") == "ok" and r["case_id"] in self.done:
-                if r["case_id"] in seen:
+        # keep every row of other grids and the first ok row of each case of this one; failed rows of this
+        # grid are dropped (they are run again), and so is a line torn by a crash
+        keep, seen = [], set()
+        for r in old_rows:
+            cid = r["case_id"]
+            if cid in grid_ids:
+                if r["status"] != "ok" or cid in seen:
                     continue
-                seen.add(r["case_id"])
-            dedup.append(r)
+                seen.add(cid)
+            keep.append(r)
+        self.done = {r["case_id"]: r for r in keep if r["case_id"] in grid_ids}
         self.header = header + [c for c in old_header if c not in header]
         raw = path.read_bytes() if path.exists() else b""
-        clean = (old_header == self.header and raw.endswith(b"\n")
-                 and raw.count(b"\n") == len(dedup) + 1 and len(dedup) == len(old_rows))
-        if not clean:
-            _fsync_write(path, self.header, dedup)
+        clean = (old_header == self.header and raw.endswith(b"\n") and len(keep) == len(old_rows)
+                 and raw.count(b"\n") == len(old_rows) + 1)
+        if not clean:  # rewrite once, atomically; from here on rows are only appended
+            _fsync_write(path, self.header, keep)
         self.fh = open(path, "a", newline="")
         self.writer = csv.DictWriter(self.fh, self.header, restval="", extrasaction="ignore", lineterminator="\n")
 
@@ -588,7 +589,7 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
     table_path = out / SWEEP_CSV
     if table_path.exists():
         header = read_rows(table_path)[0]
-        if "case_id" not in header or "status" not in header:
+        if header and ("case_id" not in header or "status" not in header):
             raise InputError(f"{table_path}: not a dctctrl sweep table (no case_id/status columns)")
     cases = grid.cases()
     ids = {c.case_id for c in cases}

@@ -1,6 +1,5 @@
 """Sweeps: grid specification, local pool vs Dask LocalCluster, resume, Ctrl-C and a killed worker."""
 
-import csv
 import json
 import logging
 import os
