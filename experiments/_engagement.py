@@ -23,6 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dctctrl import metrics, profiles, report  # noqa: E402
+from dctctrl.powertrain import STAGES  # noqa: E402
 from dctctrl.simulate import Options, Result, Simulator  # noqa: E402
 
 #: Quick-mode solver settings (about 3-4 s a run).
@@ -33,7 +34,7 @@ FULL_OPTIONS = Options()
 BAND_1_3_KHZ = (1000.0, 3000.0)
 CLONK_BAND_HZ = metrics.CLONK_BAND_HZ
 #: Stages with a duration, in order (cone_lock is an instant).
-TIMED_STAGES = ("free_fly_1", "cone_wiping", "blocking", "ring_unblocking", "free_fly_2", "dog_indexing")
+TIMED_STAGES = tuple(s for s in STAGES if s != "engaged")  # total time per stage (a stage may recur)
 
 
 def log(msg: str) -> None:
