@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from dctctrl import calibrate as cal
-from dctctrl import linear, params, profiles, report, simulate
+from dctctrl import linear, metrics, params, profiles, report, simulate
 from dctctrl.errors import InputError, SolverError
 from dctctrl.powertrain import build, propshaft_bodies
 
@@ -97,7 +97,7 @@ def cmd_bode(args) -> None:
         if args.csv:
             report.write_csv(tmp / "frequency_response.csv", *report.bode_rows(resp, inputs, outputs))
             files.append("frequency_response.csv")
-        band = (f_hz >= linear.CLONK_BAND_HZ[0]) & (f_hz <= linear.CLONK_BAND_HZ[1])
+        band = (f_hz >= metrics.CLONK_BAND_HZ[0]) & (f_hz <= metrics.CLONK_BAND_HZ[1])
         peaks = {f"{o}/{i}": {"peak_in_clonk_band_hz": float(f_hz[band][np.argmax(np.abs(resp[(o, i)][band]))]),
                               "peak_magnitude": float(np.max(np.abs(resp[(o, i)][band])))}
                  for i in inputs for o in outputs}

@@ -22,7 +22,7 @@ import numpy as np
 
 from dctctrl.assembly import Model
 from dctctrl.errors import SolverError
-from dctctrl.metrics import CLONK_BAND_HZ
+
 from dctctrl.params import PowertrainParams
 from dctctrl.powertrain import build, propshaft_bodies
 

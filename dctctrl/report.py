@@ -15,7 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from dctctrl.linear import CLONK_BAND_HZ, ModalAnalysis  # noqa: E402
+from dctctrl.linear import ModalAnalysis  # noqa: E402
+from dctctrl.metrics import CLONK_BAND_HZ  # noqa: E402
 
 
 @contextmanager

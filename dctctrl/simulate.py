@@ -189,7 +189,6 @@ class _Stage:
         """``(name, expression, next stage)``: each decreases through zero at its event."""
         m, s = self.model, self.model.state
         s = type(s)(s.theta, s.omega, {n: u[i] for i, n in enumerate(m.input_names)}, s.z)
-        sy = params.synchronizer
         x = s.theta["sleeve"]
         slip = s.omega["P2"] - s.omega["R2"]
         P = dict(zip(m.p_names, [m.p_sym[i] for i in range(len(m.p_names))]))

@@ -14,26 +14,14 @@ both variants, default tolerances.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 
 from dctctrl import params, report
+from dctctrl import studies as E
 
 
-def _helpers():
-    name = "dctctrl_experiments_engagement"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("_engagement.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-E = _helpers()
 
 PRESSURES_MPA = (2, 5, 10)
 VARIANTS = ("no-backlash", "backlash")

@@ -23,28 +23,15 @@ Quick mode: 10 MPa, no-backlash only. Full mode: 2 and 10 MPa, both variants.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import matplotlib.pyplot as plt
-import numpy as np
 
 from dctctrl import params, report
+from dctctrl import studies as E
 from dctctrl.simulate import Options
 
 
-def _helpers():
-    name = "dctctrl_experiments_engagement"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("_engagement.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-E = _helpers()
 
 LEVELS = (("base", 1e-6, 1e-8), ("10x", 1e-7, 1e-9), ("100x", 1e-8, 1e-10))
 EXTRA_LEVEL = ("1000x", 1e-9, 1e-11)

@@ -16,24 +16,12 @@ default tolerances (rtol 1e-8 / atol 1e-10).
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 from dctctrl import params, report
+from dctctrl import studies as E
 
 
-def _helpers():
-    name = "dctctrl_experiments_engagement"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("_engagement.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-E = _helpers()
 
 VARIANT = "no-backlash"
 PRESSURES_MPA = (1, 2, 3, 4, 5, 10)

@@ -22,27 +22,15 @@ backlash at 1, 2, 5, 10 MPa and no-backlash at 5 and 10 MPa, default tolerances.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 from dctctrl import params, report
+from dctctrl import studies as E
 
 
-def _helpers():
-    name = "dctctrl_experiments_engagement"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("_engagement.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-E = _helpers()
 
 PRESSURES_MPA = (1, 2, 5, 10)
 COMPARE_MPA = (5, 10)

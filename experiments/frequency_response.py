@@ -18,10 +18,10 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dctctrl import linear, params, report
+from dctctrl import linear, metrics, params, report
 from dctctrl.powertrain import build
 
-BAND = linear.CLONK_BAND_HZ
+BAND = metrics.CLONK_BAND_HZ
 
 
 def _band_modes(p, variant):

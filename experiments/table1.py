@@ -17,7 +17,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dctctrl import linear, params, report
+from dctctrl import linear, metrics, params, report
 from dctctrl.calibrate import match, read_targets
 
 COLUMNS = {"no-backlash": "table1_no_backlash.csv", "backlash": "table1_backlash.csv"}
@@ -67,7 +67,7 @@ def run(out: Path, quick: bool = False) -> dict:
     lim = [3, 7000]
     ax.loglog(lim, lim, "k-", lw=0.8)
     ax.fill_between(lim, [0.95 * v for v in lim], [1.05 * v for v in lim], color="0.85", label="+-5%")
-    ax.axvspan(*linear.CLONK_BAND_HZ, color="orange", alpha=0.1, label="clonk band")
+    ax.axvspan(*metrics.CLONK_BAND_HZ, color="orange", alpha=0.1, label="clonk band")
     ax.set(xlabel="paper natural frequency [Hz]", ylabel="model damped natural frequency [Hz]", xlim=lim, ylim=lim,
            title="Table 1: model vs paper")
     ax.grid(which="both", alpha=0.3)

@@ -7,7 +7,7 @@ from scipy.integrate import solve_ivp
 import casadi as ca
 
 from dctctrl import params, profiles
-from dctctrl.errors import SolverError
+
 from dctctrl.powertrain import STAGES
 from dctctrl.simulate import Options, Simulator
 

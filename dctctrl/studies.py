@@ -1,8 +1,4 @@
-"""Shared pieces of the engagement experiments (fig2_fig4, fig3_fig5, chamfer_alignment, ...).
-
-Not an experiment itself: the leading underscore keeps it out of ``dctctrl run``.
-The experiment files load it with :func:`load` (they are themselves loaded by
-file location, so ``experiments`` is not a package).
+"""Engagement studies: run pressure series, tabulate and plot (used by ``experiments/``).
 
 Every number here comes from the :class:`dctctrl.simulate.Result` methods and
 :mod:`dctctrl.metrics` (the clonk metric, the spectra and the band energy are
