@@ -552,6 +552,10 @@ class Simulator:
             h = brentq(g, 0.0, H, args=(i,), xtol=self.opts.event_tol, maxiter=200) if g(0.0, i) > 0 else 0.0
             if best is None or h < best[0]:
                 best = (h, int(i))
+        if best is None:
+            # a grazing crossing: the one-step re-integration lands a hair on the positive side;
+            # take the grid's word and place the event at the grid point
+            return (t_next, *state_at(H), int(which[0]))
         h, i = best
         # the state just past the zero so that the indicator is <= 0 in the new stage's eyes
         h = min(H, h + self.opts.event_tol)

@@ -173,7 +173,9 @@ def test_resume_recomputes_only_missing_failed_and_torn_rows(local_sweep, tmp_pa
 
 # ----------------------------------------------------------------------------- interruption
 
-STOP_ARGS = [*SMALL_ARGS, "--workers", "2"]
+# the stop tests need runs still pending when the first row lands: 8 runs on 2 workers
+STOP_N = 8
+STOP_ARGS = ["--pressure", "7MPa,8MPa,9MPa,10MPa", *SMALL_ARGS[2:], "--workers", "2"]
 
 
 def _start(out, cwd):
@@ -216,8 +218,8 @@ def _check_stopped(proc, out, code, needle):
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and "run the same command again to resume" in lines[0], stderr
     kept = rows(out)
-    assert 1 <= len(kept) < 4 and all(r["status"] == "ok" for r in kept)
-    assert f"{len(kept)} of 4 runs are kept" in lines[0]
+    assert 1 <= len(kept) < STOP_N and all(r["status"] == "ok" for r in kept)
+    assert f"{len(kept)} of {STOP_N} runs are kept" in lines[0]
     text = (out / "sweep.csv").read_text()
     assert text.endswith("\n") and text.count("\n") == len(kept) + 1  # whole rows only
     assert not (out / "summary.json").exists()
@@ -227,9 +229,10 @@ def _check_stopped(proc, out, code, needle):
 def _resume_completes(out, kept, capsys):
     assert main(["sweep", *STOP_ARGS, "--out", str(out), "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["counts"] == {"total": 4, "ok": 4, "failed": 0, "resumed": len(kept), "computed": 4 - len(kept)}
+    assert s["counts"] == {"total": STOP_N, "ok": STOP_N, "failed": 0, "resumed": len(kept),
+                           "computed": STOP_N - len(kept)}
     final = {r["case_id"]: r for r in rows(out)}
-    assert len(final) == 4 and all(final[k] == v for k, v in kept.items())  # finished rows untouched
+    assert len(final) == STOP_N and all(final[k] == v for k, v in kept.items())  # finished rows untouched
 
 
 def test_ctrl_c_keeps_finished_runs_and_resume_completes(tmp_path, capsys):
