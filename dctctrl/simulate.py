@@ -281,6 +281,10 @@ class Simulator:
         throttle = params.operating_point.throttle
         names = STAGES
         self.stages = {n: _Stage(params, variant, n, profile, throttle, self.opts) for n in names}
+        # rigid-body speed ratio of each propshaft element to the wheel (for the clonk metric)
+        ref = build(params, variant)
+        r = rigid_body_pattern(ref)
+        self.rigid_ratios = {b: ref.coordinate_of(b)[1] * r[ref.coordinate_of(b)[0]] for b in propshaft_bodies(params)}
 
     # ------------------------------------------------------------- state maps
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -381,14 +385,11 @@ class Simulator:
         if chamfer not in (+1, -1):
             raise InputError(f"chamfer alignment must be + or -, got {chamfer!r}")
         o = self.opts
-        x, p_first = self.initial_state()
+        x, _ = self.initial_state()
         stage = "free_fly_1"
         st = self.stages[stage]
-        p = st.model.p0.copy()
-        sp = {name: STAGE_PARAMETERS[name] for name in STAGE_PARAMETERS}
-        sp["stage.dog_side"] = float(chamfer)
-        setp = lambda m, vals: self._with_stage_params(m, vals)  # noqa: E731
-        p = setp(st.model, sp)
+        sp = {**STAGE_PARAMETERS, "stage.dog_side": float(chamfer)}
+        p = self._with_stage_params(st.model, sp)
         t, ts, ys, stages, events = 0.0, [], [], [], []
         quad = np.zeros(3)
         lockup = {}
@@ -481,7 +482,7 @@ class Simulator:
                 lockup = {"t_s": t_ev, "slip_before_rad_s": om["P2"] - om["S2"]}
                 t_end = t_ev + o.post_lockup
             new = self.stages[nxt]
-            p_new = setp(new.model, sp)
+            p_new = self._with_stage_params(new.model, sp)
             x_new, ke_loss = self.transfer(st.model, x_ev, p, new.model, p_new)
             z_defaults = {"cone.film": self.params.synchronizer.film_contact}
             for kk, s in enumerate(new.model.internal):
@@ -514,11 +515,8 @@ class Simulator:
         signals = {n: Y[i] for i, n in enumerate(names)}
         units = {n: SIGNAL_UNITS.get(n, "rad/s" if n.startswith("omega_") else "rad") for n in names}
         units.update({"omega_sleeve": "m/s", "theta_sleeve": "m"})
-        r = rigid_body_pattern(build(self.params, self.variant))
-        ref = build(self.params, self.variant)
-        ratios = {b: ref.coordinate_of(b)[1] * r[ref.coordinate_of(b)[0]] for b in propshaft_bodies(self.params)}
         return Result(self.params.name, self.variant, self.profile, chamfer, t_all, signals, units, stages, events,
-                      lockup, audit, o, propshaft_bodies(self.params), ratios)
+                      lockup, audit, o, propshaft_bodies(self.params), self.rigid_ratios)
 
     @staticmethod
     def _with_stage_params(m: Model, values: dict) -> np.ndarray:
