@@ -179,8 +179,11 @@ STOP_ARGS = ["--pressure", "7MPa,8MPa,9MPa,10MPa", *SMALL_ARGS[2:], "--workers",
 
 
 def _start(out, cwd):
+    # a runner that starts us in the background may have SIGINT ignored, and Python keeps an ignored
+    # SIGINT ignored: give the child the default disposition, as a terminal would
     proc = subprocess.Popen([sys.executable, "-m", "dctctrl.cli", "sweep", *STOP_ARGS, "--out", str(out)],
-                            cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 90
     while not (out / "sweep.csv").exists() or len(rows(out)) < 1:
         assert proc.poll() is None, proc.communicate()
