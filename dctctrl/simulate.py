@@ -65,7 +65,6 @@ class Options:
 SIGNAL_UNITS = {
     "p_L": "Pa", "valve_opening": "-", "p_A": "Pa", "p_B": "Pa", "x_sleeve": "m", "v_sleeve": "m/s",
     "F_piston": "N", "F_axial": "N", "T_cone": "N m", "slip": "rad/s", "T_dog": "N m", "film": "m",
-    "kinetic": "J", "potential": "J",
 }
 
 
@@ -160,7 +159,7 @@ class _Stage:
         u_of = {"throttle": throttle, "T_e": 0.0, "p_L": profile.expr(t0 + t)}
         u = ca.vertcat(*[u_of[n] for n in m.input_names])
         xdot = ca.substitute(m.xdot_expr, m.u_sym, u)
-        kin, pot, diss, pin = (ca.substitute(e, m.u_sym, u) for e in m.energy(m.x_sym, m.u_sym, p))
+        _, _, diss, pin = (ca.substitute(e, m.u_sym, u) for e in m.energy(m.x_sym, m.u_sym, p))
         stored = ca.substitute(m.stored_power(m.x_sym, m.u_sym, p), m.u_sym, u)
         quad = ca.vertcat(pin, diss, stored)
         self.u_fn = ca.Function("u", [t, t0], [u])
@@ -171,7 +170,7 @@ class _Stage:
         self.integ = (opts.integrator or Cvodes()).build(self.ode, opts.dt_out, self.chunk, opts.rtol, opts.atol)
         self.g = ca.Function("g", [m.x_sym, p, t, t0], [ca.vertcat(*[e for _, e, _ in self.indicators])
                                                            if self.indicators else ca.SX(0, 1)])
-        self.out_names, out = self._outputs(u, kin, pot)
+        self.out_names, out = self._outputs(u)
         self.out = ca.Function("out", [m.x_sym, p, t, t0], [ca.vertcat(*out)])
 
     def evaluate(self, fn, X, p, tau, t0):
@@ -226,7 +225,7 @@ class _Stage:
             return [("gear trapped", P["synchronizer.gear_gap"] + rest - x, "engaged")]
         return []
 
-    def _outputs(self, u, kin, pot):
+    def _outputs(self, u):
         m, s = self.model, self.model.state
         s = type(s)(s.theta, s.omega, {n: u[i] for i, n in enumerate(m.input_names)}, s.z)
         names, out = [], []
@@ -261,8 +260,6 @@ class _Stage:
             # minus the constraint load on the ring, whose only constraint is the lugs
             add("T_dog", ca.substitute(m.constraint_load["S2"] + m.constraint_load["R2"], m.u_sym, u))
         add("film", s.z["cone.film"] if "cone.film" in s.z else 0.0)
-        add("kinetic", kin)
-        add("potential", pot)
         return names, out
 
 
