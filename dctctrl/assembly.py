@@ -88,7 +88,7 @@ class Model:
         self.name, self.variant, self.graph = graph.name, variant, graph
         self.p_names, self.p0 = list(p_names), np.asarray(p0, float)
         bodies = self._collect_bodies(graph)
-        self.coordinates, ratio_expr, owner = self._merge(graph, bodies, p_sym)
+        self.coordinates, ratio_expr, offset_expr, owner = self._merge(graph, bodies, p_sym)
         n = len(self.coordinates)
         q, qd = ca.SX.sym("q", n), ca.SX.sym("qd", n)
 
@@ -104,7 +104,7 @@ class Model:
             raise ValueError("duplicate internal state names")
         z = ca.SX.sym("z", len(self.internal))
         self.body_names = list(bodies)
-        theta = {b: ratio_expr[b] * q[owner[b]] + self._offset_expr[b] for b in bodies}
+        theta = {b: ratio_expr[b] * q[owner[b]] + offset_expr[b] for b in bodies}
         omega = {b: ratio_expr[b] * qd[owner[b]] for b in bodies}
         s = State(theta, omega, {sig.name: u[i] for i, sig in enumerate(self.inputs)},
                   {st.name: z[i] for i, st in enumerate(self.internal)})
@@ -253,8 +253,7 @@ class Model:
         ratios = ca.Function("ratios", [p_sym], [ca.vertcat(*[ratio_expr[b] for b in bodies])])
         values = dict(zip(bodies, np.asarray(ratios(self.p0)).ravel()))
         coordinates = [Coordinate(r, k, {m: float(values[m]) for m in mem}) for r, k, mem in coords]
-        self._offset_expr = offset_expr
-        return coordinates, ratio_expr, owner
+        return coordinates, ratio_expr, offset_expr, owner
 
 
 def parameter_symbols(values: dict[str, float]) -> tuple[ca.SX, dict[str, ca.SX]]:

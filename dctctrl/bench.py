@@ -58,7 +58,7 @@ def paper_cost(params, pressure, variant, opts, method: Scipy, sim_time: float) 
     """Extrapolated wall time of ``method`` over ``sim_time`` and the measured wall per simulated second."""
     sim = Simulator(params, profiles.constant(pressure), variant, dc_replace(opts, integrator=method))
     st = sim.stages["free_fly_1"]
-    x0, _ = sim.initial_state()
+    x0 = sim.initial_state()
     p = np.concatenate([sim._with_stage_params(st.model, {}), [0.0]])
     nb = int(round(PAPER_WINDOW / opts.dt_out))
     t0 = time.perf_counter()

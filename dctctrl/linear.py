@@ -38,7 +38,8 @@ class OperatingPoint:
     p: np.ndarray  # parameters the point belongs to (lash widths zero: every lash in contact)
 
 
-def _lash_free(model: Model) -> np.ndarray:
+def lash_free_parameters(model: Model) -> np.ndarray:
+    """The nominal parameters with every lash width set to zero (every contact closed)."""
     p = model.p0.copy()
     for i, name in enumerate(model.p_names):
         if name.endswith(".lash"):
@@ -46,11 +47,11 @@ def _lash_free(model: Model) -> np.ndarray:
     return p
 
 
-def _stiffness_jacobian(model: Model) -> ca.Function:
+def stiffness_jacobian(model: Model) -> ca.Function:
     """``(x, u, p) -> d(qddot)/dq``, i.e. ``-M^-1 K`` (N m/rad per kg m^2)."""
     n = len(model.coordinates)
     return ca.Function("dqdd_dq", [model.x_sym, model.u_sym, model.p_sym],
-                       [ca.jacobian(model.xdot_expr[n:], model.x_sym[:n])])
+                       [ca.jacobian(model.xdot_expr[n:2 * n], model.x_sym[:n])])
 
 
 def rigid_body_pattern(model: Model) -> np.ndarray:
@@ -58,7 +59,7 @@ def rigid_body_pattern(model: Model) -> np.ndarray:
 
     The null vector of the stiffness part of ``A`` with every lash closed.
     """
-    K = np.asarray(_stiffness_jacobian(model)(np.zeros(model.nx), np.zeros(model.nu), _lash_free(model)))
+    K = np.asarray(stiffness_jacobian(model)(np.zeros(model.nx), np.zeros(model.nu), lash_free_parameters(model)))
     r = np.linalg.svd(K)[2][-1]
     iT, sT = model.coordinate_of("T")
     r = r / (r[iT] * sT)
@@ -82,7 +83,7 @@ def operating_point(model: Model, params: PowertrainParams, max_iter: int = 20) 
     """
     n = len(model.coordinates)
     op = params.operating_point
-    p = _lash_free(model)
+    p = lash_free_parameters(model)
     r = rigid_body_pattern(model)
     qd = r * op.vehicle_speed
     u = model.u0(throttle=op.throttle)
@@ -192,7 +193,7 @@ class ModalAnalysis:
 
 def count_rigid_body_modes(model: Model, op: OperatingPoint, rtol: float = 1e-9) -> int:
     """Number of zero eigenvalues of the stiffness part ``-M^-1 K`` at ``op``."""
-    K = np.asarray(_stiffness_jacobian(model)(op.x, op.u, op.p))
+    K = np.asarray(stiffness_jacobian(model)(op.x, op.u, op.p))
     ev = np.abs(np.linalg.eigvals(K))
     return int(np.sum(ev < rtol * ev.max()))
 

@@ -430,14 +430,17 @@ def reference() -> PowertrainParams:
     return load(REFERENCE_MODEL)
 
 
-def resolve_model(model: str | Path | None) -> Path:
-    """Map a model argument (None, a name in ``models/`` or a path) to a file."""
-    if model is None:
-        return REFERENCE_MODEL
-    path = Path(model)
+def resolve_named(arg: str | Path, folder: Path) -> Path:
+    """Map an argument that is a path, or the stem of a TOML file in ``folder``, to a file."""
+    path = Path(arg)
     if path.suffix != ".toml" and not path.exists():
-        candidate = MODELS_DIR / f"{model}.toml"
+        candidate = folder / f"{arg}.toml"
         if candidate.exists():
             return candidate
     return path
+
+
+def resolve_model(model: str | Path | None) -> Path:
+    """Map a model argument (None, a name in ``models/`` or a path) to a file."""
+    return REFERENCE_MODEL if model is None else resolve_named(model, MODELS_DIR)
 

@@ -60,7 +60,7 @@ import casadi as ca
 import numpy as np
 
 from dctctrl.errors import InputError
-from dctctrl.params import read_toml
+from dctctrl.params import read_toml, resolve_named
 
 #: Directory of the profiles shipped with the package source tree.
 CONTROLLERS_DIR = Path(__file__).resolve().parent.parent / "controllers"
@@ -622,12 +622,7 @@ def load_profile(path: str | Path) -> Profile:
 
 def resolve_profile(profile: str | Path) -> Path:
     """Map a profile argument (a name in ``controllers/`` or a path) to a file."""
-    path = Path(profile)
-    if path.suffix != ".toml" and not path.exists():
-        candidate = CONTROLLERS_DIR / f"{profile}.toml"
-        if candidate.exists():
-            return candidate
-    return path
+    return resolve_named(profile, CONTROLLERS_DIR)
 
 
 def check_limit(profile: Profile, p_max: float, source: str | None = None) -> None:

@@ -28,7 +28,7 @@ from dctctrl.assembly import Model
 from dctctrl.components import LashedSynchronizer
 from dctctrl.errors import InputError, SolverError
 from dctctrl.integrators import Cvodes, StageODE
-from dctctrl.linear import rigid_body_pattern
+from dctctrl.linear import lash_free_parameters, rigid_body_pattern, stiffness_jacobian
 from dctctrl.params import PowertrainParams
 from dctctrl.powertrain import STAGE_PARAMETERS, STAGES, VARIANTS, build, propshaft_bodies
 from dctctrl.profiles import Profile
@@ -284,7 +284,7 @@ class Simulator:
         self.rigid_ratios = {b: ref.coordinate_of(b)[1] * r[ref.coordinate_of(b)[0]] for b in propshaft_bodies(params)}
 
     # ------------------------------------------------------------- state maps
-    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+    def initial_state(self) -> np.ndarray:
         """Steady state before the command: rigid driveline motion, the free gear dragged by clutch 2."""
         st = self.stages["free_fly_1"]
         m = st.model
@@ -292,13 +292,8 @@ class Simulator:
         n = len(m.coordinates)
         op = self.params.operating_point
         # two rigid motions: the driveline, and the free gear branch turned only by clutch drag
-        lash_free = p.copy()
-        for i, name in enumerate(m.p_names):
-            if name.endswith(".lash"):
-                lash_free[i] = 0.0
-        K = np.asarray(ca.Function("K", [m.x_sym, m.u_sym, m.p_sym],
-                                   [ca.jacobian(m.xdot_expr[n:2 * n], m.x_sym[:n])])(
-            np.zeros(m.nx), np.zeros(m.nu), lash_free))
+        lash_free = lash_free_parameters(m)
+        K = np.asarray(stiffness_jacobian(m)(np.zeros(m.nx), np.zeros(m.nu), lash_free))
         i_sleeve = m.coordinate_of("sleeve")[0]
         rot = [i for i in range(n) if i != i_sleeve]  # the sleeve rests on its detent, apart from the rotation
         null = np.zeros((n, 2))
@@ -346,7 +341,7 @@ class Simulator:
             zk = solve(p, zk)
         x0 = np.concatenate([zk[:n], op.vehicle_speed * r_drive + zk[n] * r_branch, zi])
         x0[i_sleeve] = 0.0
-        return x0, p
+        return x0
 
     @staticmethod
     def transfer(old: Model, x_old, p_old, new: Model, p_new) -> tuple[np.ndarray, float]:
@@ -382,7 +377,7 @@ class Simulator:
         if chamfer not in (+1, -1):
             raise InputError(f"chamfer alignment must be + or -, got {chamfer!r}")
         o = self.opts
-        x, _ = self.initial_state()
+        x = self.initial_state()
         stage = "free_fly_1"
         st = self.stages[stage]
         sp = {**STAGE_PARAMETERS, "stage.dog_side": float(chamfer)}

@@ -106,7 +106,7 @@ def test_first_stage_agrees_with_scipy_radau(ref):
     """The free-fly stage from the initial state: CVODES against scipy's Radau on the same f."""
     sim = Simulator(ref, profiles.constant(2e6), "no-backlash", Options(rtol=1e-10, atol=1e-12, chunk=200))
     st = sim.stages["free_fly_1"]
-    x0, _ = sim.initial_state()
+    x0 = sim.initial_state()
     p = sim._with_stage_params(st.model, {})
     t_end = 200 * 1e-5
     xf = st.integ.grid(x0, np.concatenate([p, [0.0]]), 200)[0][:, -1]
