@@ -130,6 +130,8 @@ def cmd_calibrate(args) -> None:
     rows = [[r["target_hz"], f"{r['model_hz']:.2f}", f"{100 * r['deviation']:+.2f}",
              "" if r["target_damping"] is None else f"{100 * r['target_damping']:.3f}",
              f"{100 * r['model_damping']:.3f}"] for r in res.table]
+    mode_table = report.markdown_table(["target f [Hz]", "model f [Hz]", "dev [%]", "target zeta [%]",
+                                        "model zeta [%]"], rows)
     prows = [[n, f"{res.start[n]:.4g}", f"{res.final[n]:.4g}", bnds[n][2], f"[{bnds[n][0]:g}, {bnds[n][1]:g}]"]
              for n in fit]
     summary = {
@@ -148,9 +150,7 @@ def cmd_calibrate(args) -> None:
         report.write_json(tmp / "summary.json", summary)
         (tmp / "report.md").write_text(
             f"# Calibration of {p.name} ({variant}) against {targets_path.name}\n\n{res.message}\n\n"
-            + report.markdown_table(["target f [Hz]", "model f [Hz]", "dev [%]", "target zeta [%]",
-                                     "model zeta [%]"], rows)
-            + "\n" + report.markdown_table(["parameter", "start", "final", "unit", "bounds"], prows)
+            + mode_table + "\n" + report.markdown_table(["parameter", "start", "final", "unit", "bounds"], prows)
         )
     if args.save_model:
         dest = Path(args.save_model)
@@ -158,9 +158,8 @@ def cmd_calibrate(args) -> None:
         tmp_file = dest.with_suffix(dest.suffix + ".tmp")
         tmp_file.write_text(text)
         tmp_file.replace(dest)
-    _emit(args, summary, report.markdown_table(["target f [Hz]", "model f [Hz]", "dev [%]", "target zeta [%]",
-                                                 "model zeta [%]"], rows)
-          + f"{res.message}\nresults: {out}" + (f"\nsaved model: {args.save_model}" if args.save_model else ""))
+    saved = f"\nsaved model: {args.save_model}" if args.save_model else ""
+    _emit(args, summary, mode_table + f"{res.message}\nresults: {out}{saved}")
 
 
 def _profile(args, p):
