@@ -802,3 +802,78 @@ def jerk(t, vehicle_speed_m_s, cutoff_hz: float = 10.0, order: int = 2, fs: floa
     af = signal.sosfiltfilt(sos, a, padtype="odd", padlen=padlen)
     j = np.gradient(af, 1.0 / fs)
     return Jerk(float(np.max(np.abs(j))), tu, j, af, cutoff_hz)
+
+
+# --------------------------------------------------------------------------- predictability
+
+@dataclass(frozen=True)
+class Divergence:
+    """How fast two neighbouring trajectories separate (:func:`divergence`).
+
+    Attributes
+    ----------
+    lyapunov_1_s : float
+        Finite-time Lyapunov exponent [1/s]: slope of ``log`` of the distance
+        envelope over the fit span. Positive: nearby runs separate exponentially.
+    horizon_s : float
+        Time after ``t_start`` at which the distance first reaches ``level`` [s];
+        ``inf`` if it never does within the window.
+    fit_span_s : tuple of float
+        Span of the fit, relative to ``t_start`` [s].
+    t_s : ndarray
+        Uniform times from ``t_start`` [s].
+    distance : ndarray
+        Largest absolute difference over the channels at each time (signal units).
+    """
+
+    lyapunov_1_s: float
+    horizon_s: float
+    fit_span_s: tuple
+    t_s: np.ndarray
+    distance: np.ndarray
+
+
+def divergence(t_a, y_a, t_b, y_b, t_start: float, window: float, level: float,
+               fs: float = FS_MAX_HZ) -> Divergence:
+    """Separation of two runs that started a hair apart: growth rate and predictability horizon.
+
+    Both runs are resampled onto one uniform grid over ``[t_start, t_start + window]``
+    (:func:`resample_uniform`); the distance is the largest ``|y_a - y_b|`` over the
+    channels and its envelope the running maximum. The exponent is the
+    least-squares slope of ``log(envelope)`` from ``t_start`` to the horizon (the
+    first time the envelope reaches ``level``), or over the whole window if it
+    never does. A chaotic response gives a positive exponent and a finite horizon:
+    beyond it no solver tolerance fixes the trajectory, only statistics over
+    neighbouring runs are reproducible.
+
+    Parameters
+    ----------
+    t_a, t_b : array_like, shape (n_a,), (n_b,)
+        Sample times of each run [s].
+    y_a, y_b : array_like, shape (n_a, k), (n_b, k)
+        The same ``k`` channels of each run (e.g. element speeds, rad/s).
+    t_start, window : float
+        Start and length of the comparison [s].
+    level : float
+        Distance that ends predictability (signal units, > 0), e.g. 5 % of the
+        clonk RMS.
+    fs : float
+        Resampling rate [Hz].
+    """
+    if not (np.isfinite(level) and level > 0):
+        raise ValueError(f"level must be positive, got {level!r}")
+    if not (np.isfinite(window) and window > 0):
+        raise ValueError(f"window must be positive, got {window!r}")
+    tu, a = resample_uniform(t_a, y_a, fs, t_start, t_start + window)
+    _, b = resample_uniform(t_b, y_b, fs, t_start, t_start + window)
+    d = np.abs(a - b)
+    d = d.max(axis=1) if d.ndim == 2 else d
+    env = np.maximum.accumulate(d)
+    reached = np.nonzero(env >= level)[0]
+    end = int(reached[0]) if reached.size else env.size - 1
+    horizon = float(tu[end] - t_start) if reached.size else float("inf")
+    sel = slice(0, max(end, 1) + 1)
+    # a zero distance (identical runs) carries no rate: floor it at the double-precision round-off
+    floor = np.finfo(float).eps * max(float(np.max(np.abs(a))), 1e-300)
+    slope = np.polyfit(tu[sel] - t_start, np.log(np.maximum(env[sel], floor)), 1)[0]
+    return Divergence(float(slope), horizon, (0.0, float(tu[sel][-1] - t_start)), tu - t_start, d)

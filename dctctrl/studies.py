@@ -71,6 +71,39 @@ def run_one(p, pressure_pa: float, variant: str, options: Options, chamfer: int 
     return run_cases(p, pressure_pa, variant, options, (chamfer,), label)[0]
 
 
+#: Relative line-pressure step between neighbouring runs of an ensemble: far below any
+#: physical tolerance, so the runs differ only as much as round-off and solver error do.
+ENSEMBLE_STEP = 1e-9
+#: Contact damping of the "damped contacts" control case: a few percent of critical
+#: for steel contacts, against the near-zero values the calibration to the paper's
+#: Table 1 gives (N m s/rad for the splines, N s/m for the meshes).
+DAMPED_CONTACTS = {"sync1.spline_c": 4.0, "sync2.spline_c": 4.0, "gear1.mesh_c": 1000.0, "gear2.mesh_c": 1000.0}
+
+
+def ensemble(p, pressure_pa: float, variant: str, options: Options, n: int, step: float = ENSEMBLE_STEP,
+             label: str = "") -> list[Case]:
+    """``n`` engagements at ``pressure_pa * (1 + k * step)``, ``k = 0 .. n-1`` (member 0 is the nominal run)."""
+    return [run_one(p, pressure_pa * (1 + k * step), variant, options, label=f"{label} member {k}")
+            for k in range(n)]
+
+
+def spread(values) -> dict:
+    """Mean, sample standard deviation and standard error of the mean of ``values``."""
+    v = np.asarray(values, dtype=float)
+    sd = float(v.std(ddof=1)) if v.size > 1 else 0.0
+    return {"n": int(v.size), "mean": float(v.mean()), "std": sd, "sem": sd / np.sqrt(v.size)}
+
+
+def predictability(a: Result, b: Result, level_fraction: float = 0.05) -> metrics.Divergence:
+    """Separation of two runs' propshaft element speeds (rigid body removed) after ``a``'s lock-up.
+
+    The horizon is where the separation reaches ``level_fraction`` of ``a``'s clonk max.
+    """
+    level = level_fraction * max(a.clonk().max_rad_s, 1e-12)
+    return metrics.divergence(a.t, element_speeds(a), b.t, element_speeds(b), a.lockup["t_s"],
+                              metrics.CLONK_WINDOW_S, level)
+
+
 # ------------------------------------------------------------------ measures
 
 def element_speeds(res: Result) -> np.ndarray:

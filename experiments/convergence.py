@@ -26,9 +26,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+import numpy as np
 
 from dctctrl import params, report
 from dctctrl import studies as E
+from dctctrl.linear import analyse
 from dctctrl.simulate import Options
 
 
@@ -37,6 +39,13 @@ LEVELS = (("base", 1e-6, 1e-8), ("10x", 1e-7, 1e-9), ("100x", 1e-8, 1e-10))
 EXTRA_LEVEL = ("1000x", 1e-9, 1e-11)
 CASES = (("no-backlash", 2), ("no-backlash", 10), ("backlash", 2), ("backlash", 10))
 QUICK_CASES = (("no-backlash", 10),)
+#: Runs per case and level: the nominal one and neighbours whose line pressure differs by
+#: a relative 1e-9, 2e-9, ... (:data:`dctctrl.studies.ENSEMBLE_STEP`).
+MEMBERS = 8
+QUICK_MEMBERS = 2
+#: The control case with damped contacts (:data:`dctctrl.studies.DAMPED_CONTACTS`).
+DAMPED_CASES = (("backlash", 2), ("backlash", 10))
+QUICK_DAMPED_CASES = (("backlash", 10),)
 TARGET_ENGAGEMENT = 0.005
 TARGET_CLONK = 0.05
 FLOOR = 1e-12  # plotted in place of an exact zero on the log axis
@@ -46,17 +55,75 @@ def _rel(a: float, ref: float) -> float:
     return abs(a - ref) / max(abs(ref), 1e-300)
 
 
+def _step(ma: dict, mb: dict) -> dict:
+    """Relative changes between two runs' measures, and whether each meets its target."""
+    dt = _rel(ma["engagement_time_ms"], mb["engagement_time_ms"])
+    dc = _rel(ma["clonk_max_rad_s"], mb["clonk_max_rad_s"])
+    de = max(_rel(a, b) for a, b in zip(ma["clonk_elements_rad_s"], mb["clonk_elements_rad_s"]))
+    return {"rel_change_engagement": dt, "rel_change_clonk_max": dc, "max_rel_change_clonk_element": de,
+            "engagement_ok": bool(dt < TARGET_ENGAGEMENT), "clonk_ok": bool(dc < TARGET_CLONK),
+            "clonk_elements_ok": bool(de < TARGET_CLONK)}
+
+
+def _neighbours(members: dict, cases, levels) -> tuple[list, list, dict]:
+    """Spread of the clonk over neighbouring runs, their separation, and the ensemble mean under tightening."""
+    entries, steps, divergences = [], [], {}
+    for variant, mpa in cases:
+        for level, rtol, _ in levels:
+            ens = [c.result for c in members[(variant, mpa, level)]]
+            clonks = [r.clonk().max_rad_s for r in ens]
+            div = E.predictability(ens[0], ens[1])
+            divergences[(variant, mpa, level)] = div
+            entries.append({"variant": variant, "pressure_mpa": mpa, "level": level, "rtol": rtol,
+                            "clonk_max_members_rad_s": clonks, **{f"clonk_max_{k}": v
+                                                                   for k, v in E.spread(clonks).items()},
+                            "rel_change_clonk_from_pressure_step": _rel(clonks[1], clonks[0]),
+                            "engagement_spread_rel": float(np.ptp([r.engagement_time_s for r in ens])
+                                                           / ens[0].engagement_time_s),
+                            "lyapunov_1_s": div.lyapunov_1_s,
+                            "horizon_ms": None if np.isinf(div.horizon_s) else 1e3 * div.horizon_s})
+        mine = [e for e in entries if e["variant"] == variant and e["pressure_mpa"] == mpa]
+        for a, b in zip(mine[:-1], mine[1:]):
+            d = _rel(a["clonk_max_mean"], b["clonk_max_mean"])
+            noise = 2 * np.hypot(a["clonk_max_sem"], b["clonk_max_sem"]) / b["clonk_max_mean"]
+            steps.append({"variant": variant, "pressure_mpa": mpa, "step": f"{a['level']} -> {b['level']}",
+                          "rel_change_mean_clonk_max": d, "two_sem_rel": float(noise),
+                          "ok": bool(d < TARGET_CLONK), "within_noise": bool(d <= noise)})
+    return entries, steps, divergences
+
+
+def _damped_control(p, cases) -> list:
+    """The backlash model with damped contacts: does one trajectory converge when the rattle dies out?"""
+    pd = params.replace(p, E.DAMPED_CONTACTS)
+    out = []
+    for variant, mpa in cases:
+        ms = [E.measures(E.run_one(pd, 1e6 * mpa, variant, Options(rtol=rtol, atol=atol),
+                                   label=f"damped contacts, {variant} {mpa:g} MPa, {level}").result)
+              for level, rtol, atol in LEVELS]
+        for (la, _, _), (lb, _, _), ma, mb in zip(LEVELS[:-1], LEVELS[1:], ms[:-1], ms[1:]):
+            out.append({"variant": variant, "pressure_mpa": mpa, "step": f"{la} -> {lb}",
+                        "clonk_max_rad_s": mb["clonk_max_rad_s"], **_step(ma, mb)})
+    return out
+
+
+def _max_modal_damping(p) -> float:
+    """Largest damping ratio of the backlash model's elastic modes (all lashes in contact)."""
+    return max(m.damping_ratio for m in analyse(p, "backlash")[2].modes)
+
+
 def run(out: Path, quick: bool = False) -> dict:
     p = params.reference()
     cases = QUICK_CASES if quick else CASES
     levels = LEVELS if quick else LEVELS + (EXTRA_LEVEL,)
-    E.log(f"convergence: {len(cases)} case(s) x {len(levels)} tolerance levels")
-    runs = {}
+    n_members = QUICK_MEMBERS if quick else MEMBERS
+    E.log(f"convergence: {len(cases)} case(s) x {len(levels)} tolerance levels x {n_members} neighbouring runs")
+    members, runs = {}, {}
     for variant, mpa in cases:
         for level, rtol, atol in levels:
-            c = E.run_one(p, 1e6 * mpa, variant, Options(rtol=rtol, atol=atol),
-                          label=f"{variant} {mpa:g} MPa, {level} (rtol {rtol:g})")
-            runs[(variant, mpa, level)] = (c, E.measures(c.result))
+            ens = E.ensemble(p, 1e6 * mpa, variant, Options(rtol=rtol, atol=atol), n_members,
+                             label=f"{variant} {mpa:g} MPa, {level} (rtol {rtol:g})")
+            members[(variant, mpa, level)] = ens
+            runs[(variant, mpa, level)] = (ens[0], E.measures(ens[0].result))
 
     rows, entries, steps = [], [], []
     for variant, mpa in cases:
@@ -80,15 +147,8 @@ def run(out: Path, quick: bool = False) -> dict:
                         + [f"{v:.3e}" for v in d_el] + [f"{d_i:.3e}", f"{m['energy_residual_rel']:.3g}",
                                                         f"{c.wall_s:.1f}"])
         for (la, _, _), (lb, _, _) in zip(levels[:-1], levels[1:]):
-            ma, mb = runs[(variant, mpa, la)][1], runs[(variant, mpa, lb)][1]
-            dt = _rel(ma["engagement_time_ms"], mb["engagement_time_ms"])
-            dc = _rel(ma["clonk_max_rad_s"], mb["clonk_max_rad_s"])
-            de = max(_rel(a, b) for a, b in zip(ma["clonk_elements_rad_s"], mb["clonk_elements_rad_s"]))
             steps.append({"variant": variant, "pressure_mpa": mpa, "step": f"{la} -> {lb}",
-                          "rel_change_engagement": dt, "rel_change_clonk_max": dc,
-                          "max_rel_change_clonk_element": de,
-                          "engagement_ok": bool(dt < TARGET_ENGAGEMENT), "clonk_ok": bool(dc < TARGET_CLONK),
-                          "clonk_elements_ok": bool(de < TARGET_CLONK)})
+                          **_step(runs[(variant, mpa, la)][1], runs[(variant, mpa, lb)][1])})
     header = (["variant", "pressure_mpa", "level", "rtol", "atol", "engagement_time_ms", "clonk_max [rad/s]"]
               + [f"clonk_SH{k} [rad/s]" for k in range(1, 5)] + ["lockup_impulse [N m s]",
                                                                   "rel_change_engagement", "rel_change_clonk_max"]
@@ -106,6 +166,21 @@ def run(out: Path, quick: bool = False) -> dict:
     if len(levels) > 3:
         targets["holds_at_100x"] = holds("100x")
     ref_level = levels[-1]
+    neighbours, ensemble_steps, divergences = _neighbours(members, cases, levels)
+    damped = _damped_control(p, QUICK_DAMPED_CASES if quick else DAMPED_CASES)
+    zeta_max = {"reference": _max_modal_damping(p),
+                "damped_contacts": _max_modal_damping(params.replace(p, E.DAMPED_CONTACTS))}
+    report.write_csv(out / "neighbours.csv",
+                     ["variant", "pressure_mpa", "level", "rtol", "n", "clonk_max_mean [rad/s]",
+                      "clonk_max_std [rad/s]", "clonk_max_sem [rad/s]", "rel_change_clonk_from_pressure_step",
+                      "lyapunov [1/s]", "horizon [ms]"]
+                     + [f"clonk_max_member{k} [rad/s]" for k in range(n_members)],
+                     [[e["variant"], f"{e['pressure_mpa']:g}", e["level"], f"{e['rtol']:g}", e["clonk_max_n"],
+                       f"{e['clonk_max_mean']:.6g}", f"{e['clonk_max_std']:.4g}", f"{e['clonk_max_sem']:.4g}",
+                       f"{e['rel_change_clonk_from_pressure_step']:.3e}", f"{e['lyapunov_1_s']:.4g}",
+                       E.fmt(e["horizon_ms"], ".2f")] + [f"{v:.6g}" for v in e["clonk_max_members_rad_s"]]
+                      for e in neighbours])
+    _plot_predictability(out / "predictability.png", cases, levels, neighbours, divergences, p.name, quick)
 
     # figure: relative change against the tightest run, log-log
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
@@ -165,7 +240,82 @@ def run(out: Path, quick: bool = False) -> dict:
           *([f"* At 100x tighter (step 100x -> 1000x): engagement {yn(targets['holds_at_100x']['engagement'])}, "
              f"clonk max {yn(targets['holds_at_100x']['clonk_max'])}, every clonk element "
              f"{yn(targets['holds_at_100x']['clonk_every_element'])}.\n"] if "holds_at_100x" in targets else []),
-          "\n![convergence](convergence.png)\n\nData: [convergence.csv](convergence.csv)\n"]
+          "\n![convergence](convergence.png)\n\nData: [convergence.csv](convergence.csv)\n",
+          *_neighbours_md(neighbours, ensemble_steps, damped, zeta_max, n_members)]
     (out / "convergence.md").write_text("".join(md))
     return {"model": p.name, "quick": quick, "levels": [{"name": n, "rtol": r, "atol": a} for n, r, a in levels],
-            "cases": entries, "steps": steps, "targets": targets}
+            "cases": entries, "steps": steps, "targets": targets, "neighbours": neighbours,
+            "ensemble_steps": ensemble_steps, "damped_contacts": {"values": E.DAMPED_CONTACTS, "steps": damped,
+                                                                   "max_modal_damping_ratio": zeta_max}}
+
+
+def _plot_predictability(path, cases, levels, neighbours, divergences, name, quick) -> None:
+    """Left: separation of two neighbouring runs after lock-up. Right: the clonk of every run per level."""
+    default = next(lv for lv in levels if lv[1] == Options().rtol)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    for i, (variant, mpa) in enumerate(cases):
+        div = divergences[(variant, mpa, default[0])]
+        lab = f"{variant} {mpa:g} MPa"
+        axes[0].semilogy(1e3 * div.t_s, np.maximum(div.distance, FLOOR), lw=0.6, color=f"C{i}",
+                         label=f"{lab}: lambda {div.lyapunov_1_s:.0f} 1/s")
+        mine = [e for e in neighbours if e["variant"] == variant and e["pressure_mpa"] == mpa]
+        ref = mine[-1]["clonk_max_mean"]
+        for e in mine:
+            x = [e["rtol"]] * len(e["clonk_max_members_rad_s"])
+            axes[1].semilogx(x, np.array(e["clonk_max_members_rad_s"]) / ref, ".", color=f"C{i}", alpha=0.5)
+        axes[1].errorbar([e["rtol"] for e in mine], [e["clonk_max_mean"] / ref for e in mine],
+                         yerr=[e["clonk_max_sem"] / ref for e in mine], fmt="o-", color=f"C{i}", capsize=3,
+                         label=f"{lab}: mean +- s.e.m.")
+    axes[0].set(title=f"separation of runs 1e-9 apart in line pressure ({default[0]}, rtol {default[1]:g})",
+                xlabel="time after lock-up [ms]", ylabel="max |d omega| over propshaft elements [rad/s]")
+    axes[1].axhspan(1 - TARGET_CLONK, 1 + TARGET_CLONK, color="g", alpha=0.1, label="+-5 % of the tightest mean")
+    axes[1].set(title="clonk max of each neighbouring run", xlabel="rtol (atol = rtol / 100)",
+                ylabel="clonk max / tightest level's mean")
+    for ax in axes:
+        ax.grid(which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Predictability after lock-up, {name}" + (" (quick)" if quick else ""))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _neighbours_md(neighbours, ensemble_steps, damped, zeta_max, n_members) -> list[str]:
+    def yn(b):
+        return "yes" if b else "**no**"
+
+    return [
+        "\n## Neighbouring runs: solver error or the dynamics?\n\n",
+        f"At each level, {n_members} runs whose line pressure differs by a relative 1e-9 (far below any physical "
+        "tolerance). A run-to-run spread of the clonk that matches the change under tightening means the change "
+        "is the dynamics, not the solver: the separation of two such runs grows exponentially after lock-up "
+        "(finite-time Lyapunov exponent lambda, fitted on the envelope of the largest element-speed difference "
+        "until it reaches 5 % of the clonk max: the horizon). Beyond the horizon no tolerance fixes one "
+        "trajectory; the reproducible quantity is the clonk's distribution over neighbouring runs.\n\n",
+        report.markdown_table(
+            ["variant", "p [MPa]", "level", "rtol", "clonk max mean [rad/s]", "std", "s.e.m.",
+             "d clonk from 1e-9 pressure", "lambda [1/s]", "horizon [ms]"],
+            [[e["variant"], f"{e['pressure_mpa']:g}", e["level"], f"{e['rtol']:g}", f"{e['clonk_max_mean']:.4g}",
+              f"{e['clonk_max_std']:.2g}", f"{e['clonk_max_sem']:.2g}",
+              f"{e['rel_change_clonk_from_pressure_step']:.2e}", f"{e['lyapunov_1_s']:.0f}",
+              E.fmt(e["horizon_ms"], ".1f") if e["horizon_ms"] is not None else "> 100"] for e in neighbours]),
+        "\n### The ensemble mean under 10x tightening\n\n",
+        report.markdown_table(
+            ["variant", "p [MPa]", "step", "d mean clonk max", "< 5 %", "2 s.e.m. (noise)", "within noise"],
+            [[s["variant"], f"{s['pressure_mpa']:g}", s["step"], f"{s['rel_change_mean_clonk_max']:.2e}",
+              yn(s["ok"]), f"{s['two_sem_rel']:.2e}", yn(s["within_noise"])] for s in ensemble_steps]),
+        "\n## Control case: the backlash model with damped contacts\n\n",
+        "The calibration to the paper's Table 1 (13 of the 20 damping ratios of its backlash column are below "
+        "0.1 %) leaves the lash contacts almost undamped, so the unloaded gear-2 branch rattles in its dog-teeth and mesh lash "
+        "for the whole clonk window. With the contact damping raised to "
+        + ", ".join(f"{k} = {v:g}" for k, v in E.DAMPED_CONTACTS.items())
+        + f" the largest modal damping ratio of the backlash model goes from {100 * zeta_max['reference']:.3g} % "
+        f"to {100 * zeta_max['damped_contacts']:.3g} %, and one trajectory converges:\n\n",
+        report.markdown_table(
+            ["variant", "p [MPa]", "step", "clonk max [rad/s]", "d engagement", "ok", "d clonk max", "ok",
+             "max d clonk element", "ok"],
+            [[s["variant"], f"{s['pressure_mpa']:g}", s["step"], f"{s['clonk_max_rad_s']:.4g}",
+              f"{s['rel_change_engagement']:.2e}", yn(s["engagement_ok"]), f"{s['rel_change_clonk_max']:.2e}",
+              yn(s["clonk_ok"]), f"{s['max_rel_change_clonk_element']:.2e}", yn(s["clonk_elements_ok"])]
+             for s in damped]),
+        "\n![predictability](predictability.png)\n\nData: [neighbours.csv](neighbours.csv)\n"]

@@ -114,3 +114,16 @@ def test_convergence(tmp_path):
         assert 0 <= c["rel_change_engagement"] < 0.05 and 0 <= c["rel_change_clonk_max"] < 0.5
     assert [st["step"] for st in s["steps"]] == ["base -> 10x", "10x -> 100x"]
     assert set(s["targets"]["holds_at_base"]) == {"engagement", "clonk_max", "clonk_every_element"}
+    _files(tmp_path, "neighbours.csv", "predictability.png")
+    # neighbouring runs 1e-9 apart in pressure: without backlash they stay together
+    assert [n["level"] for n in s["neighbours"]] == ["base", "10x", "100x"]
+    for n in s["neighbours"]:
+        assert n["clonk_max_n"] == 2 and n["horizon_ms"] is None
+        assert n["rel_change_clonk_from_pressure_step"] < 0.01
+    assert [st["step"] for st in s["ensemble_steps"]] == ["base -> 10x", "10x -> 100x"]
+    # the damped-contact backlash control converges like the no-backlash model
+    damped = s["damped_contacts"]["steps"]
+    assert [d["step"] for d in damped] == ["base -> 10x", "10x -> 100x"]
+    assert damped[-1]["clonk_ok"] and damped[-1]["engagement_ok"]
+    zeta = s["damped_contacts"]["max_modal_damping_ratio"]
+    assert 0 < zeta["reference"] < zeta["damped_contacts"] < 1

@@ -331,3 +331,28 @@ def test_jerk_of_smooth_motion_with_solver_noise():
 def test_module_constants():
     assert metrics.CLONK_BAND_HZ == (300.0, 5000.0)
     assert metrics.CLONK_WINDOW_S == 0.1
+
+
+# --------------------------------------------------------------------------- divergence
+
+def test_divergence_recovers_an_exponential_rate_and_its_horizon():
+    t = np.linspace(0.0, 0.1, 10001)
+    lam, d0, level = 300.0, 1e-8, 1e-3
+    a = np.column_stack([np.sin(2 * np.pi * 1e3 * t), np.cos(2 * np.pi * 700 * t)])
+    b = a + d0 * np.exp(lam * t)[:, None] * np.array([1.0, 0.5])
+    div = metrics.divergence(t, a, t, b, 0.0, 0.1, level)
+    assert div.lyapunov_1_s == pytest.approx(lam, rel=1e-3)
+    assert div.horizon_s == pytest.approx(np.log(level / d0) / lam, abs=2e-5)
+
+
+def test_divergence_of_identical_runs_has_no_horizon():
+    t = np.linspace(0.0, 0.1, 1001)
+    a = np.sin(2 * np.pi * 50 * t)[:, None]
+    div = metrics.divergence(t, a, t, a.copy(), 0.0, 0.1, 1e-6)
+    assert div.horizon_s == np.inf and abs(div.lyapunov_1_s) < 1e-6
+
+
+def test_divergence_rejects_a_non_positive_level():
+    t = np.linspace(0.0, 0.1, 101)
+    with pytest.raises(ValueError, match="level"):
+        metrics.divergence(t, t, t, t, 0.0, 0.1, 0.0)
