@@ -150,7 +150,6 @@ class _Stage:
 
     def __init__(self, params, variant, name, profile, throttle, opts: Options):
         self.name = name
-        self._maps = {}
         self.model = m = build(params, variant, f"stage:{name}")
         t = ca.SX.sym("t")
         t0 = ca.SX.sym("t0")
@@ -170,16 +169,47 @@ class _Stage:
         self.integ = (opts.integrator or Cvodes()).build(self.ode, opts.dt_out, self.chunk, opts.rtol, opts.atol)
         self.g = ca.Function("g", [m.x_sym, p, t, t0], [ca.vertcat(*[e for _, e, _ in self.indicators])
                                                            if self.indicators else ca.SX(0, 1)])
+        self.g_batch = _Batched(self.g) if self.indicators else None
         self.out_names, out = self._outputs(u)
-        self.out = ca.Function("out", [m.x_sym, p, t, t0], [ca.vertcat(*out)])
+        out = ca.vertcat(*out)
+        # the definition of every output signal; the simulator evaluates it through ``outputs``
+        self.out = ca.Function("out", [m.x_sym, p, t, t0], [out])
+        self._scaled, self._nonlinear, self._scaled_col, a, c = _state_terms(out, m.x_sym, ca.vertcat(t, t0))
+        self.scaled = ca.Function("out_scaled", [p], [a, c])
+        self.nonlinear = (_Batched(ca.Function("out_nonlinear", [m.x_sym, p, t, t0], [out[self._nonlinear]]))
+                          if self._nonlinear else None)
+        self._scaled_p = None  # (p, a, c) of the last parameter vector seen
 
-    def evaluate(self, fn, X, p, tau, t0):
-        """``fn(x, p, t, t0)`` on every column of ``X`` at once (columns x times ``tau``)."""
-        key = (fn.name(), X.shape[1])
-        if key not in self._maps:
-            self._maps[key] = fn.map(X.shape[1])
-        n = X.shape[1]
-        return np.asarray(self._maps[key](X, np.tile(p[:, None], (1, n)), tau.reshape(1, -1), np.full((1, n), t0)))
+    def outputs(self, X, p, tau, t0) -> np.ndarray:
+        """Every output signal (rows in ``out_names`` order) on the columns of ``X``.
+
+        Parameters
+        ----------
+        X : (nx, n) array
+            States [SI units of the coordinates].
+        p : (np,) array
+            Model parameters.
+        tau : (n,) array
+            Sample times after ``t0`` [s].
+        t0 : float
+            Chunk start time [s].
+
+        Returns
+        -------
+        (n_out, n) array
+            The same values as ``out`` column by column, to the bit. Body speeds and
+            angles, the sleeve and the internal states are one state times a
+            parameter-only ratio plus an offset: one numpy product and sum per chunk;
+            the rest goes through CasADi.
+        """
+        if self._scaled_p is None or not np.array_equal(self._scaled_p[0], p):
+            self._scaled_p = (p.copy(), *(np.asarray(v).ravel() for v in self.scaled(p)))
+        _, a, c = self._scaled_p
+        Y = np.empty((len(self.out_names), X.shape[1]))
+        Y[self._scaled] = a[:, None] * X[self._scaled_col] + c[:, None]
+        if self._nonlinear:
+            Y[self._nonlinear] = self.nonlinear(X, p, tau, t0)
+        return Y
 
     def comp(self, name):
         return next((c for c in self.model.graph.components if c.name == name), None)
@@ -261,6 +291,107 @@ class _Stage:
             add("T_dog", ca.substitute(m.constraint_load["S2"] + m.constraint_load["R2"], m.u_sym, u))
         add("film", s.z["cone.film"] if "cone.film" in s.z else 0.0)
         return names, out
+
+
+def _state_term(e: ca.SX, x: ca.SX, free: ca.SX):
+    """``(j, a, c)`` with ``e`` computed as ``a * x[j] + c`` in the same rounding, or ``None``.
+
+    ``a`` and ``c`` must not depend on ``free`` (the state and time). Only the
+    literal forms ``x``, ``-x``, ``2x``, ``a*x`` (either order), each plus or minus
+    ``c`` (either order), are accepted: a sign flip is exact, so ``c - a*x`` is
+    ``(-a)*x + c`` bit for bit. Any other shape is left to CasADi.
+    """
+    def scaled(m):
+        if m.is_symbolic():
+            k = next((k for k in range(x.numel()) if ca.is_equal(m, x[k])), None)
+            return None if k is None else (k, ca.SX(1))
+        if m.is_op(ca.OP_NEG) or m.is_op(ca.OP_TWICE):
+            inner = scaled(m.dep(0)) if m.dep(0).is_symbolic() else None
+            return None if inner is None else (inner[0], ca.SX(-1 if m.is_op(ca.OP_NEG) else 2))
+        if m.is_op(ca.OP_MUL):
+            for s, a in ((m.dep(0), m.dep(1)), (m.dep(1), m.dep(0))):
+                hit = scaled(s) if s.is_symbolic() else None
+                if hit is not None and not ca.depends_on(a, free):
+                    return hit[0], a
+        return None
+
+    hit = scaled(e)
+    if hit is not None:
+        return hit[0], hit[1], ca.SX(0)
+    if e.is_op(ca.OP_ADD) or e.is_op(ca.OP_SUB):
+        for i in (0, 1):
+            m, c = e.dep(i), e.dep(1 - i)
+            hit = scaled(m)
+            if hit is None or ca.depends_on(c, free):
+                continue
+            sub = e.is_op(ca.OP_SUB)
+            return hit[0], (-hit[1] if sub and i == 1 else hit[1]), (-c if sub and i == 0 else c)
+    return None
+
+
+def _state_terms(expr: ca.SX, x: ca.SX, t: ca.SX):
+    """Split the rows of ``expr`` into one-state terms ``a(p) * x[j] + c(p)`` and the rest.
+
+    ``t`` holds the time symbols. Returns ``(rows, rest, cols, a, c)``: the
+    one-state rows, the other rows, each one-state row's state index ``j``, and
+    SX columns of its ``a`` and ``c`` (functions of the parameters only).
+    """
+    free = ca.vertcat(x, t)
+    rows, rest, cols, a, c = [], [], [], [], []
+    for i in range(expr.numel()):
+        hit = _state_term(expr[i], x, free)
+        if hit is None:
+            rest.append(i)
+            continue
+        rows.append(i)
+        cols.append(hit[0])
+        a.append(hit[1])
+        c.append(hit[2])
+    return rows, rest, cols, ca.vertcat(ca.SX(0, 1), *a), ca.vertcat(ca.SX(0, 1), *c)
+
+
+class _Batched:
+    """``fn(x, p, t, t0)`` on many samples: one CasADi call per block of ``block`` columns.
+
+    The call goes through a :class:`casadi.FunctionBuffer` bound once to
+    preallocated numpy arrays: converting a (nx, n) numpy array to a DM and the
+    result back costs several times the evaluation itself. ``p`` and ``t0`` are
+    shared by the block (``reduce_in``); a last, partial block is padded with
+    copies of its last column, whose results are dropped.
+    """
+
+    def __init__(self, fn: ca.Function, block: int = 256):
+        self.name, self.block, self.n_out = fn.name(), block, fn.size1_out(0)
+        mapped = fn.map(f"{fn.name()}_block", "serial", block, [1, 3], [])
+        self._buf, self._eval = mapped.buffer()
+        flat = [np.zeros(fn.size1_in(0) * block), np.zeros(fn.size1_in(1)), np.zeros(block), np.zeros(1)]
+        for i, a in enumerate(flat):
+            self._buf.set_arg(i, memoryview(a))
+        out = np.zeros(self.n_out * block)
+        self._buf.set_res(0, memoryview(out))
+        # column-major views of the bound buffers
+        self._X, self._p, self._tau, self._t0 = flat[0].reshape((-1, block), order="F"), *flat[1:]
+        self._Y = out.reshape((-1, block), order="F")
+
+    def __call__(self, X, p, tau, t0) -> np.ndarray:
+        """``fn`` on each column of ``X`` at time ``t0 + tau``; returns (n_out, n)."""
+        n, B = X.shape[1], self.block
+        Y = np.empty((self.n_out, n))
+        self._p[:] = p
+        self._t0[0] = t0
+        for a in range(0, n, B):
+            b = min(n, a + B)
+            m = b - a
+            self._X[:, :m] = X[:, a:b]
+            self._tau[:m] = tau[a:b]
+            if m < B:
+                self._X[:, m:] = X[:, b - 1:b]
+                self._tau[m:] = tau[b - 1]
+            self._eval()
+            if self._buf.ret() != 0:
+                raise SolverError(f"evaluation of {self.name} failed")
+            Y[:, a:b] = self._Y[:, :m]
+        return Y
 
 
 class Simulator:
@@ -391,7 +522,7 @@ class Simulator:
         impact_loss = release_loss = 0.0
         breaks = [b for b in self.profile.breakpoints()]
         ts.append(np.array([0.0]))
-        ys.append(np.asarray(st.out(x, p, 0.0, 0.0)).reshape(-1, 1))
+        ys.append(st.outputs(x.reshape(-1, 1), p, np.zeros(1), 0.0))
         names = st.out_names
         while True:
             horizon = (t_end if t_end is not None else o.t_max) - t
@@ -414,7 +545,7 @@ class Simulator:
                                   "pressure profile") from None
             fired = None
             if st.indicators:
-                G = st.evaluate(st.g, np.column_stack([x, X]), p, np.concatenate([[0.0], tg - t]), t)
+                G = st.g_batch(np.column_stack([x, X]), p, np.concatenate([[0.0], tg - t]), t)
                 if np.any(G[:, 0] <= 0):  # already past at the start of the stage
                     fired = (0, np.where(G[:, 0] <= 0)[0])
                 for k in range(1, G.shape[1]):
@@ -518,7 +649,7 @@ class Simulator:
         return p
 
     def _store(self, ts, ys, st, X, p, tg, t0):
-        Y = st.evaluate(st.out, X, p, np.asarray(tg, float) - t0, t0)
+        Y = st.outputs(X, p, np.asarray(tg, float) - t0, t0)
         ts.append(np.asarray(tg, float))
         ys.append(Y)
 

@@ -123,3 +123,36 @@ def test_first_stage_agrees_with_scipy_radau(ref):
 
 def test_backlash_carries_more_clonk_than_no_backlash_at_10_mpa(ref, runs):
     assert run(ref, 10e6, "backlash").clonk().max_rad_s > runs[10].clonk().max_rad_s
+
+
+@pytest.mark.parametrize("variant", ["no-backlash", "backlash"])
+def test_output_path_matches_the_output_function(ref, monkeypatch, variant):
+    """Every stored chunk of a real 10 MPa run: the vectorised outputs against ``out`` sample by sample."""
+    stored = []
+    store = Simulator._store
+
+    def spy(self, ts, ys, st, X, p, tg, t0):
+        store(self, ts, ys, st, X, p, tg, t0)
+        stored.append((st, X, p.copy(), np.asarray(tg, float) - t0, t0, ys[-1]))
+
+    monkeypatch.setattr(Simulator, "_store", spy)
+    run(ref, 10e6, variant)
+    assert {s[0].name for s in stored} == set(STAGES)
+    for st, X, p, tau, t0, Y in stored:
+        assert Y.shape == (len(st.out_names), X.shape[1])
+        # first, middle and last column of each chunk; the engaged chunk spans several blocks
+        for k in sorted({0, X.shape[1] // 2, X.shape[1] - 1}):
+            direct = np.asarray(st.out(X[:, k], p, tau[k], t0)).ravel()
+            scale = np.maximum(np.abs(direct), 1e-300)
+            assert np.all(np.abs(Y[:, k] - direct) <= 1e-12 * scale), (st.name, k)
+
+
+def test_outputs_split_into_state_terms_and_casadi(ref):
+    """Body speeds and angles mostly go through numpy; the contact forces and torques through CasADi."""
+    sim = Simulator(ref, profiles.constant(10e6), "no-backlash", FAST)
+    for st in sim.stages.values():
+        numpy_side = {st.out_names[i] for i in st._scaled}
+        casadi_side = {st.out_names[i] for i in st._nonlinear}
+        assert numpy_side | casadi_side == set(st.out_names) and not numpy_side & casadi_side
+        assert {"F_axial", "T_cone", "T_dog", "F_piston"} <= casadi_side
+        assert {"omega_T", "theta_T", "x_sleeve", "v_sleeve"} <= numpy_side
