@@ -181,10 +181,20 @@ def cmd_simulate(args) -> None:
     p = _load(args.model)
     variant = _variant(args)
     prof = _profile(args, p)
-    res = simulate.simulate(p, prof, variant, chamfer=+1 if args.chamfer == "+" else -1, options=_options(args))
+    chamfer = +1 if args.chamfer == "+" else -1
+    res = simulate.simulate(p, prof, variant, chamfer=chamfer, options=_options(args))
     tag = f"{prof.max_pressure() / 1e6:g}MPa" if prof.kind == "constant" else Path(prof.source).stem
     out = Path(args.out) if args.out else RESULTS_DIR / "simulate" / f"{p.name}-{variant}-{tag}"
     summary = {**res.summary(), "results_dir": str(out)}
+    line = ""
+    if args.neighbours:
+        from dctctrl import studies
+
+        runs = [res] + [c.result for c in studies.ensemble(p, prof, variant, _options(args), args.neighbours,
+                                                           label="neighbour", chamfer=chamfer)[1:]]
+        summary["neighbours"] = nb = studies.neighbours(runs)
+        c = nb["clonk_max_rad_s"]
+        line = f" (over {nb['n']} neighbouring runs {c['mean']:.4g} +- {c['std']:.2g} rad/s)"
     with report.results_folder(out) as tmp:
         files = report.save_trajectories(res, tmp, ("npz", *args.format))
         report.plot_engagement(res, tmp / "engagement.png")
@@ -192,7 +202,7 @@ def cmd_simulate(args) -> None:
         report.write_json(tmp / "summary.json", summary)
         (tmp / "report.md").write_text(report.engagement_report(res, summary, files + ["summary.json"]))
     _emit(args, summary, f"{p.name} ({variant}), {prof.describe()}: engagement {1e3 * res.engagement_time_s:.2f} ms, "
-                         f"clonk max {summary['clonk']['max_rad_s']:.4g} rad/s; results: {out}")
+                         f"clonk max {summary['clonk']['max_rad_s']:.4g} rad/s{line}; results: {out}")
 
 
 def cmd_bench(args) -> None:
@@ -271,6 +281,13 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _neighbour_count(text: str) -> int:
+    v = _positive_int(text)
+    if v < 2:
+        raise argparse.ArgumentTypeError(f"{text!r}: a spread needs at least 2 runs")
+    return v
+
+
 def make_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="dctctrl", description="Synchronizer control design for DCT powertrains.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -314,6 +331,9 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--atol", type=_positive_float, default=simulate.Options.atol, help="absolute tolerance")
     sp.add_argument("--format", action="append", choices=["csv", "mat"], default=[],
                     help="also write trajectories as CSV or MAT (repeatable)")
+    sp.add_argument("--neighbours", type=_neighbour_count, default=0, metavar="N",
+                    help="also run N-1 neighbours, the line pressure scaled by 1 + k*1e-9, and report the clonk's "
+                    "spread and the runs' separation (the backlash rattle after lock-up is chaotic)")
     sp.set_defaults(func=cmd_simulate)
 
     sp = sub.add_parser("bench", help="benchmark the simulator against the paper's solver and scipy")

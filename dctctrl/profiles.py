@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 import numbers
 import re
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
 from typing import Any, ClassVar
@@ -335,6 +335,19 @@ class Profile:
     def final_pressure(self) -> float:
         """The pressure held after the last breakpoint [Pa]."""
         return float(self._p[-1])
+
+    def scaled(self, factor: float) -> "Profile":
+        """The same profile with every pressure multiplied by ``factor`` (> 0) [-]."""
+        if not (math.isfinite(factor) and factor > 0):
+            raise InputError(f"{self.source}: pressure scale factor must be positive and finite, got {factor!r}")
+        changes = {}
+        for f in self._fields():
+            v = getattr(self, f.name)
+            if f.metadata["unit"] == "Pa":
+                changes[f.name] = v * factor
+            elif f.metadata["unit"] == "Pa[]":
+                changes[f.name] = tuple(x * factor for x in v)
+        return replace(self, **changes)
 
     def describe(self) -> str:  # pragma: no cover
         """One short human-readable line, e.g. ``"step 1 MPa to 4 MPa at 20 ms"``."""

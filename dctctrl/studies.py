@@ -20,6 +20,7 @@ import numpy as np  # noqa: E402
 
 from dctctrl import metrics, profiles, report  # noqa: E402
 from dctctrl.powertrain import STAGES  # noqa: E402
+from dctctrl.profiles import Profile  # noqa: E402
 from dctctrl.simulate import Options, Result, Simulator  # noqa: E402
 
 #: Quick-mode solver settings (about 3-4 s a run).
@@ -80,11 +81,34 @@ ENSEMBLE_STEP = 1e-9
 DAMPED_CONTACTS = {"sync1.spline_c": 4.0, "sync2.spline_c": 4.0, "gear1.mesh_c": 1000.0, "gear2.mesh_c": 1000.0}
 
 
-def ensemble(p, pressure_pa: float, variant: str, options: Options, n: int, step: float = ENSEMBLE_STEP,
-             label: str = "") -> list[Case]:
-    """``n`` engagements at ``pressure_pa * (1 + k * step)``, ``k = 0 .. n-1`` (member 0 is the nominal run)."""
-    return [run_one(p, pressure_pa * (1 + k * step), variant, options, label=f"{label} member {k}")
-            for k in range(n)]
+def ensemble(p, profile: Profile, variant: str, options: Options, n: int, step: float = ENSEMBLE_STEP,
+             label: str = "", chamfer: int = +1) -> list[Case]:
+    """``n`` engagements with the line pressure scaled by ``1 + k * step``, ``k = 0 .. n-1``.
+
+    Member 0 is the nominal run. Each member is a fresh :class:`Simulator` (the
+    profile is part of its stage functions).
+    """
+    out = []
+    for k in range(n):
+        t0 = time.perf_counter()
+        prof = profile.scaled(1 + k * step)
+        res = Simulator(p, prof, variant, options).run(chamfer)
+        wall = time.perf_counter() - t0
+        log(f"  {label} member {k}: engagement {1e3 * res.engagement_time_s:.2f} ms, clonk max "
+            f"{res.clonk().max_rad_s:.4g} rad/s ({wall:.1f} s)")
+        out.append(Case(f"{label} member {k}", prof.max_pressure(), variant, chamfer, res, wall))
+    return out
+
+
+def neighbours(results: list[Result]) -> dict:
+    """Clonk spread over neighbouring runs (:func:`ensemble`) and the separation of the first two."""
+    clonks = [r.clonk().max_rad_s for r in results]
+    div = predictability(results[0], results[1])
+    return {"n": len(results), "pressure_step_rel": ENSEMBLE_STEP, "clonk_max_rad_s": spread(clonks),
+            "clonk_max_members_rad_s": clonks,
+            "engagement_spread_rel": float(np.ptp([r.engagement_time_s for r in results])
+                                           / results[0].engagement_time_s),
+            "lyapunov_1_s": div.lyapunov_1_s, "horizon_ms": None if np.isinf(div.horizon_s) else 1e3 * div.horizon_s}
 
 
 def spread(values) -> dict:

@@ -28,7 +28,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dctctrl import params, report
+from dctctrl import params, profiles, report
 from dctctrl import studies as E
 from dctctrl.linear import analyse
 from dctctrl.simulate import Options
@@ -71,17 +71,13 @@ def _neighbours(members: dict, cases, levels) -> tuple[list, list, dict]:
     for variant, mpa in cases:
         for level, rtol, _ in levels:
             ens = [c.result for c in members[(variant, mpa, level)]]
-            clonks = [r.clonk().max_rad_s for r in ens]
-            div = E.predictability(ens[0], ens[1])
-            divergences[(variant, mpa, level)] = div
+            nb = E.neighbours(ens)
+            divergences[(variant, mpa, level)] = E.predictability(ens[0], ens[1])
+            clonks = nb.pop("clonk_max_members_rad_s")
             entries.append({"variant": variant, "pressure_mpa": mpa, "level": level, "rtol": rtol,
-                            "clonk_max_members_rad_s": clonks, **{f"clonk_max_{k}": v
-                                                                   for k, v in E.spread(clonks).items()},
-                            "rel_change_clonk_from_pressure_step": _rel(clonks[1], clonks[0]),
-                            "engagement_spread_rel": float(np.ptp([r.engagement_time_s for r in ens])
-                                                           / ens[0].engagement_time_s),
-                            "lyapunov_1_s": div.lyapunov_1_s,
-                            "horizon_ms": None if np.isinf(div.horizon_s) else 1e3 * div.horizon_s})
+                            "clonk_max_members_rad_s": clonks,
+                            **{f"clonk_max_{k}": v for k, v in nb.pop("clonk_max_rad_s").items()}, **nb,
+                            "rel_change_clonk_from_pressure_step": _rel(clonks[1], clonks[0])})
         mine = [e for e in entries if e["variant"] == variant and e["pressure_mpa"] == mpa]
         for a, b in zip(mine[:-1], mine[1:]):
             d = _rel(a["clonk_max_mean"], b["clonk_max_mean"])
@@ -120,7 +116,7 @@ def run(out: Path, quick: bool = False) -> dict:
     members, runs = {}, {}
     for variant, mpa in cases:
         for level, rtol, atol in levels:
-            ens = E.ensemble(p, 1e6 * mpa, variant, Options(rtol=rtol, atol=atol), n_members,
+            ens = E.ensemble(p, profiles.constant(1e6 * mpa), variant, Options(rtol=rtol, atol=atol), n_members,
                              label=f"{variant} {mpa:g} MPa, {level} (rtol {rtol:g})")
             members[(variant, mpa, level)] = ens
             runs[(variant, mpa, level)] = (ens[0], E.measures(ens[0].result))
@@ -310,7 +306,7 @@ def _neighbours_md(neighbours, ensemble_steps, damped, zeta_max, n_members) -> l
         "for the whole clonk window. With the contact damping raised to "
         + ", ".join(f"{k} = {v:g}" for k, v in E.DAMPED_CONTACTS.items())
         + f" the largest modal damping ratio of the backlash model goes from {100 * zeta_max['reference']:.3g} % "
-        f"to {100 * zeta_max['damped_contacts']:.3g} %, and one trajectory converges:\n\n",
+        f"to {100 * zeta_max['damped_contacts']:.3g} %. One trajectory under tightening:\n\n",
         report.markdown_table(
             ["variant", "p [MPa]", "step", "clonk max [rad/s]", "d engagement", "ok", "d clonk max", "ok",
              "max d clonk element", "ok"],

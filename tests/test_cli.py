@@ -88,6 +88,7 @@ def _bad_model(tmp_path, old, new):
     (lambda t: ["simulate", "--chamfer", "x"], "--chamfer"),
     (lambda t: ["simulate", "--rtol", "-1"], "--rtol"),
     (lambda t: ["simulate", "--format", "xlsx"], "--format"),
+    (lambda t: ["simulate", "--neighbours", "1"], "--neighbours"),
     (lambda t: ["simulate", _bad_model(t, "p_max = 1.2e7", "p_max = 1.2e9")], "actuator.p_max"),
 ])
 def test_bad_input_exits_2_with_one_line_and_no_results(tmp_path, capsys, make_args, needle):
@@ -150,3 +151,17 @@ def test_simulate_json_contract(tmp_path, capsys):
     import scipy.io
     mat = scipy.io.loadmat(out / "trajectories.mat")
     assert "omega_SH1" in mat and "t" in mat
+
+
+def test_simulate_neighbours_reports_the_clonk_spread(tmp_path, capsys):
+    out = tmp_path / "sim"
+    assert main(["simulate", "--pressure", "10MPa", "--rtol", "1e-6", "--atol", "1e-8", "--neighbours", "2",
+                 "--out", str(out), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    nb = data["neighbours"]
+    assert nb["n"] == 2 and nb["pressure_step_rel"] == 1e-9
+    assert nb["clonk_max_members_rad_s"][0] == data["clonk"]["max_rad_s"]
+    # without backlash, runs 1e-9 apart in pressure stay together through the clonk window
+    assert nb["horizon_ms"] is None
+    assert nb["clonk_max_rad_s"]["std"] < 1e-3 * nb["clonk_max_rad_s"]["mean"]
+    assert json.loads((out / "summary.json").read_text())["neighbours"] == nb

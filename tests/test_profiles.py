@@ -480,3 +480,14 @@ def test_check_limit_matches_max_pressure(profile, p_max):
     else:
         with pytest.raises(InputError):
             check_limit(profile, p_max, "s")
+
+
+def test_scaled_multiplies_every_pressure_and_keeps_the_times():
+    t = P.table([0.0, 0.01, 0.02], ["1MPa", "3MPa", "2MPa"])
+    s = t.scaled(1.5)
+    ts = np.array([0.0, 0.005, 0.01, 0.015, 0.03])
+    assert np.allclose(s.value(ts), 1.5 * t.value(ts), rtol=1e-15)
+    assert s.breakpoints() == t.breakpoints()
+    assert P.constant("2MPa").scaled(1 + 1e-9).max_pressure() == 2e6 * (1 + 1e-9)
+    with pytest.raises(InputError, match="scale"):
+        t.scaled(0.0)
