@@ -67,6 +67,24 @@ def paper_cost(params, pressure, variant, opts, method: Scipy, sim_time: float) 
     return rate * sim_time, rate
 
 
+def solver_figures(res) -> dict:
+    """Step counts and per-step cost of one run (:attr:`dctctrl.simulate.Result.solver_stats`).
+
+    ``us_per_step`` is the integrator's wall time per step [us], everything the
+    solver does (right-hand side, Jacobian, quadratures, factorisations, CasADi's
+    calls); ``post_lockup_steps`` counts the steps of the engaged stage (the clonk
+    window after lock-up).
+    """
+    total, engaged = res.solver_stats["total"], res.solver_stats["stages"]["engaged"]
+    steps = max(total["steps"], 1)
+    return {"cvodes_steps": total["steps"], "rhs_evals": total["rhs_evals"], "jac_evals": total["jac_evals"],
+            "linear_solves": total["newton_iters"], "integrator_calls": total["calls"],
+            "integrator_wall_s": total["wall_s"], "us_per_step": 1e6 * total["wall_s"] / steps,
+            "rhs_us_per_step": 1e6 * (total["rhs_wall_s"] + total["quad_wall_s"]) / steps,
+            "jac_us_per_step": 1e6 * total["jac_wall_s"] / steps,
+            "post_lockup_steps": engaged["steps"], "post_lockup_wall_s": engaged["wall_s"]}
+
+
 def refine_propshaft(p, elements: int):
     """The same uniform propshaft in ``elements`` lumps: total inertia and total compliance kept."""
     n0 = p.propshaft.elements
@@ -94,7 +112,8 @@ def run(params, quick: bool = False, progress=print) -> dict:
             ours, w_ours = _timed(params, pressure, variant, ours_opts)
             acc_ours = _accuracy(ours, ref)
             sim_time = float(ours.t[-1])
-            rows.append({"case": key, "method": "dctctrl CVODES", "wall_s": w_ours, **acc_ours})
+            rows.append({"case": key, "method": "dctctrl CVODES", "wall_s": w_ours, **acc_ours,
+                         **solver_figures(ours)})
             progress(f"{key}: dctctrl {w_ours:.2f} s")
             w_paper, rate = paper_cost(params, pressure, variant, ours_opts, paper_methods[variant], sim_time)
             rows.append({"case": key, "method": f"paper: RK45 max_step {paper_methods[variant].max_step:g} "

@@ -14,6 +14,7 @@ events and profile breakpoints). Both return the quadratures of
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import casadi as ca
@@ -35,36 +36,106 @@ class StageODE:
     quad: ca.SX
 
 
+#: Counters kept by every stage integrator (summed over its calls since ``reset``).
+STAT_KEYS = ("calls", "steps", "rhs_evals", "jac_evals", "lin_setups", "newton_iters", "error_test_fails",
+             "wall_s", "rhs_wall_s", "jac_wall_s", "quad_wall_s")
+
+
+def new_stats() -> dict:
+    """Zeroed solver counters (see :data:`STAT_KEYS`); wall times in seconds."""
+    return dict.fromkeys(STAT_KEYS, 0) | {k: 0.0 for k in STAT_KEYS if k.endswith("wall_s")}
+
+
 @dataclass(frozen=True)
 class Cvodes:
-    """CasADi CVODES. ``rtol``/``atol`` of ``None`` take the simulator's options."""
+    """CasADi CVODES. ``rtol``/``atol`` of ``None`` take the simulator's options.
+
+    ``options`` are extra CasADi integrator options as ``(name, value)`` pairs
+    (a tuple, so that the method stays hashable), e.g. ``(("max_order", 3),)``.
+    """
 
     rtol: float | None = None
     atol: float | None = None
     max_num_steps: int = 200000
+    options: tuple = ()
 
     def build(self, ode: StageODE, dt_out: float, chunk: int, rtol: float, atol: float):
-        return _CvodesStage(ode, dt_out, chunk, self.rtol or rtol, self.atol or atol, self.max_num_steps)
+        opts = dict(abstol=self.atol or atol, reltol=self.rtol or rtol, max_num_steps=self.max_num_steps,
+                    quad_err_con=True, **dict(self.options))
+        return _CvodesStage(ode, dt_out, chunk, opts)
+
+
+#: (our key, CasADi statistic) of the statistics CasADi accumulates over all calls of one buffer
+_CUMULATIVE = (("jac_evals", "n_call_jacF"), ("rhs_wall_s", "t_wall_daeF"), ("jac_wall_s", "t_wall_jacF"),
+               ("quad_wall_s", "t_wall_quadF"))
+
+
+class _Call:
+    """One CasADi integrator evaluated on numpy buffers bound once (no DM conversion per call)."""
+
+    def __init__(self, F: ca.Function):
+        self.F = F
+        self._buf, self._eval = F.buffer()
+        self.x0 = np.zeros(F.size1_in(F.index_in("x0")))
+        self.p = np.zeros(F.size1_in(F.index_in("p")))
+        xf, qf = (F.sparsity_out(F.index_out(k)) for k in ("xf", "qf"))
+        # column-major nonzeros, viewed as (rows, grid points)
+        self._xf, self._qf = np.zeros(xf.numel()), np.zeros(qf.numel())
+        self.xf = self._xf.reshape(xf.shape, order="F")
+        self.qf = self._qf.reshape(qf.shape, order="F")
+        self._buf.set_arg(F.index_in("x0"), memoryview(self.x0))
+        self._buf.set_arg(F.index_in("p"), memoryview(self.p))
+        self._buf.set_res(F.index_out("xf"), memoryview(self._xf))
+        self._buf.set_res(F.index_out("qf"), memoryview(self._qf))
+        self._seen = {}  # CasADi's running totals at the end of the previous call
+
+    def __call__(self, x, p, stats: dict):
+        self.x0[:] = x
+        self.p[:] = p
+        t0 = time.perf_counter()
+        try:
+            self._eval()
+        except RuntimeError as exc:
+            raise SolverError(f"CVODES: {str(exc).splitlines()[0]}") from None
+        finally:
+            stats["wall_s"] += time.perf_counter() - t0
+        if self._buf.ret() != 0:
+            raise SolverError(f"CVODES: {self.F.name()} returned {self._buf.ret()}")
+        s = self._buf.stats()
+        stats["calls"] += 1
+        # CVODES' counters restart with every call; CasADi's call counts and timers run on
+        for key, name in (("steps", "nsteps"), ("rhs_evals", "nfevals"), ("lin_setups", "nlinsetups"),
+                          ("newton_iters", "nniters"), ("error_test_fails", "netfails")):
+            stats[key] += int(s[name])
+        for key, name in _CUMULATIVE:
+            stats[key] += s[name] - self._seen.get(name, 0)
+            self._seen[name] = s[name]
 
 
 class _CvodesStage:
-    def __init__(self, ode, dt_out, chunk, rtol, atol, max_num_steps):
-        opts = dict(abstol=atol, reltol=rtol, max_num_steps=max_num_steps, quad_err_con=True)
+    def __init__(self, ode, dt_out, chunk, opts):
         grid = dt_out * np.arange(1, chunk + 1)
-        self.F = ca.integrator(f"F_{ode.name}", "cvodes", {"x": ode.x, "p": ode.p, "t": ode.t, "ode": ode.ode,
-                                                          "quad": ode.quad}, 0.0, grid, opts)
+        F = ca.integrator(f"F_{ode.name}", "cvodes", {"x": ode.x, "p": ode.p, "t": ode.t, "ode": ode.ode,
+                                                      "quad": ode.quad}, 0.0, grid, opts)
         tau, h = ca.SX.sym("tau"), ca.SX.sym("h")
         scaled = {"x": ode.x, "p": ca.vertcat(ode.p, h), "t": tau,
                   "ode": h * ca.substitute(ode.ode, ode.t, h * tau), "quad": h * ca.substitute(ode.quad, ode.t, h * tau)}
-        self.Fh = ca.integrator(f"Fh_{ode.name}", "cvodes", scaled, 0.0, 1.0, opts)
+        Fh = ca.integrator(f"Fh_{ode.name}", "cvodes", scaled, 0.0, 1.0, opts)
+        self.F, self.Fh = F, Fh
+        self._grid, self._advance = _Call(F), _Call(Fh)
+        self.stats = new_stats()
+
+    def reset(self):
+        """Zero the counters in ``stats``."""
+        self.stats = new_stats()
 
     def grid(self, x, p, nb):
-        r = self.F(x0=x, p=p)
-        return np.asarray(r["xf"])[:, :nb], np.asarray(r["qf"])[:, :nb]
+        self._grid(x, p, self.stats)
+        return self._grid.xf[:, :nb].copy(), self._grid.qf[:, :nb].copy()
 
     def advance(self, x, p, h):
-        r = self.Fh(x0=x, p=np.concatenate([p, [h]]))
-        return np.asarray(r["xf"]).ravel(), np.asarray(r["qf"]).ravel()
+        self._advance(x, np.concatenate([p, [h]]), self.stats)
+        return self._advance.xf[:, 0].copy(), self._advance.qf[:, 0].copy()
 
 
 @dataclass(frozen=True)
@@ -95,14 +166,26 @@ class _ScipyStage:
         self.J = ca.Function(f"rhsjac_{ode.name}", [ode.t, xq, ode.p], [ca.jacobian(rhs, xq)])
         self.n, self.nq, self.dt, self.chunk = n, ode.quad.numel(), dt_out, chunk
         self.cfg, self.rtol, self.atol = cfg, rtol, atol
+        self.stats = new_stats()
+
+    def reset(self):
+        """Zero the counters in ``stats`` (solve_ivp reports no step count: ``steps`` stays 0)."""
+        self.stats = new_stats()
 
     def _solve(self, x, p, t_end, t_eval):
         y0 = np.concatenate([x, np.zeros(self.nq)])
         kw = {}
         if self.cfg.jacobian and self.cfg.method in ("BDF", "Radau", "LSODA"):
             kw["jac"] = lambda t, y: np.asarray(self.J(t, y, p))
+        t0 = time.perf_counter()
         sol = solve_ivp(lambda t, y: np.asarray(self.f(t, y, p)).ravel(), (0.0, t_end), y0, method=self.cfg.method,
                         t_eval=t_eval, rtol=self.rtol, atol=self.atol, max_step=self.cfg.max_step, **kw)
+        s = self.stats
+        s["wall_s"] += time.perf_counter() - t0
+        s["calls"] += 1
+        s["rhs_evals"] += sol.nfev
+        s["jac_evals"] += sol.njev
+        s["lin_setups"] += sol.nlu
         if not sol.success:
             raise SolverError(f"scipy {self.cfg.method} failed: {sol.message}")
         return sol.y

@@ -27,7 +27,7 @@ from dctctrl import metrics
 from dctctrl.assembly import Model
 from dctctrl.components import LashedSynchronizer
 from dctctrl.errors import InputError, SolverError
-from dctctrl.integrators import Cvodes, StageODE
+from dctctrl.integrators import STAT_KEYS, Cvodes, StageODE
 from dctctrl.linear import lash_free_parameters, rigid_body_pattern, stiffness_jacobian
 from dctctrl.params import PowertrainParams
 from dctctrl.powertrain import STAGE_PARAMETERS, STAGES, VARIANTS, build, propshaft_bodies
@@ -86,6 +86,8 @@ class Result:
     options: Options
     propshaft: list = field(default_factory=list)
     rigid_ratios: dict = field(default_factory=dict)
+    #: solver counters of this run (:data:`dctctrl.integrators.STAT_KEYS`) per stage and in total
+    solver_stats: dict = field(default_factory=dict)
 
     @property
     def engagement_time_s(self) -> float:
@@ -508,6 +510,8 @@ class Simulator:
         if chamfer not in (+1, -1):
             raise InputError(f"chamfer alignment must be + or -, got {chamfer!r}")
         o = self.opts
+        for each in self.stages.values():
+            each.integ.reset()
         x = self.initial_state()
         stage = "free_fly_1"
         st = self.stages[stage]
@@ -638,8 +642,11 @@ class Simulator:
         signals = {n: Y[i] for i, n in enumerate(names)}
         units = {n: SIGNAL_UNITS.get(n, "rad/s" if n.startswith("omega_") else "rad") for n in names}
         units.update({"omega_sleeve": "m/s", "theta_sleeve": "m"})
+        per_stage = {n: dict(s.integ.stats) for n, s in self.stages.items()}
+        total = {k: sum(v[k] for v in per_stage.values()) for k in STAT_KEYS}
         return Result(self.params.name, self.variant, self.profile, chamfer, t_all, signals, units, stages, events,
-                      lockup, audit, o, propshaft_bodies(self.params), self.rigid_ratios)
+                      lockup, audit, o, propshaft_bodies(self.params), self.rigid_ratios,
+                      {"stages": per_stage, "total": total})
 
     @staticmethod
     def _with_stage_params(m: Model, values: dict) -> np.ndarray:

@@ -22,3 +22,6 @@ def test_quick_benchmark_reports_every_field():
     assert s["accuracy"][key]["dctctrl"]["engagement_time_rel"] < 1e-3
     assert math.isfinite(s["dof_exponent"])
     assert {r["method"].split()[0] for r in res["rows"]} >= {"dctctrl", "paper:", "scipy"}
+    ours = next(r for r in res["rows"] if r["case"] == key and r["method"].startswith("dctctrl"))
+    assert 0 < ours["post_lockup_steps"] < ours["cvodes_steps"] <= ours["rhs_evals"]
+    assert ours["us_per_step"] > 0 and ours["linear_solves"] > 0

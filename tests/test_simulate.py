@@ -156,3 +156,15 @@ def test_outputs_split_into_state_terms_and_casadi(ref):
         assert numpy_side | casadi_side == set(st.out_names) and not numpy_side & casadi_side
         assert {"F_axial", "T_cone", "T_dog", "F_piston"} <= casadi_side
         assert {"omega_T", "theta_T", "x_sleeve", "v_sleeve"} <= numpy_side
+
+
+def test_solver_counters_are_per_run_and_add_up(ref):
+    """The same engagement twice on one simulator: identical step counts (the counters restart per run)."""
+    sim = Simulator(ref, profiles.constant(10e6), "no-backlash", FAST)
+    a, b = sim.run(+1).solver_stats, sim.run(+1).solver_stats
+    for key in ("calls", "steps", "rhs_evals", "jac_evals", "lin_setups", "newton_iters", "error_test_fails"):
+        assert a["total"][key] == b["total"][key] == sum(s[key] for s in a["stages"].values()), key
+    t = a["total"]
+    assert t["steps"] > 0 and t["rhs_evals"] >= t["steps"] and 0 < t["jac_evals"] <= t["lin_setups"]
+    assert a["stages"]["engaged"]["calls"] == 1 and a["stages"]["engaged"]["steps"] > 0
+    assert 0 < t["rhs_wall_s"] + t["jac_wall_s"] + t["quad_wall_s"] < t["wall_s"]
