@@ -332,7 +332,7 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--format", action="append", choices=["csv", "mat"], default=[],
                     help="also write trajectories as CSV or MAT (repeatable)")
     sp.add_argument("--neighbours", type=_neighbour_count, default=0, metavar="N",
-                    help="also run N-1 neighbours, the line pressure scaled by 1 + k*1e-9, and report the clonk's "
+                    help="also run N-1 neighbours, the line pressure scaled by 1 + k*1e-5, and report the clonk's "
                     "spread and the runs' separation (the backlash rattle after lock-up is chaotic)")
     sp.set_defaults(func=cmd_simulate)
 

@@ -72,39 +72,56 @@ def run_one(p, pressure_pa: float, variant: str, options: Options, chamfer: int 
     return run_cases(p, pressure_pa, variant, options, (chamfer,), label)[0]
 
 
-#: Relative line-pressure step between neighbouring runs of an ensemble: far below any
-#: physical tolerance, so the runs differ only as much as round-off and solver error do.
-ENSEMBLE_STEP = 1e-9
+#: Relative line-pressure step between the members of an ensemble. Far below the resolution of
+#: a line-pressure regulator, and far above round-off: members part within a few ms of
+#: lock-up when the response is chaotic, so their spread samples the whole clonk window.
+ENSEMBLE_STEP = 1e-5
+#: Relative line-pressure step of the pair that measures how fast runs separate (Lyapunov exponent).
+PREDICTABILITY_STEP = 1e-9
 #: Contact damping of the "damped contacts" control case: a few percent of critical
 #: for steel contacts, against the near-zero values the calibration to the paper's
 #: Table 1 gives (N m s/rad for the splines, N s/m for the meshes).
 DAMPED_CONTACTS = {"sync1.spline_c": 4.0, "sync2.spline_c": 4.0, "gear1.mesh_c": 1000.0, "gear2.mesh_c": 1000.0}
 
 
+def run_scaled(p, profile: Profile, variant: str, options: Options, chamfer: int, factor: float, label: str) -> Case:
+    """One engagement with every pressure of ``profile`` multiplied by ``factor``."""
+    t0 = time.perf_counter()
+    prof = profile.scaled(factor)
+    res = Simulator(p, prof, variant, options).run(chamfer)
+    return Case(label, prof.max_pressure(), variant, chamfer, res, time.perf_counter() - t0)
+
+
 def ensemble(p, profile: Profile, variant: str, options: Options, n: int, step: float = ENSEMBLE_STEP,
-             label: str = "", chamfer: int = +1) -> list[Case]:
+             label: str = "", chamfer: int = +1, workers: int = 1) -> list[Case]:
     """``n`` engagements with the line pressure scaled by ``1 + k * step``, ``k = 0 .. n-1``.
 
     Member 0 is the nominal run. Each member is a fresh :class:`Simulator` (the
-    profile is part of its stage functions).
+    profile is part of its stage functions); ``workers > 1`` runs them in a
+    process pool.
     """
-    out = []
-    for k in range(n):
-        t0 = time.perf_counter()
-        prof = profile.scaled(1 + k * step)
-        res = Simulator(p, prof, variant, options).run(chamfer)
-        wall = time.perf_counter() - t0
-        log(f"  {label} member {k}: engagement {1e3 * res.engagement_time_s:.2f} ms, clonk max "
-            f"{res.clonk().max_rad_s:.4g} rad/s ({wall:.1f} s)")
-        out.append(Case(f"{label} member {k}", prof.max_pressure(), variant, chamfer, res, wall))
-    return out
+    jobs = [(p, profile, variant, options, chamfer, 1 + k * step, f"{label} member {k}") for k in range(n)]
+
+    def done(c: Case) -> Case:
+        log(f"  {c.label}: engagement {1e3 * c.result.engagement_time_s:.2f} ms, clonk max "
+            f"{c.result.clonk().max_rad_s:.4g} rad/s ({c.wall_s:.1f} s)")
+        return c
+
+    if workers <= 1 or n == 1:
+        return [done(run_scaled(*j)) for j in jobs]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # forkserver: the parent holds CasADi state that a plain fork would copy mid-use
+    with ProcessPoolExecutor(min(workers, n), mp_context=multiprocessing.get_context("forkserver")) as ex:
+        return [done(c) for c in ex.map(run_scaled, *zip(*jobs))]
 
 
-def neighbours(results: list[Result]) -> dict:
-    """Clonk spread over neighbouring runs (:func:`ensemble`) and the separation of the first two."""
+def neighbours(results: list[Result], step: float = ENSEMBLE_STEP) -> dict:
+    """Clonk spread over the members of an :func:`ensemble` and the separation of the first two."""
     clonks = [r.clonk().max_rad_s for r in results]
     div = predictability(results[0], results[1])
-    return {"n": len(results), "pressure_step_rel": ENSEMBLE_STEP, "clonk_max_rad_s": spread(clonks),
+    return {"n": len(results), "pressure_step_rel": step, "clonk_max_rad_s": spread(clonks),
             "clonk_max_members_rad_s": clonks,
             "engagement_spread_rel": float(np.ptp([r.engagement_time_s for r in results])
                                            / results[0].engagement_time_s),
@@ -115,7 +132,7 @@ def spread(values) -> dict:
     """Mean, sample standard deviation and standard error of the mean of ``values``."""
     v = np.asarray(values, dtype=float)
     sd = float(v.std(ddof=1)) if v.size > 1 else 0.0
-    return {"n": int(v.size), "mean": float(v.mean()), "std": sd, "sem": sd / np.sqrt(v.size)}
+    return {"n": int(v.size), "mean": float(v.mean()), "std": sd, "sem": float(sd / np.sqrt(v.size))}
 
 
 def predictability(a: Result, b: Result, level_fraction: float = 0.05) -> metrics.Divergence:

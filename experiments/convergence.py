@@ -23,6 +23,7 @@ Quick mode: 10 MPa, no-backlash only. Full mode: 2 and 10 MPa, both variants.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -40,9 +41,11 @@ EXTRA_LEVEL = ("1000x", 1e-9, 1e-11)
 CASES = (("no-backlash", 2), ("no-backlash", 10), ("backlash", 2), ("backlash", 10))
 QUICK_CASES = (("no-backlash", 10),)
 #: Runs per case and level: the nominal one and neighbours whose line pressure differs by
-#: a relative 1e-9, 2e-9, ... (:data:`dctctrl.studies.ENSEMBLE_STEP`).
-MEMBERS = 8
+#: a relative 1e-5, 2e-5, ... (:data:`dctctrl.studies.ENSEMBLE_STEP`). The backlash clonk
+#: spreads by about 10 % over neighbours, so 32 members put its mean to about 2 %.
+MEMBERS = {"no-backlash": 4, "backlash": 32}
 QUICK_MEMBERS = 2
+WORKERS = min(2, os.cpu_count() or 1)
 #: The control case with damped contacts (:data:`dctctrl.studies.DAMPED_CONTACTS`).
 DAMPED_CASES = (("backlash", 2), ("backlash", 10))
 QUICK_DAMPED_CASES = (("backlash", 10),)
@@ -65,27 +68,24 @@ def _step(ma: dict, mb: dict) -> dict:
             "clonk_elements_ok": bool(de < TARGET_CLONK)}
 
 
-def _neighbours(members: dict, cases, levels) -> tuple[list, list, dict]:
-    """Spread of the clonk over neighbouring runs, their separation, and the ensemble mean under tightening."""
-    entries, steps, divergences = [], [], {}
+def _flatten(nb: dict) -> dict:
+    """:func:`dctctrl.studies.neighbours` with the clonk statistics as top-level ``clonk_max_<stat>`` keys."""
+    stats = nb.pop("clonk_max_rad_s")
+    return {**nb, **{f"clonk_max_{k}": v for k, v in stats.items() if k != "n"}}
+
+
+def _ensemble_steps(neighbours: list, cases) -> list:
+    """The ensemble mean clonk under each 10x tightening, against the target and its standard error."""
+    steps = []
     for variant, mpa in cases:
-        for level, rtol, _ in levels:
-            ens = [c.result for c in members[(variant, mpa, level)]]
-            nb = E.neighbours(ens)
-            divergences[(variant, mpa, level)] = E.predictability(ens[0], ens[1])
-            clonks = nb.pop("clonk_max_members_rad_s")
-            entries.append({"variant": variant, "pressure_mpa": mpa, "level": level, "rtol": rtol,
-                            "clonk_max_members_rad_s": clonks,
-                            **{f"clonk_max_{k}": v for k, v in nb.pop("clonk_max_rad_s").items()}, **nb,
-                            "rel_change_clonk_from_pressure_step": _rel(clonks[1], clonks[0])})
-        mine = [e for e in entries if e["variant"] == variant and e["pressure_mpa"] == mpa]
+        mine = [e for e in neighbours if e["variant"] == variant and e["pressure_mpa"] == mpa]
         for a, b in zip(mine[:-1], mine[1:]):
             d = _rel(a["clonk_max_mean"], b["clonk_max_mean"])
             noise = 2 * np.hypot(a["clonk_max_sem"], b["clonk_max_sem"]) / b["clonk_max_mean"]
             steps.append({"variant": variant, "pressure_mpa": mpa, "step": f"{a['level']} -> {b['level']}",
                           "rel_change_mean_clonk_max": d, "two_sem_rel": float(noise),
                           "ok": bool(d < TARGET_CLONK), "within_noise": bool(d <= noise)})
-    return entries, steps, divergences
+    return steps
 
 
 def _damped_control(p, cases) -> list:
@@ -111,15 +111,29 @@ def run(out: Path, quick: bool = False) -> dict:
     p = params.reference()
     cases = QUICK_CASES if quick else CASES
     levels = LEVELS if quick else LEVELS + (EXTRA_LEVEL,)
-    n_members = QUICK_MEMBERS if quick else MEMBERS
-    E.log(f"convergence: {len(cases)} case(s) x {len(levels)} tolerance levels x {n_members} neighbouring runs")
-    members, runs = {}, {}
+    n_members = {v: QUICK_MEMBERS for v in MEMBERS} if quick else MEMBERS
+    default = next(lv for lv in levels if lv[1] == Options().rtol)
+    E.log(f"convergence: {len(cases)} case(s) x {len(levels)} tolerance levels, ensembles of "
+          + ", ".join(f"{n} ({v})" for v, n in n_members.items()))
+    runs, neighbours, divergences, predictability = {}, [], {}, []
     for variant, mpa in cases:
+        prof = profiles.constant(1e6 * mpa)
         for level, rtol, atol in levels:
-            ens = E.ensemble(p, profiles.constant(1e6 * mpa), variant, Options(rtol=rtol, atol=atol), n_members,
-                             label=f"{variant} {mpa:g} MPa, {level} (rtol {rtol:g})")
-            members[(variant, mpa, level)] = ens
+            opts = Options(rtol=rtol, atol=atol)
+            lab = f"{variant} {mpa:g} MPa, {level} (rtol {rtol:g})"
+            ens = E.ensemble(p, prof, variant, opts, n_members[variant], label=lab, workers=WORKERS)
             runs[(variant, mpa, level)] = (ens[0], E.measures(ens[0].result))
+            neighbours.append({"variant": variant, "pressure_mpa": mpa, "level": level, "rtol": rtol,
+                               **_flatten(E.neighbours([c.result for c in ens]))})
+            if level == default[0]:
+                pair = E.run_scaled(p, prof, variant, opts, +1, 1 + E.PREDICTABILITY_STEP, f"{lab}, 1e-9 pair")
+                div = E.predictability(ens[0].result, pair.result)
+                divergences[(variant, mpa)] = div
+                predictability.append({
+                    "variant": variant, "pressure_mpa": mpa, "level": level, "rtol": rtol,
+                    "lyapunov_1_s": div.lyapunov_1_s,
+                    "horizon_ms": None if np.isinf(div.horizon_s) else 1e3 * div.horizon_s,
+                    "rel_change_clonk_max": _rel(pair.result.clonk().max_rad_s, ens[0].result.clonk().max_rad_s)})
 
     rows, entries, steps = [], [], []
     for variant, mpa in cases:
@@ -162,21 +176,16 @@ def run(out: Path, quick: bool = False) -> dict:
     if len(levels) > 3:
         targets["holds_at_100x"] = holds("100x")
     ref_level = levels[-1]
-    neighbours, ensemble_steps, divergences = _neighbours(members, cases, levels)
+    ensemble_steps = _ensemble_steps(neighbours, cases)
     damped = _damped_control(p, QUICK_DAMPED_CASES if quick else DAMPED_CASES)
     zeta_max = {"reference": _max_modal_damping(p),
                 "damped_contacts": _max_modal_damping(params.replace(p, E.DAMPED_CONTACTS))}
     report.write_csv(out / "neighbours.csv",
-                     ["variant", "pressure_mpa", "level", "rtol", "n", "clonk_max_mean [rad/s]",
-                      "clonk_max_std [rad/s]", "clonk_max_sem [rad/s]", "rel_change_clonk_from_pressure_step",
-                      "lyapunov [1/s]", "horizon [ms]"]
-                     + [f"clonk_max_member{k} [rad/s]" for k in range(n_members)],
-                     [[e["variant"], f"{e['pressure_mpa']:g}", e["level"], f"{e['rtol']:g}", e["clonk_max_n"],
-                       f"{e['clonk_max_mean']:.6g}", f"{e['clonk_max_std']:.4g}", f"{e['clonk_max_sem']:.4g}",
-                       f"{e['rel_change_clonk_from_pressure_step']:.3e}", f"{e['lyapunov_1_s']:.4g}",
-                       E.fmt(e["horizon_ms"], ".2f")] + [f"{v:.6g}" for v in e["clonk_max_members_rad_s"]]
-                      for e in neighbours])
-    _plot_predictability(out / "predictability.png", cases, levels, neighbours, divergences, p.name, quick)
+                     ["variant", "pressure_mpa", "level", "rtol", "member", "pressure_scale", "clonk_max [rad/s]"],
+                     [[e["variant"], f"{e['pressure_mpa']:g}", e["level"], f"{e['rtol']:g}", k,
+                       f"{1 + k * e['pressure_step_rel']:.10f}", f"{v:.6g}"]
+                      for e in neighbours for k, v in enumerate(e["clonk_max_members_rad_s"])])
+    _plot_predictability(out / "predictability.png", cases, default, neighbours, divergences, p.name, quick)
 
     # figure: relative change against the tightest run, log-log
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
@@ -237,20 +246,20 @@ def run(out: Path, quick: bool = False) -> dict:
              f"clonk max {yn(targets['holds_at_100x']['clonk_max'])}, every clonk element "
              f"{yn(targets['holds_at_100x']['clonk_every_element'])}.\n"] if "holds_at_100x" in targets else []),
           "\n![convergence](convergence.png)\n\nData: [convergence.csv](convergence.csv)\n",
-          *_neighbours_md(neighbours, ensemble_steps, damped, zeta_max, n_members)]
+          *_neighbours_md(predictability, neighbours, ensemble_steps, damped, zeta_max)]
     (out / "convergence.md").write_text("".join(md))
     return {"model": p.name, "quick": quick, "levels": [{"name": n, "rtol": r, "atol": a} for n, r, a in levels],
-            "cases": entries, "steps": steps, "targets": targets, "neighbours": neighbours,
+            "cases": entries, "steps": steps, "targets": targets, "predictability": predictability,
+            "neighbours": neighbours,
             "ensemble_steps": ensemble_steps, "damped_contacts": {"values": E.DAMPED_CONTACTS, "steps": damped,
                                                                    "max_modal_damping_ratio": zeta_max}}
 
 
-def _plot_predictability(path, cases, levels, neighbours, divergences, name, quick) -> None:
-    """Left: separation of two neighbouring runs after lock-up. Right: the clonk of every run per level."""
-    default = next(lv for lv in levels if lv[1] == Options().rtol)
+def _plot_predictability(path, cases, default, neighbours, divergences, name, quick) -> None:
+    """Left: separation of two runs 1e-9 apart after lock-up. Right: the clonk of every ensemble member."""
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
     for i, (variant, mpa) in enumerate(cases):
-        div = divergences[(variant, mpa, default[0])]
+        div = divergences[(variant, mpa)]
         lab = f"{variant} {mpa:g} MPa"
         axes[0].semilogy(1e3 * div.t_s, np.maximum(div.distance, FLOOR), lw=0.6, color=f"C{i}",
                          label=f"{lab}: lambda {div.lyapunov_1_s:.0f} 1/s")
@@ -258,15 +267,15 @@ def _plot_predictability(path, cases, levels, neighbours, divergences, name, qui
         ref = mine[-1]["clonk_max_mean"]
         for e in mine:
             x = [e["rtol"]] * len(e["clonk_max_members_rad_s"])
-            axes[1].semilogx(x, np.array(e["clonk_max_members_rad_s"]) / ref, ".", color=f"C{i}", alpha=0.5)
+            axes[1].semilogx(x, np.array(e["clonk_max_members_rad_s"]) / ref, ".", color=f"C{i}", alpha=0.4)
         axes[1].errorbar([e["rtol"] for e in mine], [e["clonk_max_mean"] / ref for e in mine],
                          yerr=[e["clonk_max_sem"] / ref for e in mine], fmt="o-", color=f"C{i}", capsize=3,
                          label=f"{lab}: mean +- s.e.m.")
-    axes[0].set(title=f"separation of runs 1e-9 apart in line pressure ({default[0]}, rtol {default[1]:g})",
+    axes[0].set(title=f"separation of two runs 1e-9 apart in line pressure (rtol {default[1]:g})",
                 xlabel="time after lock-up [ms]", ylabel="max |d omega| over propshaft elements [rad/s]")
     axes[1].axhspan(1 - TARGET_CLONK, 1 + TARGET_CLONK, color="g", alpha=0.1, label="+-5 % of the tightest mean")
-    axes[1].set(title="clonk max of each neighbouring run", xlabel="rtol (atol = rtol / 100)",
-                ylabel="clonk max / tightest level's mean")
+    axes[1].set(title=f"clonk max of each ensemble member (pressure steps of {E.ENSEMBLE_STEP:g})",
+                xlabel="rtol (atol = rtol / 100)", ylabel="clonk max / tightest level's mean")
     for ax in axes:
         ax.grid(which="both", alpha=0.3)
         ax.legend(fontsize=7)
@@ -276,34 +285,43 @@ def _plot_predictability(path, cases, levels, neighbours, divergences, name, qui
     plt.close(fig)
 
 
-def _neighbours_md(neighbours, ensemble_steps, damped, zeta_max, n_members) -> list[str]:
+def _neighbours_md(predictability, neighbours, ensemble_steps, damped, zeta_max) -> list[str]:
     def yn(b):
         return "yes" if b else "**no**"
 
     return [
-        "\n## Neighbouring runs: solver error or the dynamics?\n\n",
-        f"At each level, {n_members} runs whose line pressure differs by a relative 1e-9 (far below any physical "
-        "tolerance). A run-to-run spread of the clonk that matches the change under tightening means the change "
-        "is the dynamics, not the solver: the separation of two such runs grows exponentially after lock-up "
-        "(finite-time Lyapunov exponent lambda, fitted on the envelope of the largest element-speed difference "
-        "until it reaches 5 % of the clonk max: the horizon). Beyond the horizon no tolerance fixes one "
-        "trajectory; the reproducible quantity is the clonk's distribution over neighbouring runs.\n\n",
+        "\n## Solver error or the dynamics?\n\n",
+        "### Two runs 1e-9 apart in line pressure\n\n",
+        "A 1e-9 change of the line pressure is far below any physical tolerance. Where it moves the clonk as much "
+        "as tightening the tolerances does, the change is the dynamics, not the solver. The separation of the two "
+        "runs after lock-up (largest element-speed difference, rigid body removed) is fitted on its envelope "
+        "until it reaches 5 % of the clonk max (the horizon): lambda is the finite-time Lyapunov exponent. Beyond "
+        "the horizon no tolerance fixes one trajectory.\n\n",
         report.markdown_table(
-            ["variant", "p [MPa]", "level", "rtol", "clonk max mean [rad/s]", "std", "s.e.m.",
-             "d clonk from 1e-9 pressure", "lambda [1/s]", "horizon [ms]"],
-            [[e["variant"], f"{e['pressure_mpa']:g}", e["level"], f"{e['rtol']:g}", f"{e['clonk_max_mean']:.4g}",
-              f"{e['clonk_max_std']:.2g}", f"{e['clonk_max_sem']:.2g}",
-              f"{e['rel_change_clonk_from_pressure_step']:.2e}", f"{e['lyapunov_1_s']:.0f}",
-              E.fmt(e["horizon_ms"], ".1f") if e["horizon_ms"] is not None else "> 100"] for e in neighbours]),
-        "\n### The ensemble mean under 10x tightening\n\n",
+            ["variant", "p [MPa]", "rtol", "d clonk max from 1e-9 pressure", "lambda [1/s]", "horizon [ms]"],
+            [[e["variant"], f"{e['pressure_mpa']:g}", f"{e['rtol']:g}", f"{e['rel_change_clonk_max']:.2e}",
+              f"{e['lyapunov_1_s']:.0f}", "> 100" if e["horizon_ms"] is None else f"{e['horizon_ms']:.1f}"]
+             for e in predictability]),
+        f"\n### Ensembles: line pressure scaled by 1 + k {E.ENSEMBLE_STEP:g}\n\n",
+        "Where one trajectory is unpredictable, the reproducible quantity is the clonk's distribution over "
+        "neighbouring runs. The ensemble step is large enough that chaotic members part within a few ms of "
+        "lock-up (a 1e-9 step shares the first 10-25 ms and biases each ensemble), and small enough that the "
+        "pressure trend of the clonk does not show.\n\n",
+        report.markdown_table(
+            ["variant", "p [MPa]", "level", "rtol", "members", "clonk max mean [rad/s]", "std", "s.e.m.",
+             "engagement spread"],
+            [[e["variant"], f"{e['pressure_mpa']:g}", e["level"], f"{e['rtol']:g}", e["n"],
+              f"{e['clonk_max_mean']:.4g}", f"{e['clonk_max_std']:.2g}", f"{e['clonk_max_sem']:.2g}",
+              f"{e['engagement_spread_rel']:.1e}"] for e in neighbours]),
+        "\nThe ensemble mean under 10x tightening:\n\n",
         report.markdown_table(
             ["variant", "p [MPa]", "step", "d mean clonk max", "< 5 %", "2 s.e.m. (noise)", "within noise"],
             [[s["variant"], f"{s['pressure_mpa']:g}", s["step"], f"{s['rel_change_mean_clonk_max']:.2e}",
               yn(s["ok"]), f"{s['two_sem_rel']:.2e}", yn(s["within_noise"])] for s in ensemble_steps]),
         "\n## Control case: the backlash model with damped contacts\n\n",
         "The calibration to the paper's Table 1 (13 of the 20 damping ratios of its backlash column are below "
-        "0.1 %) leaves the lash contacts almost undamped, so the unloaded gear-2 branch rattles in its dog-teeth and mesh lash "
-        "for the whole clonk window. With the contact damping raised to "
+        "0.1 %) leaves the lash contacts almost undamped, so the unloaded gear-2 branch rattles in its dog-teeth "
+        "and mesh lash for the whole clonk window. With the contact damping raised to "
         + ", ".join(f"{k} = {v:g}" for k, v in E.DAMPED_CONTACTS.items())
         + f" the largest modal damping ratio of the backlash model goes from {100 * zeta_max['reference']:.3g} % "
         f"to {100 * zeta_max['damped_contacts']:.3g} %. One trajectory under tightening:\n\n",

@@ -159,9 +159,9 @@ def test_simulate_neighbours_reports_the_clonk_spread(tmp_path, capsys):
                  "--out", str(out), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     nb = data["neighbours"]
-    assert nb["n"] == 2 and nb["pressure_step_rel"] == 1e-9
+    assert nb["n"] == 2 and nb["pressure_step_rel"] == 1e-5
     assert nb["clonk_max_members_rad_s"][0] == data["clonk"]["max_rad_s"]
-    # without backlash, runs 1e-9 apart in pressure stay together through the clonk window
+    # without backlash, runs 1e-5 apart in pressure stay together through the clonk window
     assert nb["horizon_ms"] is None
     assert nb["clonk_max_rad_s"]["std"] < 1e-3 * nb["clonk_max_rad_s"]["mean"]
     assert json.loads((out / "summary.json").read_text())["neighbours"] == nb

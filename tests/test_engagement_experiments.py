@@ -115,11 +115,12 @@ def test_convergence(tmp_path):
     assert [st["step"] for st in s["steps"]] == ["base -> 10x", "10x -> 100x"]
     assert set(s["targets"]["holds_at_base"]) == {"engagement", "clonk_max", "clonk_every_element"}
     _files(tmp_path, "neighbours.csv", "predictability.png")
-    # neighbouring runs 1e-9 apart in pressure: without backlash they stay together
+    # runs 1e-9 apart in pressure: without backlash they stay together
+    (pr,) = s["predictability"]
+    assert pr["level"] == "100x" and pr["horizon_ms"] is None and pr["rel_change_clonk_max"] < 1e-3
     assert [n["level"] for n in s["neighbours"]] == ["base", "10x", "100x"]
     for n in s["neighbours"]:
-        assert n["clonk_max_n"] == 2 and n["horizon_ms"] is None
-        assert n["rel_change_clonk_from_pressure_step"] < 0.01
+        assert n["n"] == 2 and n["clonk_max_std"] < 0.01 * n["clonk_max_mean"]
     assert [st["step"] for st in s["ensemble_steps"]] == ["base -> 10x", "10x -> 100x"]
     # the damped-contact backlash control converges like the no-backlash model
     damped = s["damped_contacts"]["steps"]

@@ -28,7 +28,7 @@ def ref():
 
 def test_backlash_rattle_separates_neighbouring_runs_exponentially(ref):
     a = run(ref, 10e6, "backlash")
-    b = run(ref, 10e6 * (1 + E.ENSEMBLE_STEP), "backlash")
+    b = run(ref, 10e6 * (1 + E.PREDICTABILITY_STEP), "backlash")
     div = E.predictability(a, b)
     # the separation reaches 5 % of the clonk within the clonk window, growing at > 100 1/s
     assert div.horizon_s < 0.1 and div.lyapunov_1_s > 100, (div.horizon_s, div.lyapunov_1_s)
@@ -36,7 +36,7 @@ def test_backlash_rattle_separates_neighbouring_runs_exponentially(ref):
 
 def test_without_backlash_neighbouring_runs_stay_together(ref):
     a = run(ref, 10e6, "no-backlash")
-    b = run(ref, 10e6 * (1 + E.ENSEMBLE_STEP), "no-backlash")
+    b = run(ref, 10e6 * (1 + E.PREDICTABILITY_STEP), "no-backlash")
     div = E.predictability(a, b)
     assert div.horizon_s == float("inf")
     assert div.distance.max() < 1e-3 * a.clonk().max_rad_s
