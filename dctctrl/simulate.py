@@ -165,6 +165,8 @@ class _Stage:
         quad = ca.vertcat(pin, diss, stored)
         self.u_fn = ca.Function("u", [t, t0], [u])
         self.indicators = self._indicators(params, u)
+        if hasattr(self, "cone_torque"):
+            self.cone_torque_fn = ca.Function("Tc", [m.x_sym, p, t, t0], [self.cone_torque])
         # a stage without events runs in one call: no solver restarts
         self.chunk = opts.chunk if self.indicators else int(math.ceil(opts.post_lockup / opts.dt_out))
         self.ode = StageODE(name, m.x_sym, ca.vertcat(p, t0), t, xdot, quad)
@@ -172,6 +174,7 @@ class _Stage:
         self.g = ca.Function("g", [m.x_sym, p, t, t0], [ca.vertcat(*[e for _, e, _ in self.indicators])
                                                            if self.indicators else ca.SX(0, 1)])
         self.g_batch = _Batched(self.g) if self.indicators else None
+        self.g_one = _Batched(self.g, block=1) if self.indicators else None  # Brent's single samples
         self.out_names, out = self._outputs(u)
         out = ca.vertcat(*out)
         # the definition of every output signal; the simulator evaluates it through ``outputs``
@@ -415,10 +418,19 @@ class Simulator:
         ref = build(params, variant)
         r = rigid_body_pattern(ref)
         self.rigid_ratios = {b: ref.coordinate_of(b)[1] * r[ref.coordinate_of(b)[0]] for b in propshaft_bodies(params)}
+        self._x0 = None  # the steady initial state, once solved
 
     # ------------------------------------------------------------- state maps
     def initial_state(self) -> np.ndarray:
-        """Steady state before the command: rigid driveline motion, the free gear dragged by clutch 2."""
+        """Steady state before the command: rigid driveline motion, the free gear dragged by clutch 2.
+
+        Solved once per simulator (it depends only on the parameters); each call returns a copy.
+        """
+        if self._x0 is None:
+            self._x0 = self._steady_state()
+        return self._x0.copy()
+
+    def _steady_state(self) -> np.ndarray:
         st = self.stages["free_fly_1"]
         m = st.model
         p = m.p0.copy()
@@ -552,10 +564,11 @@ class Simulator:
                 G = st.g_batch(np.column_stack([x, X]), p, np.concatenate([[0.0], tg - t]), t)
                 if np.any(G[:, 0] <= 0):  # already past at the start of the stage
                     fired = (0, np.where(G[:, 0] <= 0)[0])
-                for k in range(1, G.shape[1]):
-                    crossed = np.where((G[:, k - 1] > 0) & (G[:, k] <= 0))[0]
-                    if fired is None and crossed.size:
-                        fired = (k, crossed)
+                else:
+                    crossed = (G[:, :-1] > 0) & (G[:, 1:] <= 0)  # column k - 1: between samples k - 1 and k
+                    first = np.flatnonzero(crossed.any(axis=0))
+                    if first.size:
+                        fired = (int(first[0]) + 1, np.where(crossed[:, first[0]])[0])
             if fired is None:
                 self._store(ts, ys, st, X, p, tg, t)
                 quad += Q[:, -1]
@@ -596,8 +609,7 @@ class Simulator:
                                            else th["R2"] - th["S2"])
             elif nxt == "blocking" and stage in ("cone_lock", "ring_unblocking"):
                 # the cone breaks loose: it slides the way the other torques on the gear push it
-                T = float(np.asarray(ca.Function("Tc", [st.model.x_sym, st.model.p_sym, st.t_sym, st.t0_sym],
-                                                 [st.cone_torque])(x_ev, p, 0.0, t_ev)).ravel()[0])
+                T = float(np.asarray(st.cone_torque_fn(x_ev, p, 0.0, t_ev)).ravel()[0])
                 sp["stage.cone_sign"] = -float(np.sign(T) or 1.0)
                 sp["stage.ring_offset"] = th["R2"] - th["S2"]
             elif nxt == "free_fly_2":
@@ -670,7 +682,7 @@ class Simulator:
 
         def g(h, i):
             xh, _ = state_at(h)
-            return float(np.asarray(st.g(xh, p, 0.0, t_prev + h)).ravel()[i])
+            return float(st.g_one(xh.reshape(-1, 1), p, np.zeros(1), t_prev + h)[i, 0])
 
         H = t_next - t_prev
         best = None
