@@ -4,6 +4,12 @@ All timings come from one run of this module, side by side on the same machine,
 and are reported as ratios (the machines are shared and noisy). Accuracy is
 measured against a tight-tolerance reference run of our simulator: relative
 error of the engagement time, of the clonk metric and of the final state.
+
+Our rows carry the integrator's counters (steps, right-hand-side and Jacobian
+evaluations, linear solves) and its wall time per step; a ``limit`` row per
+case multiplies the measured step count by the cheapest measured cost per step
+(:func:`limit`): the real-time factor that step count allows with nothing but
+the integrator running, and the cost per step the target would need.
 """
 
 from __future__ import annotations
@@ -13,8 +19,8 @@ from dataclasses import replace as dc_replace
 
 import numpy as np
 
+from dctctrl import integrators, profiles
 from dctctrl import params as params_mod
-from dctctrl import profiles
 from dctctrl.integrators import Scipy
 from dctctrl.simulate import Options, Simulator
 
@@ -82,7 +88,43 @@ def solver_figures(res) -> dict:
             "integrator_wall_s": total["wall_s"], "us_per_step": 1e6 * total["wall_s"] / steps,
             "rhs_us_per_step": 1e6 * (total["rhs_wall_s"] + total["quad_wall_s"]) / steps,
             "jac_us_per_step": 1e6 * total["jac_wall_s"] / steps,
-            "post_lockup_steps": engaged["steps"], "post_lockup_wall_s": engaged["wall_s"]}
+            "post_lockup_steps": engaged["steps"], "post_lockup_wall_s": engaged["wall_s"],
+            "post_lockup_us_per_step": 1e6 * engaged["wall_s"] / max(engaged["steps"], 1)}
+
+
+#: Real-time factors the performance issue asks for.
+TARGET_RT = {"no-backlash": 10.0, "backlash": 2.0}
+
+
+def limit(fig: dict, sim_time: float, window: float, target: float) -> dict:
+    """What the step count allows at the measured cost per step.
+
+    Parameters
+    ----------
+    fig : dict
+        :func:`solver_figures` of a run.
+    sim_time : float
+        Simulated time of the run [s].
+    window : float
+        Simulated time after lock-up [s] (the clonk window, ``Options.post_lockup``).
+    target : float
+        Real-time factor aimed at.
+
+    Returns
+    -------
+    dict
+        ``integrator_only_s``: steps times cost per step [s]; ``rt_limit``: the
+        real-time factor with nothing but those steps; ``rt_limit_window``: the
+        same over the clonk window alone (its steps and their cost);
+        ``us_per_step_for_target``: the cost per step [us] that ``target`` needs
+        at this step count.
+    """
+    t_all = 1e-6 * fig["cvodes_steps"] * fig["us_per_step"]
+    t_win = 1e-6 * fig["post_lockup_steps"] * fig["post_lockup_us_per_step"]
+    return {"steps": fig["cvodes_steps"], "post_lockup_steps": fig["post_lockup_steps"],
+            "us_per_step": fig["us_per_step"], "integrator_only_s": t_all, "rt_limit": sim_time / t_all,
+            "rt_limit_window": window / t_win, "target_rt": target,
+            "us_per_step_for_target": 1e6 * sim_time / (target * fig["cvodes_steps"])}
 
 
 def refine_propshaft(p, elements: int):
@@ -96,15 +138,25 @@ def refine_propshaft(p, elements: int):
     })
 
 
-def run(params, quick: bool = False, progress=print) -> dict:
-    """Measure everything; returns the rows and the JSON summary of ``dctctrl bench``."""
+def run(params, quick: bool = False, progress=print, compiled: bool | None = None) -> dict:
+    """Measure everything; returns the rows and the JSON summary of ``dctctrl bench``.
+
+    ``compiled`` (default: not ``quick``) adds our simulator on compiled stage
+    functions (``Options(compiled=True)``), timed after its build; the build,
+    with any compiling the cache did not spare, is reported as ``build_s``.
+    """
+    compiled = (not quick) if compiled is None else compiled
+    compiled = compiled and integrators.compiler() is not None
     ours_opts = Options()
     variants = ["no-backlash"] if quick else ["no-backlash", "backlash"]
     pressures = [10e6] if quick else [2e6, 10e6]
     paper_methods = PAPER
     tuned = TUNED[1:2] if quick else TUNED
     rows, summary = [], {"speedup_vs_paper_method": {}, "speedup_vs_best_scipy": {}, "realtime_factor": {},
-                         "accuracy": {}}
+                         "accuracy": {}, "solver": {}, "limit": {}}
+    if compiled:
+        summary.update({"speedup_vs_paper_method_compiled": {}, "speedup_vs_best_scipy_compiled": {},
+                        "realtime_factor_compiled": {}})
     for variant in variants:
         for pressure in pressures:
             key = f"{variant}@{pressure / 1e6:g}MPa"
@@ -112,9 +164,31 @@ def run(params, quick: bool = False, progress=print) -> dict:
             ours, w_ours = _timed(params, pressure, variant, ours_opts)
             acc_ours = _accuracy(ours, ref)
             sim_time = float(ours.t[-1])
-            rows.append({"case": key, "method": "dctctrl CVODES", "wall_s": w_ours, **acc_ours,
-                         **solver_figures(ours)})
-            progress(f"{key}: dctctrl {w_ours:.2f} s")
+            fig = solver_figures(ours)
+            rows.append({"case": key, "method": "dctctrl CVODES", "wall_s": w_ours, **acc_ours, **fig})
+            summary["solver"][key] = {"dctctrl": fig}
+            progress(f"{key}: dctctrl {w_ours:.2f} s, {fig['cvodes_steps']} steps, {fig['us_per_step']:.1f} us/step")
+            fastest = (fig, w_ours)
+            if compiled:
+                t0 = time.perf_counter()
+                sim = Simulator(params, profiles.constant(pressure), variant, dc_replace(ours_opts, compiled=True))
+                build = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                res = sim.run(+1)
+                w_c = time.perf_counter() - t0
+                fig_c = solver_figures(res)
+                rows.append({"case": key, "method": "dctctrl CVODES compiled", "wall_s": w_c, **_accuracy(res, ref),
+                             **fig_c, "build_s": build})
+                summary["solver"][key]["dctctrl_compiled"] = fig_c
+                progress(f"{key}: dctctrl compiled {w_c:.2f} s (build {build:.1f} s), {fig_c['us_per_step']:.1f} us/step")
+                fastest = min(fastest, (fig_c, w_c), key=lambda fw: fw[1])
+            lim = limit(fastest[0], sim_time, ours_opts.post_lockup, TARGET_RT[variant])
+            summary["limit"][key] = lim
+            rows.append({"case": key, "method": (
+                f"limit: {lim['steps']} steps ({lim['post_lockup_steps']} after lock-up) x {lim['us_per_step']:.1f} "
+                f"us/step -> RT <= {lim['rt_limit']:.2f} (clonk window {lim['rt_limit_window']:.2f}); "
+                f"RT {lim['target_rt']:g} needs {lim['us_per_step_for_target']:.2f} us/step"),
+                "wall_s": lim["integrator_only_s"]})
             w_paper, rate = paper_cost(params, pressure, variant, ours_opts, paper_methods[variant], sim_time)
             rows.append({"case": key, "method": f"paper: RK45 max_step {paper_methods[variant].max_step:g} "
                          f"(extrapolated from a {1e3 * PAPER_WINDOW:g} ms window)", "wall_s": w_paper,
@@ -137,6 +211,10 @@ def run(params, quick: bool = False, progress=print) -> dict:
             summary["speedup_vs_paper_method"][key] = w_paper / w_ours
             summary["speedup_vs_best_scipy"][key] = (best[1] / w_ours) if best else None
             summary["realtime_factor"][key] = sim_time / w_ours
+            if compiled:
+                summary["speedup_vs_paper_method_compiled"][key] = w_paper / w_c
+                summary["speedup_vs_best_scipy_compiled"][key] = (best[1] / w_c) if best else None
+                summary["realtime_factor_compiled"][key] = sim_time / w_c
             summary["accuracy"][key] = {"dctctrl": acc_ours,
                                         "best_scipy": best[0] if best else "none reached our accuracy"}
     # cost growth with propshaft refinement

@@ -10,12 +10,25 @@ events and profile breakpoints). Both return the quadratures of
 * :class:`Scipy` -- any :func:`scipy.integrate.solve_ivp` method on the same
   right-hand side (the paper's MATLAB ``ode45`` is ``Scipy("RK45", max_step=1e-6,
   rtol=1e-4, atol=1e-7)``), for benchmarks and independent checks.
+
+:func:`compiled` turns CasADi functions into C, compiled once per machine and
+kept in :func:`cache_dir`; ``Cvodes.build(..., compiled=True)`` runs CVODES on
+the compiled right-hand side, Jacobian and quadratures. The C code performs
+the same floating-point operations in the same order as CasADi's virtual
+machine (no contraction into fused multiply-adds), so results do not change.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
 import time
+import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -59,10 +72,92 @@ class Cvodes:
     max_num_steps: int = 200000
     options: tuple = ()
 
-    def build(self, ode: StageODE, dt_out: float, chunk: int, rtol: float, atol: float):
+    def build(self, ode: StageODE, dt_out: float, chunk: int, rtol: float, atol: float, compiled: bool = False):
         opts = dict(abstol=self.atol or atol, reltol=self.rtol or rtol, max_num_steps=self.max_num_steps,
-                    quad_err_con=True, **dict(self.options))
-        return _CvodesStage(ode, dt_out, chunk, opts)
+                    quad_err_con=True) | dict(self.options)
+        return _CvodesStage(ode, dt_out, chunk, opts, compiled)
+
+
+#: C compiler flags of :func:`compiled`. ``-ffp-contract=off``: no fused multiply-adds, so
+#: that the compiled code rounds exactly as CasADi's virtual machine.
+CFLAGS = ("-O1", "-ffp-contract=off")
+
+
+def cache_dir() -> Path:
+    """Where compiled functions are kept: ``$DCTCTRL_CACHE``, else ``$XDG_CACHE_HOME/dctctrl`` (``~/.cache``)."""
+    if os.environ.get("DCTCTRL_CACHE"):
+        return Path(os.environ["DCTCTRL_CACHE"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "dctctrl"
+
+
+def compiler() -> str | None:
+    """The C compiler :func:`compiled` uses (``$CC``, else ``cc``), or ``None`` if there is none."""
+    return shutil.which(os.environ.get("CC", "cc"))
+
+
+def compiled_library(functions: list[ca.Function], flags: tuple = CFLAGS) -> Path:
+    """A shared library exporting ``functions`` under their names, from the cache or compiled now.
+
+    The key is a hash of the generated C source, the compiler, its flags and the
+    CasADi version: the same functions are compiled once per machine. A library
+    is written under a temporary name and renamed into place, so concurrent
+    processes never load a partial file.
+
+    Raises
+    ------
+    SolverError
+        No C compiler, or the compilation failed.
+    """
+    cc = compiler()
+    if cc is None:
+        raise SolverError("no C compiler (set CC or install cc) for compiled stage functions")
+    gen = ca.CodeGenerator("dctctrl_fn.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    source = gen.dump()
+    key = hashlib.sha256("\0".join([source, cc, *flags, ca.__version__]).encode()).hexdigest()[:32]
+    lib = cache_dir() / f"{functions[0].name()}-{key}.so"
+    if lib.exists():
+        return lib
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+        src = Path(tmp) / "fn.c"
+        src.write_text(source)
+        out = Path(tmp) / lib.name
+        run = subprocess.run([cc, "-shared", "-fPIC", *flags, "-o", str(out), str(src), "-lm"],
+                             capture_output=True, text=True)
+        if run.returncode != 0:
+            raise SolverError(f"compiling {functions[0].name()} failed: {run.stderr.strip()[:500]}")
+        os.replace(out, lib)
+    return lib
+
+
+def compiled(*fns: ca.Function) -> list[ca.Function]:
+    """``fns`` as compiled C code in one library (:func:`compiled_library`).
+
+    Without a C compiler, or if compiling fails, ``fns`` themselves, with a warning.
+    """
+    try:
+        lib = str(compiled_library(list(fns)))
+    except SolverError as exc:
+        warnings.warn(f"{exc}; evaluating {fns[0].name()} in CasADi's virtual machine", RuntimeWarning, stacklevel=2)
+        return list(fns)
+    return [ca.external(f.name(), lib) for f in fns]
+
+
+def _compiled_integrator(F: ca.Function, name: str, t0: float, grid, opts: dict) -> ca.Function:
+    """CVODES as ``F`` but on compiled ``dae``, ``daeF``, ``jacF`` and ``quadF``.
+
+    CasADi's integrator asks its DAE function for those by name; an external
+    function serves them from its library, so the compiled ones are used.
+    """
+    fns = [F.get_function(n) for n in ("dae", "daeF", "jacF", "quadF")]
+    try:
+        lib = compiled_library(fns)
+    except SolverError as exc:
+        warnings.warn(f"{exc}; CVODES runs on CasADi's virtual machine", RuntimeWarning, stacklevel=3)
+        return F
+    return ca.integrator(name, "cvodes", ca.external("dae", str(lib)), t0, grid, opts)
 
 
 #: (our key, CasADi statistic) of the statistics CasADi accumulates over all calls of one buffer
@@ -113,7 +208,7 @@ class _Call:
 
 
 class _CvodesStage:
-    def __init__(self, ode, dt_out, chunk, opts):
+    def __init__(self, ode, dt_out, chunk, opts, compiled=False):
         grid = dt_out * np.arange(1, chunk + 1)
         F = ca.integrator(f"F_{ode.name}", "cvodes", {"x": ode.x, "p": ode.p, "t": ode.t, "ode": ode.ode,
                                                       "quad": ode.quad}, 0.0, grid, opts)
@@ -121,6 +216,9 @@ class _CvodesStage:
         scaled = {"x": ode.x, "p": ca.vertcat(ode.p, h), "t": tau,
                   "ode": h * ca.substitute(ode.ode, ode.t, h * tau), "quad": h * ca.substitute(ode.quad, ode.t, h * tau)}
         Fh = ca.integrator(f"Fh_{ode.name}", "cvodes", scaled, 0.0, 1.0, opts)
+        if compiled:
+            F = _compiled_integrator(F, f"F_{ode.name}", 0.0, grid, opts)
+            Fh = _compiled_integrator(Fh, f"Fh_{ode.name}", 0.0, 1.0, opts)
         self.F, self.Fh = F, Fh
         self._grid, self._advance = _Call(F), _Call(Fh)
         self.stats = new_stats()
@@ -152,7 +250,8 @@ class Scipy:
     atol: float | None = None
     jacobian: bool = True
 
-    def build(self, ode: StageODE, dt_out: float, chunk: int, rtol: float, atol: float):
+    def build(self, ode: StageODE, dt_out: float, chunk: int, rtol: float, atol: float, compiled: bool = False):
+        """The stage integrator; ``compiled`` is accepted and ignored (scipy's cost is its Python loop)."""
         return _ScipyStage(ode, dt_out, chunk, self, self.rtol or rtol, self.atol or atol)
 
 

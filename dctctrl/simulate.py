@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import brentq
 
-from dctctrl import metrics
+from dctctrl import integrators, metrics
 from dctctrl.assembly import Model
 from dctctrl.components import LashedSynchronizer
 from dctctrl.errors import InputError, SolverError
@@ -48,6 +48,10 @@ class Options:
     event_tol : event-time tolerance [s].
     integrator : :class:`dctctrl.integrators.Cvodes` (default) or :class:`dctctrl.integrators.Scipy`.
     max_events : stop with an error after this many stage changes (chattering).
+    compiled : run the stage functions (CVODES right-hand side, Jacobian and quadratures,
+        indicators, outputs) as C compiled once per machine (:func:`dctctrl.integrators.compiled`);
+        same results, faster runs, a few seconds of compiling the first time a model and
+        profile are simulated.
     """
 
     rtol: float = 1e-8
@@ -59,6 +63,7 @@ class Options:
     event_tol: float = 1e-12
     integrator: object = None  # a method from dctctrl.integrators; None: Cvodes()
     max_events: int = 200
+    compiled: bool = False
 
 
 #: Named output signals and their units.
@@ -170,20 +175,28 @@ class _Stage:
         # a stage without events runs in one call: no solver restarts
         self.chunk = opts.chunk if self.indicators else int(math.ceil(opts.post_lockup / opts.dt_out))
         self.ode = StageODE(name, m.x_sym, ca.vertcat(p, t0), t, xdot, quad)
-        self.integ = (opts.integrator or Cvodes()).build(self.ode, opts.dt_out, self.chunk, opts.rtol, opts.atol)
+        self.integ = (opts.integrator or Cvodes()).build(self.ode, opts.dt_out, self.chunk, opts.rtol, opts.atol,
+                                                         compiled=opts.compiled)
         self.g = ca.Function("g", [m.x_sym, p, t, t0], [ca.vertcat(*[e for _, e, _ in self.indicators])
                                                            if self.indicators else ca.SX(0, 1)])
-        self.g_batch = _Batched(self.g) if self.indicators else None
-        self.g_one = _Batched(self.g, block=1) if self.indicators else None  # Brent's single samples
         self.out_names, out = self._outputs(u)
         out = ca.vertcat(*out)
         # the definition of every output signal; the simulator evaluates it through ``outputs``
         self.out = ca.Function("out", [m.x_sym, p, t, t0], [out])
         self._scaled, self._nonlinear, self._scaled_col, a, c = _state_terms(out, m.x_sym, ca.vertcat(t, t0))
         self.scaled = ca.Function("out_scaled", [p], [a, c])
-        self.nonlinear = (_Batched(ca.Function("out_nonlinear", [m.x_sym, p, t, t0], [out[self._nonlinear]]))
-                          if self._nonlinear else None)
         self._scaled_p = None  # (p, a, c) of the last parameter vector seen
+        # block maps: indicators on a chunk, on Brent's single samples, and the CasADi-side outputs
+        maps = {}
+        if self.indicators:
+            maps["g"], maps["g_one"] = _Batched.block_map(self.g, 256), _Batched.block_map(self.g, 1)
+        if self._nonlinear:
+            nonlinear = ca.Function("out_nonlinear", [m.x_sym, p, t, t0], [out[self._nonlinear]])
+            maps["out"] = _Batched.block_map(nonlinear, 256)
+        if opts.compiled and maps:
+            maps = dict(zip(maps, integrators.compiled(*maps.values())))  # one library per stage
+        self.g_batch, self.g_one, self.nonlinear = (_Batched(maps[k]) if k in maps else None
+                                                    for k in ("g", "g_one", "out"))
 
     def outputs(self, X, p, tau, t0) -> np.ndarray:
         """Every output signal (rows in ``out_names`` order) on the columns of ``X``.
@@ -356,7 +369,7 @@ def _state_terms(expr: ca.SX, x: ca.SX, t: ca.SX):
 
 
 class _Batched:
-    """``fn(x, p, t, t0)`` on many samples: one CasADi call per block of ``block`` columns.
+    """``fn(x, p, t, t0)`` on many samples: one call of ``mapped`` (:meth:`block_map`) per block of columns.
 
     The call goes through a :class:`casadi.FunctionBuffer` bound once to
     preallocated numpy arrays: converting a (nx, n) numpy array to a DM and the
@@ -365,18 +378,24 @@ class _Batched:
     copies of its last column, whose results are dropped.
     """
 
-    def __init__(self, fn: ca.Function, block: int = 256):
-        self.name, self.block, self.n_out = fn.name(), block, fn.size1_out(0)
-        mapped = fn.map(f"{fn.name()}_block", "serial", block, [1, 3], [])
+    def __init__(self, mapped: ca.Function):
+        self.name, self.block, self.n_out = mapped.name(), mapped.size2_in(0), mapped.size1_out(0)
+        # the buffers are viewed as dense (rows, block) arrays
+        assert all(mapped.sparsity_in(i).is_dense() for i in range(4)) and mapped.sparsity_out(0).is_dense()
         self._buf, self._eval = mapped.buffer()
-        flat = [np.zeros(fn.size1_in(0) * block), np.zeros(fn.size1_in(1)), np.zeros(block), np.zeros(1)]
+        flat = [np.zeros(mapped.nnz_in(i)) for i in range(4)]
         for i, a in enumerate(flat):
             self._buf.set_arg(i, memoryview(a))
-        out = np.zeros(self.n_out * block)
+        out = np.zeros(mapped.nnz_out(0))
         self._buf.set_res(0, memoryview(out))
         # column-major views of the bound buffers
-        self._X, self._p, self._tau, self._t0 = flat[0].reshape((-1, block), order="F"), *flat[1:]
-        self._Y = out.reshape((-1, block), order="F")
+        self._X, self._p, self._tau, self._t0 = flat[0].reshape((-1, self.block), order="F"), *flat[1:]
+        self._Y = out.reshape((-1, self.block), order="F")
+
+    @staticmethod
+    def block_map(fn: ca.Function, block: int) -> ca.Function:
+        """``fn`` on ``block`` columns of ``x`` and ``t`` with one ``p`` and ``t0``: what ``_Batched`` runs."""
+        return fn.map(f"{fn.name()}_block{block}", "serial", block, [1, 3], [])
 
     def __call__(self, X, p, tau, t0) -> np.ndarray:
         """``fn`` on each column of ``X`` at time ``t0 + tau``; returns (n_out, n)."""

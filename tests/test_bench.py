@@ -25,3 +25,16 @@ def test_quick_benchmark_reports_every_field():
     ours = next(r for r in res["rows"] if r["case"] == key and r["method"].startswith("dctctrl"))
     assert 0 < ours["post_lockup_steps"] < ours["cvodes_steps"] <= ours["rhs_evals"]
     assert ours["us_per_step"] > 0 and ours["linear_solves"] > 0
+    lim = s["limit"][key]
+    assert lim["steps"] == ours["cvodes_steps"] and lim["target_rt"] == 10
+    # the limit is the step count at the measured cost: the integrator alone is never slower than the run
+    assert lim["integrator_only_s"] <= ours["wall_s"] and lim["rt_limit"] >= s["realtime_factor"][key]
+    assert any(r["method"].startswith("limit:") for r in res["rows"] if r["case"] == key)
+
+
+def test_limit_is_steps_times_cost_per_step():
+    fig = {"cvodes_steps": 1000, "us_per_step": 10.0, "post_lockup_steps": 400, "post_lockup_us_per_step": 5.0}
+    lim = bench.limit(fig, sim_time=0.1, window=0.05, target=10.0)
+    assert math.isclose(lim["integrator_only_s"], 0.01)
+    assert math.isclose(lim["rt_limit"], 10.0) and math.isclose(lim["rt_limit_window"], 25.0)
+    assert math.isclose(lim["us_per_step_for_target"], 10.0)

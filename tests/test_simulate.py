@@ -1,12 +1,14 @@
 """Engagement simulation: the paper's engagement times, convergence, energy, stick/slip, events."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
 import casadi as ca
 
-from dctctrl import params, profiles
+from dctctrl import integrators, params, profiles
 
 from dctctrl.powertrain import STAGES
 from dctctrl.simulate import Options, Simulator
@@ -168,3 +170,38 @@ def test_solver_counters_are_per_run_and_add_up(ref):
     assert t["steps"] > 0 and t["rhs_evals"] >= t["steps"] and 0 < t["jac_evals"] <= t["lin_setups"]
     assert a["stages"]["engaged"]["calls"] == 1 and a["stages"]["engaged"]["steps"] > 0
     assert 0 < t["rhs_wall_s"] + t["jac_wall_s"] + t["quad_wall_s"] < t["wall_s"]
+
+
+@pytest.mark.skipif(integrators.compiler() is None, reason="no C compiler")
+def test_compiled_stage_functions_give_the_same_engagement(ref, tmp_path, monkeypatch):
+    """Options(compiled=True): the same samples, to the bit, and the same step counts, from a fresh cache."""
+    monkeypatch.setenv("DCTCTRL_CACHE", str(tmp_path))
+    a = run(ref, 10e6)
+    b = run(ref, 10e6, options=replace(FAST, compiled=True))
+    assert list(tmp_path.glob("*.so"))
+    assert np.array_equal(a.t, b.t) and a.events == b.events
+    for name, y in a.signals.items():
+        assert np.array_equal(y, b.signals[name]), name
+    assert a.solver_stats["total"]["steps"] == b.solver_stats["total"]["steps"]
+
+
+def test_compiled_library_is_reused_from_the_cache(tmp_path, monkeypatch):
+    if integrators.compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("DCTCTRL_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("twice_sum", [x], [2 * x[0] + x[1]])
+    lib = integrators.compiled_library([f])
+    stamp = lib.stat().st_mtime_ns
+    assert integrators.compiled_library([f]) == lib and lib.stat().st_mtime_ns == stamp
+    (g,) = integrators.compiled(f)
+    assert float(g(np.array([1.5, 0.25]))) == 3.25
+
+
+def test_no_compiler_falls_back_to_casadi(monkeypatch):
+    monkeypatch.setenv("CC", "no-such-compiler-dctctrl")
+    x = ca.SX.sym("x")
+    f = ca.Function("square", [x], [x * x])
+    with pytest.warns(RuntimeWarning, match="no C compiler"):
+        (g,) = integrators.compiled(f)
+    assert g is f
