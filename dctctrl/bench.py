@@ -189,6 +189,7 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
                 f"us/step -> RT <= {lim['rt_limit']:.2f} (clonk window {lim['rt_limit_window']:.2f}); "
                 f"RT {lim['target_rt']:g} needs {lim['us_per_step_for_target']:.2f} us/step"),
                 "wall_s": lim["integrator_only_s"]})
+            progress(f"{key}: {rows[-1]['method']}")
             w_paper, rate = paper_cost(params, pressure, variant, ours_opts, paper_methods[variant], sim_time)
             rows.append({"case": key, "method": f"paper: RK45 max_step {paper_methods[variant].max_step:g} "
                          f"(extrapolated from a {1e3 * PAPER_WINDOW:g} ms window)", "wall_s": w_paper,
