@@ -18,7 +18,23 @@ the step base -> 10x, "holds at 10x" the step 10x -> 100x, "holds at 100x" (full
 mode) the step 100x -> 1000x. Writes ``convergence.csv``, ``convergence.md`` and
 ``convergence.png`` (relative change against rtol, log-log).
 
-Quick mode: 10 MPa, no-backlash only. Full mode: 2 and 10 MPa, both variants.
+Because the backlash rattle after lock-up is chaotic (docs/simulation.md, section
+12.1), the study also separates solver error from dynamics:
+
+* at the default tolerances, a second run 1e-9 apart in line pressure: the clonk
+  change it causes, the finite-time Lyapunov exponent and the predictability horizon
+  (:func:`dctctrl.studies.predictability`);
+* at every level, an ensemble of runs with the line pressure scaled by ``1 + k 1e-5``
+  (:func:`dctctrl.studies.ensemble`; 32 members with backlash, 4 without): the
+  ensemble mean of the clonk under each 10x tightening, against the target and
+  twice its standard error;
+* a control case, the backlash model with damped contacts
+  (:data:`dctctrl.studies.DAMPED_CONTACTS`), whose single trajectory converges.
+
+Also writes ``neighbours.csv`` (every member's clonk) and ``predictability.png``.
+
+Quick mode: 10 MPa, no-backlash only, ensembles of 2, the damped control at
+10 MPa. Full mode: 2 and 10 MPa, both variants (about 20 min on 2 cores).
 """
 
 from __future__ import annotations
