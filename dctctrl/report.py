@@ -233,14 +233,30 @@ def engagement_report(res, summary: dict, files: list[str]) -> str:
     rows = [[s["name"], f"{1e3 * s['start_s']:.3f}", f"{1e3 * s['end_s']:.3f}",
              f"{1e3 * (s['end_s'] - s['start_s']):.3f}"] for s in summary["stages"]]
     c = summary["clonk"]
+    sbr = summary["second_bump_ratio"]
+    nb = summary.get("neighbours")
+    if nb:
+        st = nb["clonk_max_rad_s"]
+        horizon = ("never reaches 5 % of the clonk" if nb["horizon_ms"] is None
+                   else f"reaches 5 % of the clonk {nb['horizon_ms']:.1f} ms after lock-up")
+        spread_line = (f"* clonk max over {nb['n']} runs with the line pressure scaled by "
+                       f"1 + k {nb['pressure_step_rel']:g}: mean {st['mean']:.4g} rad/s, standard deviation "
+                       f"{st['std']:.2g}, standard error {st['sem']:.2g}; the separation of the first two {horizon}\n")
+    elif res.variant == "backlash":
+        spread_line = ("* with backlash the rattle after lock-up is chaotic and one run's clonk is one sample of its "
+                       "spread (docs/simulation.md, section 12.1): rerun with `--neighbours N` for its mean\n")
+    else:
+        spread_line = ""
     return (f"# Synchronizer engagement: {res.model} ({res.variant})\n\n"
             f"Profile: {res.profile.describe()}; chamfer alignment {summary['chamfer']}.\n\n"
             f"* engagement time: **{1e3 * summary['engagement_time_s']:.2f} ms**\n"
             f"* lock-up impulse: {summary['lockup_impulse_nms']:.4g} N m s\n"
-            f"* second-bump ratio: {summary['second_bump_ratio']:.3f} (industry target <= 1/3)\n"
-            f"* clonk (RMS 300-5000 Hz, 100 ms after lock-up) per element [rad/s]: "
+            + (f"* second-bump ratio: {sbr:.3f} (industry target <= 1/3)\n" if sbr is not None else
+               "* second-bump ratio: - (no blocking stage)\n")
+            + "* clonk (RMS 300-5000 Hz, 100 ms after lock-up) per element [rad/s]: "
             + ", ".join(f"{v:.4g}" for v in c["elements_rad_s"]) + f"; max {c['max_rad_s']:.4g}\n"
-            f"* energy audit residual: {100 * summary['energy_audit']['residual_rel']:.2e} % of the work in\n\n"
+            + spread_line
+            + f"* energy audit residual: {100 * summary['energy_audit']['residual_rel']:.2e} % of the work in\n\n"
             + markdown_table(["stage", "start [ms]", "end [ms]", "duration [ms]"], rows)
             + "\n![engagement](engagement.png)\n\n![spectra](spectra.png)\n\n"
             + "Data: " + ", ".join(f"[{f}]({f})" for f in files) + "\n")
