@@ -65,7 +65,7 @@ def paper_cost(params, pressure, variant, opts, method: Scipy, sim_time: float) 
     sim = Simulator(params, profiles.constant(pressure), variant, dc_replace(opts, integrator=method))
     st = sim.stages["free_fly_1"]
     x0 = sim.initial_state()
-    p = np.concatenate([sim._with_stage_params(st.model, {}), [0.0]])
+    p = np.concatenate([sim.stage_parameters("free_fly_1"), [0.0]])
     nb = int(round(PAPER_WINDOW / opts.dt_out))
     t0 = time.perf_counter()
     st.integ.grid(x0, p, nb)

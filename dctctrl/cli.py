@@ -182,7 +182,8 @@ def cmd_simulate(args) -> None:
     variant = _variant(args)
     prof = _profile(args, p)
     chamfer = +1 if args.chamfer == "+" else -1
-    res = simulate.simulate(p, prof, variant, chamfer=chamfer, options=_options(args))
+    sim = simulate.Simulator(p, prof, variant, _options(args))
+    res = sim.run(chamfer)
     tag = f"{prof.max_pressure() / 1e6:g}MPa" if prof.kind == "constant" else Path(prof.source).stem
     out = Path(args.out) if args.out else RESULTS_DIR / "simulate" / f"{p.name}-{variant}-{tag}"
     summary = {**res.summary(), "results_dir": str(out)}
@@ -190,8 +191,10 @@ def cmd_simulate(args) -> None:
     if args.neighbours:
         from dctctrl import studies
 
-        runs = [res] + [c.result for c in studies.ensemble(p, prof, variant, _options(args), args.neighbours,
-                                                           label="neighbour", chamfer=chamfer)[1:]]
+        runs = [res]
+        for k in range(1, args.neighbours):
+            runs.append(sim.run(chamfer, profile=prof.scaled(1 + k * studies.ENSEMBLE_STEP)))
+            print(f"neighbour {k}: clonk max {runs[-1].clonk().max_rad_s:.4g} rad/s", file=sys.stderr, flush=True)
         summary["neighbours"] = nb = studies.neighbours(runs)
         c = nb["clonk_max_rad_s"]
         line = f" (over {nb['n']} neighbouring runs {c['mean']:.4g} +- {c['std']:.2g} rad/s)"

@@ -276,7 +276,7 @@ class Profile:
 
     __call__ = value
 
-    def expr(self, t):
+    def expr(self, t, q=None):
         """The line pressure [Pa] as a CasADi expression of the time ``t`` [s].
 
         Parameters
@@ -284,6 +284,10 @@ class Profile:
         t : casadi.SX, casadi.MX, casadi.DM or float
             Time since the pressure command [s]; a scalar symbol, typically the
             integrator's time.
+        q : casadi.SX or casadi.MX, optional
+            Symbols standing for :meth:`values` (segment starts [s], pressures [Pa]
+            and slopes [Pa/s]). Given, the expression holds for every profile with
+            as many segments, so a simulator built on it runs any of them.
 
         Returns
         -------
@@ -295,19 +299,37 @@ class Profile:
         if not isinstance(t, (ca.SX, ca.MX, ca.DM)):
             t = ca.DM(t)
         kind = type(t)
-        S, P, G = self._starts, self._p, self._slopes
+        n = self.n_segments
+        if q is None:
+            S, P, G = ([float(v) for v in a] for a in (self._starts, self._p, self._slopes))
+        else:
+            S, P, G = ([q[i * n + k] for k in range(n)] for i in range(3))
 
         def segment(k):
-            if G[k] == 0.0:
-                return kind(float(P[k]))
-            return float(P[k]) + float(G[k]) * (t - float(S[k]))
+            if q is None and G[k] == 0.0:
+                return kind(P[k])
+            return P[k] + G[k] * (t - S[k])  # with a zero slope exactly P[k]
 
-        e = segment(len(S) - 1)
-        for k in range(len(S) - 2, -1, -1):
-            e = ca.if_else(t < float(S[k + 1]), segment(k), e)
-        if G[0] != 0.0:  # hold the value at t = 0 before the command
-            e = ca.if_else(t < 0.0, kind(float(P[0])), e)
+        e = segment(n - 1)
+        for k in range(n - 2, -1, -1):
+            e = ca.if_else(t < S[k + 1], segment(k), e)
+        if q is not None or G[0] != 0.0:  # hold the value at t = 0 before the command
+            e = ca.if_else(t < 0.0, P[0], e)
         return e
+
+    @property
+    def n_segments(self) -> int:
+        """Number of piecewise-linear segments (the structure :meth:`expr` with ``q`` depends on)."""
+        return len(self._starts)
+
+    @property
+    def n_values(self) -> int:
+        """Length of :meth:`values`: ``3 * n_segments``."""
+        return 3 * self.n_segments
+
+    def values(self) -> np.ndarray:
+        """Segment starts [s], pressures at the starts [Pa] and slopes [Pa/s], concatenated."""
+        return np.concatenate([self._starts, self._p, self._slopes]).astype(float)
 
     def function(self, name: str = "p_L") -> ca.Function:
         """A CasADi ``Function`` ``name(t) -> p_L`` built on :meth:`expr` (SX)."""

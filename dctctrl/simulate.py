@@ -161,14 +161,16 @@ class _Stage:
         t = ca.SX.sym("t")
         t0 = ca.SX.sym("t0")
         self.t_sym, self.t0_sym = t, t0
-        p = m.p_sym
-        u_of = {"throttle": throttle, "T_e": 0.0, "p_L": profile.expr(t0 + t)}
+        # the profile's values are parameters: one build serves every profile with as many segments
+        q = ca.SX.sym("q", profile.n_values)
+        p = ca.vertcat(m.p_sym, q)  # every stage function takes the model's parameters, then q
+        u_of = {"throttle": throttle, "T_e": 0.0, "p_L": profile.expr(t0 + t, q)}
         u = ca.vertcat(*[u_of[n] for n in m.input_names])
         xdot = ca.substitute(m.xdot_expr, m.u_sym, u)
-        _, _, diss, pin = (ca.substitute(e, m.u_sym, u) for e in m.energy(m.x_sym, m.u_sym, p))
-        stored = ca.substitute(m.stored_power(m.x_sym, m.u_sym, p), m.u_sym, u)
+        _, _, diss, pin = (ca.substitute(e, m.u_sym, u) for e in m.energy(m.x_sym, m.u_sym, m.p_sym))
+        stored = ca.substitute(m.stored_power(m.x_sym, m.u_sym, m.p_sym), m.u_sym, u)
         quad = ca.vertcat(pin, diss, stored)
-        self.u_fn = ca.Function("u", [t, t0], [u])
+        self.u_fn = ca.Function("u", [t, t0, q], [u])
         self.indicators = self._indicators(params, u)
         if hasattr(self, "cone_torque"):
             self.cone_torque_fn = ca.Function("Tc", [m.x_sym, p, t, t0], [self.cone_torque])
@@ -425,10 +427,8 @@ class Simulator:
                  options: Options | None = None):
         if variant not in VARIANTS:
             raise InputError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
-        if profile.max_pressure() > params.actuator.p_max:
-            raise InputError(f"{profile.source}: line pressure {profile.max_pressure() / 1e6:g} MPa exceeds "
-                             f"actuator.p_max = {params.actuator.p_max / 1e6:g} MPa of {params.source}")
         self.params, self.profile, self.variant = params, profile, variant
+        self._check_limit(profile)
         self.opts = options or Options()
         throttle = params.operating_point.throttle
         names = STAGES
@@ -438,6 +438,16 @@ class Simulator:
         r = rigid_body_pattern(ref)
         self.rigid_ratios = {b: ref.coordinate_of(b)[1] * r[ref.coordinate_of(b)[0]] for b in propshaft_bodies(params)}
         self._x0 = None  # the steady initial state, once solved
+
+    def accepts(self, profile: Profile) -> bool:
+        """Whether ``profile`` runs on this simulator's built functions (as many segments)."""
+        return profile.n_segments == self.profile.n_segments
+
+    def _check_limit(self, profile: Profile) -> None:
+        p_max = self.params.actuator.p_max
+        if profile.max_pressure() > p_max:
+            raise InputError(f"{profile.source}: line pressure {profile.max_pressure() / 1e6:g} MPa exceeds "
+                             f"actuator.p_max = {p_max / 1e6:g} MPa of {self.params.source}")
 
     # ------------------------------------------------------------- state maps
     def initial_state(self) -> np.ndarray:
@@ -472,7 +482,7 @@ class Simulator:
         z_init = {"valve_apply.opening": 0.0, "chamber_A.pressure": 0.0, "chamber_B.pressure": 0.0,
                   "cone.film": self.params.synchronizer.film_contact}
         zi = np.array([z_init[s.name] for s in m.internal])
-        u0 = np.asarray(st.u_fn(0.0, 0.0)).ravel()
+        u0 = np.asarray(st.u_fn(0.0, 0.0, self.profile.values())).ravel()
         u0[m.input_names.index("p_L")] = 0.0
         # unknowns: positions (n), branch speed, driveline acceleration; gauges theta_T = theta_C2 = 0
         zsym = ca.SX.sym("z", n + 2)
@@ -528,7 +538,7 @@ class Simulator:
         return x, ke_old - ke_new
 
     # --------------------------------------------------------------- running
-    def run(self, chamfer: int = +1, progress=None) -> Result:
+    def run(self, chamfer: int = +1, progress=None, profile: Profile | None = None) -> Result:
         """Simulate one engagement from the pressure command (t = 0) to ``post_lockup`` after lock-up.
 
         Parameters
@@ -537,9 +547,18 @@ class Simulator:
             Chamfer alignment: which dog-chamfer face the sleeve meets (the paper's lambda).
         progress : callable(t_s, stage) or None
             Called after each integration chunk.
+        profile : Profile, optional
+            Another line-pressure profile for this run (default: the simulator's). Its
+            values are parameters of the built stage functions, so any profile with as
+            many segments runs without a rebuild (:meth:`accepts`).
         """
         if chamfer not in (+1, -1):
             raise InputError(f"chamfer alignment must be + or -, got {chamfer!r}")
+        profile = self.profile if profile is None else profile
+        if not self.accepts(profile):
+            raise InputError(f"{profile.source}: a profile of {profile.n_segments} segment(s) needs its own simulator;"
+                             f" this one was built for {self.profile.n_segments}")
+        self._check_limit(profile)
         o = self.opts
         for each in self.stages.values():
             each.integ.reset()
@@ -547,7 +566,9 @@ class Simulator:
         stage = "free_fly_1"
         st = self.stages[stage]
         sp = {**STAGE_PARAMETERS, "stage.dog_side": float(chamfer)}
-        p = self._with_stage_params(st.model, sp)
+        p = self._with_stage_params(st.model, sp)  # the model's parameters
+        q = profile.values()
+        pp = np.concatenate([p, q])  # what the stage functions take: the model's, then the profile's values
         t, ts, ys, stages, events = 0.0, [], [], [], []
         quad = np.zeros(3)
         lockup = {}
@@ -555,9 +576,9 @@ class Simulator:
         t_end = None
         e_start = float(sum(np.asarray(st.model.energy(x, np.zeros(st.model.nu), p)[:2]).ravel()))
         impact_loss = release_loss = 0.0
-        breaks = [b for b in self.profile.breakpoints()]
+        breaks = profile.breakpoints()
         ts.append(np.array([0.0]))
-        ys.append(st.outputs(x.reshape(-1, 1), p, np.zeros(1), 0.0))
+        ys.append(st.outputs(x.reshape(-1, 1), pp, np.zeros(1), 0.0))
         names = st.out_names
         while True:
             horizon = (t_end if t_end is not None else o.t_max) - t
@@ -566,12 +587,12 @@ class Simulator:
             nb = min(st.chunk, max(1, int(math.ceil(horizon / o.dt_out - 1e-9))))
             nxt_break = next((b for b in breaks if b > t + 1e-15), None)
             try:
-                X, Q = st.integ.grid(x, np.concatenate([p, [t]]), nb)
+                X, Q = st.integ.grid(x, np.concatenate([pp, [t]]), nb)
                 tg = t + o.dt_out * np.arange(1, nb + 1)
                 if nxt_break is not None and nxt_break < tg[-1] - 1e-15:
                     # stop the chunk exactly at a profile breakpoint
                     k = int(np.searchsorted(tg, nxt_break))
-                    xb, qb = st.integ.advance(x, np.concatenate([p, [t]]), nxt_break - t)
+                    xb, qb = st.integ.advance(x, np.concatenate([pp, [t]]), nxt_break - t)
                     X, Q = np.column_stack([X[:, :k], xb]), np.column_stack([Q[:, :k], qb])
                     tg = np.concatenate([tg[:k], [nxt_break]])
             except (RuntimeError, SolverError) as exc:
@@ -580,7 +601,7 @@ class Simulator:
                                   "pressure profile") from None
             fired = None
             if st.indicators:
-                G = st.g_batch(np.column_stack([x, X]), p, np.concatenate([[0.0], tg - t]), t)
+                G = st.g_batch(np.column_stack([x, X]), pp, np.concatenate([[0.0], tg - t]), t)
                 if np.any(G[:, 0] <= 0):  # already past at the start of the stage
                     fired = (0, np.where(G[:, 0] <= 0)[0])
                 else:
@@ -589,7 +610,7 @@ class Simulator:
                     if first.size:
                         fired = (int(first[0]) + 1, np.where(crossed[:, first[0]])[0])
             if fired is None:
-                self._store(ts, ys, st, X, p, tg, t)
+                self._store(ts, ys, st, X, pp, tg, t)
                 quad += Q[:, -1]
                 x, t = X[:, -1], tg[-1]
                 if progress:
@@ -602,11 +623,11 @@ class Simulator:
             if k == 0:
                 t_ev, x_ev, q_ev, idx = t, x, np.zeros(3), int(which[0])
             else:
-                t_ev, x_ev, q_ev, idx = self._locate(st, x_prev, p, t, t_prev, tg[k - 1], which)
+                t_ev, x_ev, q_ev, idx = self._locate(st, x_prev, pp, t, t_prev, tg[k - 1], which)
                 q_ev = q_prev + q_ev
             if k > 1:
-                self._store(ts, ys, st, X[:, :k - 1], p, tg[:k - 1], t)
-            self._store(ts, ys, st, x_ev.reshape(-1, 1), p, np.array([t_ev]), t)
+                self._store(ts, ys, st, X[:, :k - 1], pp, tg[:k - 1], t)
+            self._store(ts, ys, st, x_ev.reshape(-1, 1), pp, np.array([t_ev]), t)
             quad += q_ev
             name, _, nxt = st.indicators[idx]
             events.append({"name": name, "t_s": t_ev, "from": stage, "to": nxt})
@@ -628,7 +649,7 @@ class Simulator:
                                            else th["R2"] - th["S2"])
             elif nxt == "blocking" and stage in ("cone_lock", "ring_unblocking"):
                 # the cone breaks loose: it slides the way the other torques on the gear push it
-                T = float(np.asarray(st.cone_torque_fn(x_ev, p, 0.0, t_ev)).ravel()[0])
+                T = float(np.asarray(st.cone_torque_fn(x_ev, pp, 0.0, t_ev)).ravel()[0])
                 sp["stage.cone_sign"] = -float(np.sign(T) or 1.0)
                 sp["stage.ring_offset"] = th["R2"] - th["S2"]
             elif nxt == "free_fly_2":
@@ -653,8 +674,9 @@ class Simulator:
             if nxt == "engaged":
                 lockup.update(self._impulse(st.model, x_ev, p, new.model, x_new, p_new, ke_loss))
             stage, st, x, p, t = nxt, new, x_new, p_new, t_ev
+            pp = np.concatenate([p, q])
             start = {"name": stage, "start_s": t_ev}
-            self._store(ts, ys, st, x.reshape(-1, 1), p, np.array([t]), t)
+            self._store(ts, ys, st, x.reshape(-1, 1), pp, np.array([t]), t)
             if progress:
                 progress(t, stage)
         if not lockup:
@@ -675,9 +697,18 @@ class Simulator:
         units.update({"omega_sleeve": "m/s", "theta_sleeve": "m"})
         per_stage = {n: dict(s.integ.stats) for n, s in self.stages.items()}
         total = {k: sum(v[k] for v in per_stage.values()) for k in STAT_KEYS}
-        return Result(self.params.name, self.variant, self.profile, chamfer, t_all, signals, units, stages, events,
+        return Result(self.params.name, self.variant, profile, chamfer, t_all, signals, units, stages, events,
                       lockup, audit, o, propshaft_bodies(self.params), self.rigid_ratios,
                       {"stages": per_stage, "total": total})
+
+    def stage_parameters(self, stage: str, values: dict | None = None, profile: Profile | None = None) -> np.ndarray:
+        """The parameter vector the functions of ``stage`` take.
+
+        The model's parameters (with the stage parameters in ``values`` set), then
+        :meth:`Profile.values` of ``profile`` (default: the simulator's).
+        """
+        m = self.stages[stage].model
+        return np.concatenate([self._with_stage_params(m, values or {}), (profile or self.profile).values()])
 
     @staticmethod
     def _with_stage_params(m: Model, values: dict) -> np.ndarray:

@@ -84,37 +84,46 @@ PREDICTABILITY_STEP = 1e-9
 DAMPED_CONTACTS = {"sync1.spline_c": 4.0, "sync2.spline_c": 4.0, "gear1.mesh_c": 1000.0, "gear2.mesh_c": 1000.0}
 
 
-def run_scaled(p, profile: Profile, variant: str, options: Options, chamfer: int, factor: float, label: str) -> Case:
-    """One engagement with every pressure of ``profile`` multiplied by ``factor``."""
+def run_scaled(p, profile: Profile, variant: str, options: Options, chamfer: int, factors, labels) -> list[Case]:
+    """Engagements with every pressure of ``profile`` multiplied by each of ``factors``, on one simulator."""
     t0 = time.perf_counter()
-    prof = profile.scaled(factor)
-    res = Simulator(p, prof, variant, options).run(chamfer)
-    return Case(label, prof.max_pressure(), variant, chamfer, res, time.perf_counter() - t0)
+    sim = Simulator(p, profile, variant, options)
+    out = []
+    for factor, label in zip(factors, labels):
+        prof = profile.scaled(factor)
+        res = sim.run(chamfer, profile=prof)
+        out.append(Case(label, prof.max_pressure(), variant, chamfer, res, time.perf_counter() - t0))
+        t0 = time.perf_counter()
+    return out
 
 
 def ensemble(p, profile: Profile, variant: str, options: Options, n: int, step: float = ENSEMBLE_STEP,
              label: str = "", chamfer: int = +1, workers: int = 1) -> list[Case]:
     """``n`` engagements with the line pressure scaled by ``1 + k * step``, ``k = 0 .. n-1``.
 
-    Member 0 is the nominal run. Each member is a fresh :class:`Simulator` (the
-    profile is part of its stage functions); ``workers > 1`` runs them in a
-    process pool.
+    Member 0 is the nominal run. One simulator serves every member (the profile's
+    values are parameters of its functions); ``workers > 1`` splits the members
+    into that many contiguous blocks, one simulator per process. A member's
+    ``wall_s`` includes the build for the first member of each block.
     """
-    jobs = [(p, profile, variant, options, chamfer, 1 + k * step, f"{label} member {k}") for k in range(n)]
+    factors = [1 + k * step for k in range(n)]
+    labels = [f"{label} member {k}" for k in range(n)]
+    workers = max(1, min(workers, n))
+    blocks = [slice(i * n // workers, (i + 1) * n // workers) for i in range(workers)]
+    jobs = [(p, profile, variant, options, chamfer, factors[b], labels[b]) for b in blocks]
+    if workers == 1:
+        cases = run_scaled(*jobs[0])
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
 
-    def done(c: Case) -> Case:
+        # forkserver: the parent holds CasADi state that a plain fork would copy mid-use
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver")) as ex:
+            cases = [c for block in ex.map(run_scaled, *zip(*jobs)) for c in block]
+    for c in cases:
         log(f"  {c.label}: engagement {1e3 * c.result.engagement_time_s:.2f} ms, clonk max "
             f"{c.result.clonk().max_rad_s:.4g} rad/s ({c.wall_s:.1f} s)")
-        return c
-
-    if workers <= 1 or n == 1:
-        return [done(run_scaled(*j)) for j in jobs]
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    # forkserver: the parent holds CasADi state that a plain fork would copy mid-use
-    with ProcessPoolExecutor(min(workers, n), mp_context=multiprocessing.get_context("forkserver")) as ex:
-        return [done(c) for c in ex.map(run_scaled, *zip(*jobs))]
+    return cases
 
 
 def neighbours(results: list[Result], step: float = ENSEMBLE_STEP) -> dict:

@@ -99,8 +99,13 @@ class Case:
 
     @property
     def sim_key(self) -> tuple:
-        """What one :class:`~dctctrl.simulate.Simulator` is built for (everything but the chamfer)."""
+        """One engagement setting but for the chamfer: the groups of the run order."""
         return (self.model_sha, self.overrides, self.variant, float(self.pressure_pa), self.rtol, self.atol)
+
+    @property
+    def build_key(self) -> tuple:
+        """What the stage functions are built for: a :class:`~dctctrl.simulate.Simulator` runs any pressure."""
+        return (self.model_sha, self.overrides, self.variant, self.rtol, self.atol)
 
     def fields(self) -> dict:
         return {"case_id": self.case_id, "model": self.model, "variant": self.variant,
@@ -284,7 +289,7 @@ _PARAMS: dict = {}
 def _simulator(case: Case):
     from dctctrl.simulate import Options, Simulator
 
-    key = case.sim_key
+    key = case.build_key
     if key in _SIMULATORS:
         _SIMULATORS.move_to_end(key)
         return _SIMULATORS[key]
@@ -316,7 +321,7 @@ def run_case(case: Case) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     row = case.fields()
     try:
-        res = _simulator(case).run(+1 if case.chamfer == "+" else -1)
+        res = _simulator(case).run(+1 if case.chamfer == "+" else -1, profile=profiles.constant(case.pressure_pa))
         clonk = res.clonk()
         row["engagement_time_s"] = float(res.engagement_time_s)
         for b, v in zip(res.propshaft, clonk.elements_rad_s):

@@ -142,7 +142,8 @@ def run(out: Path, quick: bool = False) -> dict:
             neighbours.append({"variant": variant, "pressure_mpa": mpa, "level": level, "rtol": rtol,
                                **_flatten(E.neighbours([c.result for c in ens]))})
             if level == default[0]:
-                pair = E.run_scaled(p, prof, variant, opts, +1, 1 + E.PREDICTABILITY_STEP, f"{lab}, 1e-9 pair")
+                (pair,) = E.run_scaled(p, prof, variant, opts, +1, [1 + E.PREDICTABILITY_STEP],
+                                       [f"{lab}, 1e-9 pair"])
                 div = E.predictability(ens[0].result, pair.result)
                 divergences[(variant, mpa)] = div
                 predictability.append({

@@ -9,6 +9,7 @@ from scipy.integrate import solve_ivp
 import casadi as ca
 
 from dctctrl import integrators, params, profiles
+from dctctrl.errors import InputError
 
 from dctctrl.powertrain import STAGES
 from dctctrl.simulate import Options, Simulator
@@ -109,11 +110,12 @@ def test_first_stage_agrees_with_scipy_radau(ref):
     sim = Simulator(ref, profiles.constant(2e6), "no-backlash", Options(rtol=1e-10, atol=1e-12, chunk=200))
     st = sim.stages["free_fly_1"]
     x0 = sim.initial_state()
-    p = sim._with_stage_params(st.model, {})
+    pp = sim.stage_parameters("free_fly_1")
+    p, q = pp[:st.model.p_sym.numel()], pp[st.model.p_sym.numel():]
     t_end = 200 * 1e-5
-    xf = st.integ.grid(x0, np.concatenate([p, [0.0]]), 200)[0][:, -1]
+    xf = st.integ.grid(x0, np.concatenate([pp, [0.0]]), 200)[0][:, -1]
     t = ca.SX.sym("t")
-    u = st.u_fn(t, 0.0)
+    u = st.u_fn(t, 0.0, q)
     f = ca.Function("rhs", [t, st.model.x_sym], [st.model.f(st.model.x_sym, u, p)])
     jac = ca.Function("rhs_jac", [t, st.model.x_sym], [ca.jacobian(f(t, st.model.x_sym), st.model.x_sym)])
     sol = solve_ivp(lambda tt, x: np.asarray(f(tt, x)).ravel(), (0, t_end), x0, method="Radau", rtol=1e-10,
@@ -205,3 +207,18 @@ def test_no_compiler_falls_back_to_casadi(monkeypatch):
     with pytest.warns(RuntimeWarning, match="no C compiler"):
         (g,) = integrators.compiled(f)
     assert g is f
+
+
+def test_one_simulator_runs_other_profiles_bit_for_bit(ref):
+    """The profile's values are parameters: a built simulator runs another profile as a fresh one would."""
+    sim = Simulator(ref, profiles.constant(4e6), "no-backlash", FAST)
+    for prof in (profiles.constant(10e6), profiles.constant(4e6).scaled(1 + 1e-5)):
+        a = sim.run(+1, profile=prof)
+        b = Simulator(ref, prof, "no-backlash", FAST).run(+1)
+        assert a.profile == prof and a.events == b.events
+        assert all(np.array_equal(a.signals[k], b.signals[k]) for k in b.signals)
+    ramp = profiles.ramp(1e6, 6e6, 0.002, 0.02)
+    with pytest.raises(InputError, match="segment"):
+        sim.run(+1, profile=ramp)
+    with pytest.raises(InputError, match="p_max"):
+        sim.run(+1, profile=profiles.constant(ref.actuator.p_max * 1.01))
