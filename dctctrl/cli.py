@@ -174,7 +174,7 @@ def _profile(args, p):
 
 
 def _options(args) -> simulate.Options:
-    return simulate.Options(rtol=args.rtol, atol=args.atol)
+    return simulate.Options(rtol=args.rtol, atol=args.atol, compiled=args.compiled)
 
 
 def cmd_simulate(args) -> None:
@@ -250,7 +250,7 @@ def cmd_sweep(args) -> None:
         raise InputError("give either --backlash or --variant, not both (--backlash is --variant backlash)")
     variant = "backlash" if args.backlash else (args.variant or sweep.DEFAULT_VARIANT)
     grid = sweep.make_grid(args.model, pressure=args.pressure, chamfer=args.chamfer, variant=variant,
-                           param=args.param, rtol=args.rtol, atol=args.atol)
+                           param=args.param, rtol=args.rtol, atol=args.atol, compiled=args.compiled)
     out = Path(args.out) if args.out else RESULTS_DIR / "sweep" / grid.model
     try:
         summary = sweep.run_sweep(grid, out, workers=args.workers, scheduler=args.scheduler)
@@ -332,6 +332,9 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--chamfer", choices=["+", "-"], default="+", help="dog chamfer alignment (default +)")
     sp.add_argument("--rtol", type=_positive_float, default=simulate.Options.rtol, help="relative tolerance")
     sp.add_argument("--atol", type=_positive_float, default=simulate.Options.atol, help="absolute tolerance")
+    sp.add_argument("--compiled", action="store_true",
+                    help="run the stage functions as C, compiled once per machine (same results, about 2x faster "
+                    "after a first compile of 15-20 s)")
     sp.add_argument("--format", action="append", choices=["csv", "mat"], default=[],
                     help="also write trajectories as CSV or MAT (repeatable)")
     sp.add_argument("--neighbours", type=_neighbour_count, default=0, metavar="N",
@@ -367,6 +370,9 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scheduler", help="run on a Dask distributed cluster: scheduler address tcp://host:port")
     sp.add_argument("--rtol", type=_positive_float, default=simulate.Options.rtol, help="relative tolerance")
     sp.add_argument("--atol", type=_positive_float, default=simulate.Options.atol, help="absolute tolerance")
+    sp.add_argument("--compiled", action="store_true",
+                    help="run the stage functions as C, compiled once per machine (same results, about 2x faster "
+                    "after a first compile of 15-20 s)")
     sp.set_defaults(func=cmd_sweep)
     return ap
 

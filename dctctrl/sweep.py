@@ -89,6 +89,7 @@ class Case:
     rtol: float = 1e-8
     atol: float = 1e-10
     model_toml: str = field(default="", repr=False, compare=False)
+    compiled: bool = field(default=False, compare=False)  # how, not what: results are bit-identical
 
     @property
     def case_id(self) -> str:
@@ -105,7 +106,7 @@ class Case:
     @property
     def build_key(self) -> tuple:
         """What the stage functions are built for: a :class:`~dctctrl.simulate.Simulator` runs any pressure."""
-        return (self.model_sha, self.overrides, self.variant, self.rtol, self.atol)
+        return (self.model_sha, self.overrides, self.variant, self.rtol, self.atol, self.compiled)
 
     def fields(self) -> dict:
         return {"case_id": self.case_id, "model": self.model, "variant": self.variant,
@@ -128,6 +129,7 @@ class Grid:
     sweep_params: dict
     rtol: float
     atol: float
+    compiled: bool = False
 
     def combos(self) -> list[tuple]:
         """Every combination of the swept parameters as ``((name, value), ...)``."""
@@ -135,7 +137,8 @@ class Grid:
         return [tuple(zip(names, vals)) for vals in itertools.product(*self.sweep_params.values())]
 
     def cases(self) -> list[Case]:
-        return [Case(self.model, self.source, self.model_sha, v, p, c, combo, self.rtol, self.atol, self.model_toml)
+        return [Case(self.model, self.source, self.model_sha, v, p, c, combo, self.rtol, self.atol, self.model_toml,
+                     self.compiled)
                 for v in self.variants for combo in self.combos() for p in self.pressures for c in self.chamfers]
 
     def header(self) -> list[str]:
@@ -251,7 +254,7 @@ def parse_param(text: str, p: params_mod.PowertrainParams, option: str = "--para
 
 def make_grid(model: str | Path | None = None, pressure: str = DEFAULT_PRESSURE, chamfer: str = DEFAULT_CHAMFER,
               variant: str = DEFAULT_VARIANT, param: list[str] | tuple = (), rtol: float = 1e-8,
-              atol: float = 1e-10) -> Grid:
+              atol: float = 1e-10, compiled: bool = False) -> Grid:
     """Validate a sweep specification against the parameter file; raises :class:`InputError` (one line)."""
     path = params_mod.resolve_model(model)
     p = params_mod.load(path)
@@ -266,7 +269,7 @@ def make_grid(model: str | Path | None = None, pressure: str = DEFAULT_PRESSURE,
     chamfers = parse_chamfers(chamfer)
     variants = parse_variants(variant)
     grid = Grid(p.name, p.source, hashlib.sha256(text.encode()).hexdigest()[:16], text, propshaft_bodies(p),
-                pressures, chamfers, variants, sweep_params, float(rtol), float(atol))
+                pressures, chamfers, variants, sweep_params, float(rtol), float(atol), bool(compiled))
     for combo in grid.combos():
         q, shown = p, ", ".join(f"{n}={v:g}" for n, v in combo)
         if combo:
@@ -298,7 +301,7 @@ def _simulator(case: Case):
         p = params_mod.from_dict(tomllib.loads(case.model_toml), name=case.model, source=case.source)
         _PARAMS[pkey] = params_mod.replace(p, dict(case.overrides)) if case.overrides else p
     sim = Simulator(_PARAMS[pkey], profiles.constant(case.pressure_pa), case.variant,
-                    Options(rtol=case.rtol, atol=case.atol))
+                    Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled))
     _SIMULATORS[key] = sim
     while len(_SIMULATORS) > CACHE_SIZE:
         _SIMULATORS.popitem(last=False)

@@ -154,6 +154,14 @@ def test_dask_local_cluster_gives_identical_results(local_sweep, tmp_path):
     assert results(tmp_path / "dask") == results(out_local)  # every number, to the last digit
 
 
+def test_compiled_sweep_gives_identical_results(local_sweep, tmp_path):
+    """Compiled stage functions are how, not what: same case ids, every number to the last digit."""
+    out_local, _ = local_sweep
+    s = sweep.run_sweep(sweep.make_grid(**SMALL, compiled=True), tmp_path / "compiled", workers=1, progress=False)
+    assert s["counts"]["ok"] == 4
+    assert results(tmp_path / "compiled") == results(out_local)
+
+
 def test_resume_recomputes_only_missing_failed_and_torn_rows(local_sweep, tmp_path):
     src, _ = local_sweep
     out = tmp_path / "resume"
