@@ -60,17 +60,36 @@ def _no_worse(a: dict, b: dict) -> bool:
 PAPER_WINDOW = 0.005
 
 
-def paper_cost(params, pressure, variant, opts, method: Scipy, sim_time: float) -> tuple[float, float]:
-    """Extrapolated wall time of ``method`` over ``sim_time`` and the measured wall per simulated second."""
-    sim = Simulator(params, profiles.constant(pressure), variant, dc_replace(opts, integrator=method))
+def _window(params, pressure, variant, opts) -> tuple[np.ndarray, float]:
+    """The first stage's state after :data:`PAPER_WINDOW` from the initial state, and the wall time [s]."""
+    sim = Simulator(params, profiles.constant(pressure), variant, opts)
     st = sim.stages["free_fly_1"]
     x0 = sim.initial_state()
     p = np.concatenate([sim.stage_parameters("free_fly_1"), [0.0]])
     nb = int(round(PAPER_WINDOW / opts.dt_out))
     t0 = time.perf_counter()
-    st.integ.grid(x0, p, nb)
-    rate = (time.perf_counter() - t0) / PAPER_WINDOW
-    return rate * sim_time, rate
+    X, _ = st.integ.grid(x0, p, nb)
+    return X[:, -1], time.perf_counter() - t0
+
+
+def _state_error(x, ref) -> float:
+    """Largest error over the states, relative above 1e-3 of their unit and absolute below [-]."""
+    return float(np.max(np.abs(x - ref) / (np.abs(ref) + 1e-3)))
+
+
+def paper_cost(params, pressure, variant, opts, method: Scipy, sim_time: float) -> tuple[float, float, dict]:
+    """Extrapolated wall time of ``method`` over ``sim_time``, its wall per simulated second, and accuracy.
+
+    The accuracy compares the end state of the timed window (the first stage's
+    right-hand side, integrated through its events) from ``method`` and from our
+    default CVODES against CVODES at rtol 1e-12 (:func:`_state_error`).
+    """
+    x_paper, wall = _window(params, pressure, variant, dc_replace(opts, integrator=method))
+    x_ours, _ = _window(params, pressure, variant, opts)
+    x_ref, _ = _window(params, pressure, variant, dc_replace(opts, rtol=1e-12, atol=1e-14))
+    rate = wall / PAPER_WINDOW
+    return rate * sim_time, rate, {"paper_window_state_rel": _state_error(x_paper, x_ref),
+                                   "dctctrl_window_state_rel": _state_error(x_ours, x_ref)}
 
 
 def solver_figures(res) -> dict:
@@ -190,11 +209,13 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
                 f"RT {lim['target_rt']:g} needs {lim['us_per_step_for_target']:.2f} us/step"),
                 "wall_s": lim["integrator_only_s"]})
             progress(f"{key}: {rows[-1]['method']}")
-            w_paper, rate = paper_cost(params, pressure, variant, ours_opts, paper_methods[variant], sim_time)
+            w_paper, rate, win = paper_cost(params, pressure, variant, ours_opts, paper_methods[variant], sim_time)
             rows.append({"case": key, "method": f"paper: RK45 max_step {paper_methods[variant].max_step:g} "
                          f"(extrapolated from a {1e3 * PAPER_WINDOW:g} ms window)", "wall_s": w_paper,
-                         "wall_per_simulated_s": rate})
-            progress(f"{key}: paper RK45 {w_paper:.1f} s (extrapolated)")
+                         "wall_per_simulated_s": rate, "final_state_rel": win["paper_window_state_rel"]})
+            summary["accuracy_paper_window"] = {**summary.get("accuracy_paper_window", {}), key: win}
+            progress(f"{key}: paper RK45 {w_paper:.1f} s (extrapolated); {1e3 * PAPER_WINDOW:g} ms window state "
+                     f"error {win['paper_window_state_rel']:.1e} against ours {win['dctctrl_window_state_rel']:.1e}")
             best = None
             for method, rtol in tuned:
                 opts = dc_replace(ours_opts, integrator=Scipy(method, rtol=rtol, atol=rtol * 1e-2))
@@ -218,6 +239,19 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
                 summary["realtime_factor_compiled"][key] = sim_time / w_c
             summary["accuracy"][key] = {"dctctrl": acc_ours,
                                         "best_scipy": best[0] if best else "none reached our accuracy"}
+    # one build serves every pressure (a sweep worker, an ensemble): the build against the run
+    t0 = time.perf_counter()
+    sim = Simulator(params, profiles.constant(2e6), "no-backlash", ours_opts)
+    build = time.perf_counter() - t0
+    reused = []
+    for mpa in (4, 6, 8):
+        t0 = time.perf_counter()
+        sim.run(+1, profile=profiles.constant(mpa * 1e6))
+        reused.append(time.perf_counter() - t0)
+    rows.append({"case": "no-backlash@4,6,8MPa", "method": "dctctrl CVODES, one build for every pressure",
+                 "wall_s": float(np.mean(reused)), "build_s": build})
+    summary["reuse"] = {"build_s": build, "run_s": reused}
+    progress(f"one build ({build:.2f} s) for 3 pressures: {float(np.mean(reused)):.2f} s per run")
     # cost growth with propshaft refinement
     sizes = [4, 8] if quick else [4, 8, 16, 32]
     walls, nxs = [], []

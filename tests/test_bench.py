@@ -30,6 +30,10 @@ def test_quick_benchmark_reports_every_field():
     # the limit is the step count at the measured cost: the integrator alone is never slower than the run
     assert lim["integrator_only_s"] <= ours["wall_s"] and lim["rt_limit"] >= s["realtime_factor"][key]
     assert any(r["method"].startswith("limit:") for r in res["rows"] if r["case"] == key)
+    # the paper's method over its timed window: an error that our default tolerances beat
+    win = s["accuracy_paper_window"][key]
+    assert 0 <= win["dctctrl_window_state_rel"] < win["paper_window_state_rel"]
+    assert s["reuse"]["build_s"] > 0 and len(s["reuse"]["run_s"]) == 3
 
 
 def test_limit_is_steps_times_cost_per_step():
