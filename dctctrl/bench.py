@@ -54,6 +54,32 @@ def _no_worse(a: dict, b: dict) -> bool:
         1.1 * b["clonk_rel"], 1e-3)
 
 
+def _as_accurate(a: dict, b: dict) -> bool:
+    """``a`` is at least as accurate as ``b`` in every measure (no slack)."""
+    return all(a[k] <= b[k] for k in ("engagement_time_rel", "clonk_rel", "final_state_rel"))
+
+
+#: Our tolerances, loosest first, searched for the one as accurate as the paper's method (atol = rtol / 100).
+LADDER = (1e-8, 1e-9, 3e-10, 1e-10, 1e-11)
+#: Tolerances of the reference run that accuracies are measured against, per variant: the
+#: paper's max-step-bound RK45 is accurate to about 1e-6 (no backlash), so its reference
+#: must be tighter still.
+REFERENCE_RTOL = {"no-backlash": 1e-12, "backlash": 1e-10}
+
+
+def equal_accuracy(params, pressure, variant, opts, target: dict, ref) -> dict | None:
+    """The loosest of :data:`LADDER` at which our simulator is :func:`_as_accurate` as ``target``.
+
+    Returns ``{"rtol", "wall_s", "accuracy"}``, or ``None`` if no level is.
+    """
+    for rtol in LADDER:
+        res, wall = _timed(params, pressure, variant, dc_replace(opts, rtol=rtol, atol=rtol * 1e-2))
+        acc = _accuracy(res, ref)
+        if _as_accurate(acc, target):
+            return {"rtol": rtol, "wall_s": wall, "accuracy": acc}
+    return None
+
+
 #: Simulated window over which the paper's method is timed [s]. Its step is capped
 #: at max_step, so its cost grows linearly with simulated time; the full-run cost
 #: is that measured rate times the engagement's simulated duration.
@@ -66,10 +92,9 @@ def _window(params, pressure, variant, opts) -> tuple[np.ndarray, float]:
     st = sim.stages["free_fly_1"]
     x0 = sim.initial_state()
     p = np.concatenate([sim.stage_parameters("free_fly_1"), [0.0]])
-    nb = int(round(PAPER_WINDOW / opts.dt_out))
     t0 = time.perf_counter()
-    X, _ = st.integ.grid(x0, p, nb)
-    return X[:, -1], time.perf_counter() - t0
+    x, _ = st.integ.advance(x0, p, PAPER_WINDOW)
+    return x, time.perf_counter() - t0
 
 
 def _state_error(x, ref) -> float:
@@ -157,14 +182,23 @@ def refine_propshaft(p, elements: int):
     })
 
 
-def run(params, quick: bool = False, progress=print, compiled: bool | None = None) -> dict:
+def run(params, quick: bool = False, progress=print, compiled: bool | None = None,
+        full_paper: bool | None = None) -> dict:
     """Measure everything; returns the rows and the JSON summary of ``dctctrl bench``.
 
     ``compiled`` (default: not ``quick``) adds our simulator on compiled stage
     functions (``Options(compiled=True)``), timed after its build; the build,
     with any compiling the cache did not spare, is reported as ``build_s``.
+    ``full_paper`` (default: not ``quick``) also runs the paper's method over the
+    whole no-backlash engagement (minutes) and compares it with ours at the
+    loosest tolerance of :data:`LADDER` that is as accurate in every measure
+    (:func:`equal_accuracy`): that is then the ``speedup_vs_paper_method``;
+    otherwise the speedup is the window-extrapolated cost against our default
+    tolerances (``paper_method_basis`` says which).
     """
     compiled = (not quick) if compiled is None else compiled
+    # a full run of the paper's method takes minutes (no backlash; half an hour with backlash, not run)
+    full_paper = (not quick) if full_paper is None else full_paper
     compiled = compiled and integrators.compiler() is not None
     ours_opts = Options()
     variants = ["no-backlash"] if quick else ["no-backlash", "backlash"]
@@ -179,7 +213,8 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
     for variant in variants:
         for pressure in pressures:
             key = f"{variant}@{pressure / 1e6:g}MPa"
-            ref, _ = _timed(params, pressure, variant, dc_replace(ours_opts, rtol=1e-10, atol=1e-12))
+            r_ref = REFERENCE_RTOL[variant]
+            ref, _ = _timed(params, pressure, variant, dc_replace(ours_opts, rtol=r_ref, atol=r_ref * 1e-2))
             ours, w_ours = _timed(params, pressure, variant, ours_opts)
             acc_ours = _accuracy(ours, ref)
             sim_time = float(ours.t[-1])
@@ -216,6 +251,30 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
             summary["accuracy_paper_window"] = {**summary.get("accuracy_paper_window", {}), key: win}
             progress(f"{key}: paper RK45 {w_paper:.1f} s (extrapolated); {1e3 * PAPER_WINDOW:g} ms window state "
                      f"error {win['paper_window_state_rel']:.1e} against ours {win['dctctrl_window_state_rel']:.1e}")
+            basis = "extrapolated from the window; ours at the default tolerances"
+            w_ours_paper, w_c_paper = w_ours, (w_c if compiled else None)
+            if full_paper and variant == "no-backlash":
+                # the target's comparison: a measured full run, and ours at equal or better accuracy
+                paper_res, w_paper = _timed(params, pressure, variant, dc_replace(ours_opts, integrator=PAPER[variant]))
+                acc_paper = _accuracy(paper_res, ref)
+                rows.append({"case": key, "method": f"paper: RK45 max_step {paper_methods[variant].max_step:g} "
+                             "(full run)", "wall_s": w_paper, **acc_paper})
+                eq = equal_accuracy(params, pressure, variant, ours_opts, acc_paper, ref)
+                eq_c = (equal_accuracy(params, pressure, variant, dc_replace(ours_opts, compiled=True), acc_paper,
+                                       ref) if compiled else None)
+                summary["paper_equal_accuracy"] = {**summary.get("paper_equal_accuracy", {}),
+                                                   key: {"paper": acc_paper, "dctctrl": eq, "dctctrl_compiled": eq_c}}
+                for label, e in (("", eq), (" compiled", eq_c)):
+                    if e:
+                        rows.append({"case": key, "method": f"dctctrl CVODES{label} rtol {e['rtol']:g} (as accurate "
+                                     "as the paper's run)", "wall_s": e["wall_s"], **e["accuracy"]})
+                w_ours_paper = eq["wall_s"] if eq else float("nan")
+                w_c_paper = (eq_c["wall_s"] if eq_c else float("nan")) if compiled else None
+                basis = (f"measured full run; ours at rtol {eq['rtol']:g}, the loosest as accurate in every measure"
+                         if eq else "measured full run; no tolerance of ours as accurate")
+                progress(f"{key}: paper RK45 full run {w_paper:.1f} s; as accurate: ours at rtol "
+                         f"{eq['rtol'] if eq else '-'} {w_ours_paper:.2f} s")
+            summary["paper_method_basis"] = {**summary.get("paper_method_basis", {}), key: basis}
             best = None
             for method, rtol in tuned:
                 opts = dc_replace(ours_opts, integrator=Scipy(method, rtol=rtol, atol=rtol * 1e-2))
@@ -230,11 +289,11 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
                 progress(f"{key}: scipy {method} {rtol:g} {w:.2f} s")
                 if _no_worse(acc, acc_ours) and (best is None or w < best[1]):
                     best = (f"{method} rtol {rtol:g}", w)
-            summary["speedup_vs_paper_method"][key] = w_paper / w_ours
+            summary["speedup_vs_paper_method"][key] = w_paper / w_ours_paper
             summary["speedup_vs_best_scipy"][key] = (best[1] / w_ours) if best else None
             summary["realtime_factor"][key] = sim_time / w_ours
             if compiled:
-                summary["speedup_vs_paper_method_compiled"][key] = w_paper / w_c
+                summary["speedup_vs_paper_method_compiled"][key] = w_paper / w_c_paper
                 summary["speedup_vs_best_scipy_compiled"][key] = (best[1] / w_c) if best else None
                 summary["realtime_factor_compiled"][key] = sim_time / w_c
             summary["accuracy"][key] = {"dctctrl": acc_ours,

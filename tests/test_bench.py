@@ -30,9 +30,10 @@ def test_quick_benchmark_reports_every_field():
     # the limit is the step count at the measured cost: the integrator alone is never slower than the run
     assert lim["integrator_only_s"] <= ours["wall_s"] and lim["rt_limit"] >= s["realtime_factor"][key]
     assert any(r["method"].startswith("limit:") for r in res["rows"] if r["case"] == key)
-    # the paper's method over its timed window: an error that our default tolerances beat
+    # over its timed window the paper's max-step-bound RK45 is accurate, and so are we, against rtol 1e-12
     win = s["accuracy_paper_window"][key]
-    assert 0 <= win["dctctrl_window_state_rel"] < win["paper_window_state_rel"]
+    assert 0 < win["paper_window_state_rel"] < 1e-6 and 0 < win["dctctrl_window_state_rel"] < 1e-6
+    assert s["paper_method_basis"][key].startswith("extrapolated")  # quick mode: no full run of the paper's method
     assert s["reuse"]["build_s"] > 0 and len(s["reuse"]["run_s"]) == 3
 
 
@@ -42,3 +43,16 @@ def test_limit_is_steps_times_cost_per_step():
     assert math.isclose(lim["integrator_only_s"], 0.01)
     assert math.isclose(lim["rt_limit"], 10.0) and math.isclose(lim["rt_limit_window"], 25.0)
     assert math.isclose(lim["us_per_step_for_target"], 10.0)
+
+
+def test_equal_accuracy_finds_the_loosest_tolerance_as_accurate_as_a_target():
+    p = params.reference()
+    opts = bench.Options()
+    ref, _ = bench._timed(p, 10e6, "no-backlash", bench.dc_replace(opts, rtol=1e-11, atol=1e-13))
+    tight, _ = bench._timed(p, 10e6, "no-backlash", bench.dc_replace(opts, rtol=3e-10, atol=3e-12))
+    target = bench._accuracy(tight, ref)
+    eq = bench.equal_accuracy(p, 10e6, "no-backlash", opts, target, ref)
+    assert eq is not None and eq["rtol"] in bench.LADDER and eq["rtol"] <= 3e-10
+    assert bench._as_accurate(eq["accuracy"], target)
+    loose, _ = bench._timed(p, 10e6, "no-backlash", opts)
+    assert not bench._as_accurate(bench._accuracy(loose, ref), target)  # the default is not that accurate
