@@ -67,17 +67,19 @@ LADDER = (1e-8, 1e-9, 3e-10, 1e-10, 1e-11)
 REFERENCE_RTOL = {"no-backlash": 1e-12, "backlash": 1e-10}
 
 
-def equal_accuracy(params, pressure, variant, opts, target: dict, ref) -> dict | None:
+def equal_accuracy(params, pressure, variant, opts, target: dict, ref) -> tuple[dict | None, list]:
     """The loosest of :data:`LADDER` at which our simulator is :func:`_as_accurate` as ``target``.
 
-    Returns ``{"rtol", "wall_s", "accuracy"}``, or ``None`` if no level is.
+    Returns that level as ``{"rtol", "wall_s", "accuracy"}`` (``None`` if no level
+    is), and every level tried, in the same form.
     """
+    tried = []
     for rtol in LADDER:
         res, wall = _timed(params, pressure, variant, dc_replace(opts, rtol=rtol, atol=rtol * 1e-2))
-        acc = _accuracy(res, ref)
-        if _as_accurate(acc, target):
-            return {"rtol": rtol, "wall_s": wall, "accuracy": acc}
-    return None
+        tried.append({"rtol": rtol, "wall_s": wall, "accuracy": _accuracy(res, ref)})
+        if _as_accurate(tried[-1]["accuracy"], target):
+            return tried[-1], tried
+    return None, tried
 
 
 #: Simulated window over which the paper's method is timed [s]. Its step is capped
@@ -259,21 +261,25 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
                 acc_paper = _accuracy(paper_res, ref)
                 rows.append({"case": key, "method": f"paper: RK45 max_step {paper_methods[variant].max_step:g} "
                              "(full run)", "wall_s": w_paper, **acc_paper})
-                eq = equal_accuracy(params, pressure, variant, ours_opts, acc_paper, ref)
-                eq_c = (equal_accuracy(params, pressure, variant, dc_replace(ours_opts, compiled=True), acc_paper,
-                                       ref) if compiled else None)
+                eq, tried = equal_accuracy(params, pressure, variant, ours_opts, acc_paper, ref)
+                eq_c, _ = (equal_accuracy(params, pressure, variant, dc_replace(ours_opts, compiled=True), acc_paper,
+                                          ref) if compiled else (None, []))
                 summary["paper_equal_accuracy"] = {**summary.get("paper_equal_accuracy", {}),
-                                                   key: {"paper": acc_paper, "dctctrl": eq, "dctctrl_compiled": eq_c}}
-                for label, e in (("", eq), (" compiled", eq_c)):
-                    if e:
-                        rows.append({"case": key, "method": f"dctctrl CVODES{label} rtol {e['rtol']:g} (as accurate "
-                                     "as the paper's run)", "wall_s": e["wall_s"], **e["accuracy"]})
-                w_ours_paper = eq["wall_s"] if eq else float("nan")
-                w_c_paper = (eq_c["wall_s"] if eq_c else float("nan")) if compiled else None
+                                                   key: {"paper": acc_paper, "dctctrl": eq, "dctctrl_compiled": eq_c,
+                                                         "tried": tried}}
+                for e in tried:
+                    rows.append({"case": key, "method": f"dctctrl CVODES rtol {e['rtol']:g}"
+                                 + (" (as accurate as the paper's run)" if e is eq else ""),
+                                 "wall_s": e["wall_s"], **e["accuracy"]})
+                if eq_c:
+                    rows.append({"case": key, "method": f"dctctrl CVODES compiled rtol {eq_c['rtol']:g} (as accurate "
+                                 "as the paper's run)", "wall_s": eq_c["wall_s"], **eq_c["accuracy"]})
+                w_ours_paper = eq["wall_s"] if eq else None
+                w_c_paper = eq_c["wall_s"] if eq_c else None
                 basis = (f"measured full run; ours at rtol {eq['rtol']:g}, the loosest as accurate in every measure"
                          if eq else "measured full run; no tolerance of ours as accurate")
                 progress(f"{key}: paper RK45 full run {w_paper:.1f} s; as accurate: ours at rtol "
-                         f"{eq['rtol'] if eq else '-'} {w_ours_paper:.2f} s")
+                         f"{eq['rtol'] if eq else '-'} {w_ours_paper or float('nan'):.2f} s")
             summary["paper_method_basis"] = {**summary.get("paper_method_basis", {}), key: basis}
             best = None
             for method, rtol in tuned:
@@ -289,11 +295,11 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
                 progress(f"{key}: scipy {method} {rtol:g} {w:.2f} s")
                 if _no_worse(acc, acc_ours) and (best is None or w < best[1]):
                     best = (f"{method} rtol {rtol:g}", w)
-            summary["speedup_vs_paper_method"][key] = w_paper / w_ours_paper
+            summary["speedup_vs_paper_method"][key] = w_paper / w_ours_paper if w_ours_paper else None
             summary["speedup_vs_best_scipy"][key] = (best[1] / w_ours) if best else None
             summary["realtime_factor"][key] = sim_time / w_ours
             if compiled:
-                summary["speedup_vs_paper_method_compiled"][key] = w_paper / w_c_paper
+                summary["speedup_vs_paper_method_compiled"][key] = w_paper / w_c_paper if w_c_paper else None
                 summary["speedup_vs_best_scipy_compiled"][key] = (best[1] / w_c) if best else None
                 summary["realtime_factor_compiled"][key] = sim_time / w_c
             summary["accuracy"][key] = {"dctctrl": acc_ours,

@@ -51,8 +51,23 @@ def test_equal_accuracy_finds_the_loosest_tolerance_as_accurate_as_a_target():
     ref, _ = bench._timed(p, 10e6, "no-backlash", bench.dc_replace(opts, rtol=1e-11, atol=1e-13))
     tight, _ = bench._timed(p, 10e6, "no-backlash", bench.dc_replace(opts, rtol=3e-10, atol=3e-12))
     target = bench._accuracy(tight, ref)
-    eq = bench.equal_accuracy(p, 10e6, "no-backlash", opts, target, ref)
-    assert eq is not None and eq["rtol"] in bench.LADDER and eq["rtol"] <= 3e-10
+    eq, tried = bench.equal_accuracy(p, 10e6, "no-backlash", opts, target, ref)
+    assert eq is not None and eq["rtol"] in bench.LADDER and eq["rtol"] <= 3e-10 and tried[-1] is eq
+    assert [e["rtol"] for e in tried] == list(bench.LADDER[:len(tried)])
     assert bench._as_accurate(eq["accuracy"], target)
     loose, _ = bench._timed(p, 10e6, "no-backlash", opts)
     assert not bench._as_accurate(bench._accuracy(loose, ref), target)  # the default is not that accurate
+
+
+def test_full_run_comparison_reports_the_equal_accuracy_speedup(monkeypatch):
+    """The full-run path, with a fast stand-in for the paper's method so that it fits in a test."""
+    monkeypatch.setitem(bench.PAPER, "no-backlash", bench.Scipy("LSODA", rtol=1e-6, atol=1e-8))
+    monkeypatch.setitem(bench.REFERENCE_RTOL, "no-backlash", 1e-10)
+    res = bench.run(params.reference(), quick=True, progress=lambda msg: None, full_paper=True)
+    s, key = res["summary"], "no-backlash@10MPa"
+    eq = s["paper_equal_accuracy"][key]
+    assert s["paper_method_basis"][key].startswith("measured full run")
+    # LSODA at rtol 1e-6 is less accurate than our loosest level: that level is the comparison
+    assert eq["dctctrl"]["rtol"] == bench.LADDER[0] and bench._as_accurate(eq["dctctrl"]["accuracy"], eq["paper"])
+    assert s["speedup_vs_paper_method"][key] > 0
+    assert any(r["method"].endswith("(full run)") for r in res["rows"])
