@@ -284,6 +284,12 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _compiled_option(sp) -> None:
+    sp.add_argument("--compiled", action="store_true",
+                    help="run the stage functions as C, compiled once per machine (same results, about 2x faster "
+                    "after a first compile of 15-20 s)")
+
+
 def _neighbour_count(text: str) -> int:
     v = _positive_int(text)
     if v < 2:
@@ -332,9 +338,7 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--chamfer", choices=["+", "-"], default="+", help="dog chamfer alignment (default +)")
     sp.add_argument("--rtol", type=_positive_float, default=simulate.Options.rtol, help="relative tolerance")
     sp.add_argument("--atol", type=_positive_float, default=simulate.Options.atol, help="absolute tolerance")
-    sp.add_argument("--compiled", action="store_true",
-                    help="run the stage functions as C, compiled once per machine (same results, about 2x faster "
-                    "after a first compile of 15-20 s)")
+    _compiled_option(sp)
     sp.add_argument("--format", action="append", choices=["csv", "mat"], default=[],
                     help="also write trajectories as CSV or MAT (repeatable)")
     sp.add_argument("--neighbours", type=_neighbour_count, default=0, metavar="N",
@@ -370,9 +374,7 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--scheduler", help="run on a Dask distributed cluster: scheduler address tcp://host:port")
     sp.add_argument("--rtol", type=_positive_float, default=simulate.Options.rtol, help="relative tolerance")
     sp.add_argument("--atol", type=_positive_float, default=simulate.Options.atol, help="absolute tolerance")
-    sp.add_argument("--compiled", action="store_true",
-                    help="run the stage functions as C, compiled once per machine (same results, about 2x faster "
-                    "after a first compile of 15-20 s)")
+    _compiled_option(sp)
     sp.set_defaults(func=cmd_sweep)
     return ap
 
