@@ -50,8 +50,8 @@ class Options:
     max_events : stop with an error after this many stage changes (chattering).
     compiled : run the stage functions (CVODES right-hand side, Jacobian and quadratures,
         indicators, outputs) as C compiled once per machine (:func:`dctctrl.integrators.compiled`);
-        same results, faster runs, a few seconds of compiling the first time a model and
-        profile are simulated.
+        same results, about 2x faster runs, after 15-20 s of compiling the first time a model
+        variant is simulated on a machine (the profile's values are parameters, not code).
     """
 
     rtol: float = 1e-8
@@ -207,8 +207,8 @@ class _Stage:
         ----------
         X : (nx, n) array
             States [SI units of the coordinates].
-        p : (np,) array
-            Model parameters.
+        p : (np + nq,) array
+            The stage parameters: the model's, then the profile's values (:meth:`Simulator.stage_parameters`).
         tau : (n,) array
             Sample times after ``t0`` [s].
         t0 : float
