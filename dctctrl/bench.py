@@ -262,8 +262,13 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
                 rows.append({"case": key, "method": f"paper: RK45 max_step {paper_methods[variant].max_step:g} "
                              "(full run)", "wall_s": w_paper, **acc_paper})
                 eq, tried = equal_accuracy(params, pressure, variant, ours_opts, acc_paper, ref)
-                eq_c, _ = (equal_accuracy(params, pressure, variant, dc_replace(ours_opts, compiled=True), acc_paper,
-                                          ref) if compiled else (None, []))
+                eq_c = None
+                if compiled and eq:
+                    # compiled results are bit-identical: time the level the search found, do not search again
+                    rtol = eq["rtol"]
+                    res_c, w = _timed(params, pressure, variant,
+                                      dc_replace(ours_opts, rtol=rtol, atol=rtol * 1e-2, compiled=True))
+                    eq_c = {"rtol": rtol, "wall_s": w, "accuracy": _accuracy(res_c, ref)}
                 summary["paper_equal_accuracy"] = {**summary.get("paper_equal_accuracy", {}),
                                                    key: {"paper": acc_paper, "dctctrl": eq, "dctctrl_compiled": eq_c,
                                                          "tried": tried}}

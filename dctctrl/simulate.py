@@ -31,7 +31,7 @@ from dctctrl.integrators import STAT_KEYS, Cvodes, StageODE
 from dctctrl.linear import lash_free_parameters, rigid_body_pattern, stiffness_jacobian
 from dctctrl.params import PowertrainParams
 from dctctrl.powertrain import STAGE_PARAMETERS, STAGES, VARIANTS, build, propshaft_bodies
-from dctctrl.profiles import Profile
+from dctctrl.profiles import Profile, check_limit
 
 
 @dataclass(frozen=True)
@@ -428,7 +428,7 @@ class Simulator:
         if variant not in VARIANTS:
             raise InputError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
         self.params, self.profile, self.variant = params, profile, variant
-        self._check_limit(profile)
+        check_limit(profile, self.params.actuator.p_max)
         self.opts = options or Options()
         throttle = params.operating_point.throttle
         names = STAGES
@@ -442,12 +442,6 @@ class Simulator:
     def accepts(self, profile: Profile) -> bool:
         """Whether ``profile`` runs on this simulator's built functions (as many segments)."""
         return profile.n_segments == self.profile.n_segments
-
-    def _check_limit(self, profile: Profile) -> None:
-        p_max = self.params.actuator.p_max
-        if profile.max_pressure() > p_max:
-            raise InputError(f"{profile.source}: line pressure {profile.max_pressure() / 1e6:g} MPa exceeds "
-                             f"actuator.p_max = {p_max / 1e6:g} MPa of {self.params.source}")
 
     # ------------------------------------------------------------- state maps
     def initial_state(self) -> np.ndarray:
@@ -558,7 +552,7 @@ class Simulator:
         if not self.accepts(profile):
             raise InputError(f"{profile.source}: a profile of {profile.n_segments} segment(s) needs its own simulator;"
                              f" this one was built for {self.profile.n_segments}")
-        self._check_limit(profile)
+        check_limit(profile, self.params.actuator.p_max)
         o = self.opts
         for each in self.stages.values():
             each.integ.reset()
