@@ -76,6 +76,8 @@ class Model:
         ``f(x, u, p) -> xdot``.
     body_motion : casadi.Function
         ``(x, p) -> (theta, omega)`` of every body, in ``body_names`` order.
+    body_inertia, body_ratio : casadi.Function
+        ``p ->`` each body's inertia [kg m^2 or kg] and kinematic ratio ``s`` to its coordinate [-].
     energy : casadi.Function
         ``(x, u, p) -> (kinetic J, potential J, dissipation W, input power W)``.
     stored_power : casadi.Function
@@ -138,6 +140,8 @@ class Model:
         self.f = ca.Function("f", [x, u, p_sym], [self.xdot_expr], ["x", "u", "p"], ["xdot"])
         self.mass = ca.Function("mass", [p_sym], [M], ["p"], ["M"])
         self.body_inertia = ca.Function("body_inertia", [p_sym], [ca.vertcat(*[b.inertia for b in bodies.values()])])
+        # theta_body = ratio * q: the ratios as functions of the parameters (gear ratios are parameters)
+        self.body_ratio = ca.Function("body_ratio", [p_sym], [ca.vertcat(*[ratio_expr[b] for b in bodies])])
         self.body_motion = ca.Function(
             "body_motion", [x, p_sym],
             [ca.vertcat(*theta.values()), ca.vertcat(*omega.values())], ["x", "p"], ["theta", "omega"],

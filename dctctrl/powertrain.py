@@ -51,9 +51,10 @@ from dctctrl.params import PowertrainParams, flat
 
 VARIANTS = ("no-backlash", "backlash")
 #: Stages of a synchronizer-2 engagement, in order (BRIEF section 3). The cone may
-#: break loose again after locking; the simulation then returns to "blocking".
-STAGES = ("free_fly_1", "cone_wiping", "blocking", "cone_lock", "ring_unblocking", "free_fly_2", "dog_indexing",
-          "engaged")
+#: break loose again after locking: it slides in "blocking" (ring on its lugs) or in
+#: "unblocking_slip" (ring turned by the chamfer); see :mod:`dctctrl.stages`.
+STAGES = ("free_fly_1", "cone_wiping", "blocking", "cone_lock", "ring_unblocking", "unblocking_slip", "free_fly_2",
+          "dog_indexing", "engaged")
 #: Synchronizer-2 states for linear analysis (no actuator), then the engagement stages.
 SYNC_STATES = ("engaged", "open") + tuple(f"stage:{s}" for s in STAGES)
 
@@ -210,6 +211,7 @@ def synchronizer2_engagement(params: PowertrainParams, P: dict, stage: str, back
     blocking          on its lugs         dry friction          ring chamfer
     cone_lock         on its lugs         locked (static)       ring chamfer
     ring_unblocking   turned by chamfer   locked (static)       ring chamfer
+    unblocking_slip   turned by chamfer   dry friction          ring chamfer
     free_fly_2        on its lugs         open: oil drag        --
     dog_indexing      on its lugs         open: oil drag        dog chamfer
     engaged           on its lugs         open (gear = hub)     -- (gear trapped)
@@ -256,6 +258,8 @@ def synchronizer2_engagement(params: PowertrainParams, P: dict, stage: str, back
         comps += [ring_on_lugs, ring_chamfer, RigidCoupling("cone_lock", "R2", "P2", 1.0, P["stage.cone_offset"])]
     elif stage == "ring_unblocking":
         comps += [ring_chamfer, RigidCoupling("cone_lock", "R2", "P2", 1.0, P["stage.cone_offset"])]
+    elif stage == "unblocking_slip":
+        comps += [ring_chamfer, cone("dry", ring_chamfer.axial_force)]
     elif stage == "dog_indexing":
         comps += [ring_on_lugs, cone("open"),
                   chamfer("dog_chamfer", "P2", P[f"{sy}.gear_gap"], "stage.dog_anchor", "stage.dog_side")]

@@ -12,7 +12,7 @@ from dctctrl import integrators, params, profiles
 from dctctrl.errors import InputError
 
 from dctctrl.powertrain import STAGES
-from dctctrl.simulate import Options, Simulator
+from dctctrl.simulate import Options, Recorder, Simulator
 
 FAST = Options(rtol=1e-7, atol=1e-9)
 
@@ -42,11 +42,13 @@ def test_engagement_times_match_paper_section_4_1(runs):
 
 
 def test_every_stage_transition_fires_in_order(runs, ref):
-    """Every stage is visited, first visits in the order of STAGES, ending engaged; no gaps."""
+    """Every stage but unblocking_slip is visited at constant pressure, first visits in the order of STAGES,
+    ending engaged; no gaps."""
+    constant_sequence = [s for s in STAGES if s != "unblocking_slip"]
     for r in [*runs.values(), run(ref, 10e6, chamfer=-1), run(ref, 10e6, "backlash")]:
         names = [s["name"] for s in r.stages]
         first = sorted(set(names), key=names.index)
-        assert first == list(STAGES) and names[-1] == "engaged", names
+        assert first == constant_sequence and names[-1] == "engaged", names
         for a, b in zip(r.stages, r.stages[1:]):
             assert b["start_s"] == a["end_s"]
         assert all(e["to"] == b["name"] for e, b in zip(r.events, r.stages[1:]))
@@ -133,15 +135,15 @@ def test_backlash_carries_more_clonk_than_no_backlash_at_10_mpa(ref, runs):
 def test_output_path_matches_the_output_function(ref, monkeypatch, variant):
     """Every stored chunk of a real 10 MPa run: the vectorised outputs against ``out`` sample by sample."""
     stored = []
-    store = Simulator._store
+    add = Recorder.add
 
-    def spy(self, ts, ys, st, X, p, tg, t0):
-        store(self, ts, ys, st, X, p, tg, t0)
-        stored.append((st, X, p.copy(), np.asarray(tg, float) - t0, t0, ys[-1]))
+    def spy(self, fns, X, pv, t, t0):
+        add(self, fns, X, pv, t, t0)
+        stored.append((fns, X, pv.copy(), np.asarray(t, float) - t0, t0, self._y[-1]))
 
-    monkeypatch.setattr(Simulator, "_store", spy)
-    run(ref, 10e6, variant)
-    assert {s[0].name for s in stored} == set(STAGES)
+    monkeypatch.setattr(Recorder, "add", spy)
+    res = run(ref, 10e6, variant)
+    assert {s[0].name for s in stored} == {s["name"] for s in res.stages}
     for st, X, p, tau, t0, Y in stored:
         assert Y.shape == (len(st.out_names), X.shape[1])
         # first, middle and last column of each chunk; the engaged chunk spans several blocks
