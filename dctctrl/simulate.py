@@ -141,6 +141,7 @@ class Result:
             "lockup_impulse_nms": m.lockup_impulse_nms,
             "slip_at_lockup_rad_s": m.slip_at_lockup_rad_s,
             "second_bump_ratio": m.second_bump_ratio,
+            "jerk_peak_m_s3": m.jerk_peak_m_s3,
             "clonk": {"elements_rad_s": [float(v) for v in m.clonk.elements_rad_s],
                       "max_rad_s": float(m.clonk.max_rad_s)},
             "energy_audit": {k: float(v) for k, v in self.audit.items()},

@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dctctrl import measures as engagement  # noqa: E402
 from dctctrl import metrics, profiles, report  # noqa: E402
 from dctctrl.powertrain import STAGES  # noqa: E402
 from dctctrl.profiles import Profile  # noqa: E402
@@ -182,31 +183,26 @@ def peak_frequencies(res: Result, band=CLONK_BAND_HZ) -> list[float]:
 
 
 def stage_durations_ms(res: Result) -> dict:
-    d = {n: 0.0 for n in TIMED_STAGES}
-    for s in res.stages:
-        if s["name"] in d:
-            d[s["name"]] += 1e3 * (float(s["end_s"]) - float(s["start_s"]))
-    return d
-
-
-def _opt_float(v):
-    return None if v is None else float(v)
+    """Total time in each of :data:`TIMED_STAGES` [ms] (0 for a stage never visited)."""
+    d = engagement.stage_durations_s(res)
+    return {n: 1e3 * d.get(n, 0.0) for n in TIMED_STAGES}
 
 
 def measures(res: Result) -> dict:
-    """The numbers every engagement table reports (JSON-able floats)."""
-    c = res.clonk()
+    """The numbers every engagement table reports (JSON-able floats), from :func:`dctctrl.measures.engagement_measures`."""
+    m = res.measures()
     return {
-        "engagement_time_ms": 1e3 * res.engagement_time_s,
-        "clonk_elements_rad_s": [float(v) for v in c.elements_rad_s],
-        "clonk_max_rad_s": float(c.max_rad_s),
-        "lockup_impulse_nms": float(res.lockup_impulse_nms()),
-        "slip_at_lockup_rad_s": float(res.lockup["slip_before_rad_s"]),
-        "second_bump_ratio": _opt_float(res.second_bump_ratio()),
+        "engagement_time_ms": 1e3 * m.engagement_time_s,
+        "clonk_elements_rad_s": [float(v) for v in m.clonk.elements_rad_s],
+        "clonk_max_rad_s": m.clonk_max_rad_s,
+        "lockup_impulse_nms": m.lockup_impulse_nms,
+        "slip_at_lockup_rad_s": m.slip_at_lockup_rad_s,
+        "second_bump_ratio": m.second_bump_ratio,
+        "jerk_peak_m_s3": m.jerk_peak_m_s3,
         "band_energy_1_3khz": [float(v) for v in band_energy(res)],
         "peak_hz": peak_frequencies(res),
-        "stage_ms": stage_durations_ms(res),
-        "energy_residual_rel": float(res.audit["residual_rel"]),
+        "stage_ms": {n: 1e3 * m.stage_durations_s.get(n, 0.0) for n in TIMED_STAGES},
+        "energy_residual_rel": m.energy_residual_rel,
     }
 
 
