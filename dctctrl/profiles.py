@@ -18,6 +18,27 @@ kind           fields                                      p_L(t)
                                                            the last value
 =============  ==========================================  ==============================
 
+Two more kinds have a *fixed shape*: their segments are their knots, never merged,
+so that :attr:`Profile.n_segments` (and the length of :meth:`Profile.values`)
+depends only on the number of knots, not on their values. One simulator built for
+such a profile runs every profile with as many knots (an optimiser's iterates, its
+optimum):
+
+======================  ======================  =====================================
+kind                    fields                  p_L(t)
+======================  ======================  =====================================
+``piecewise_constant``  ``times, pressures``    ``pressures[i]`` on ``[times[i],
+                                                times[i+1])``, hold the last level
+``piecewise_linear``    ``times, pressures``    linear between the knots, hold the
+                                                last value
+======================  ======================  =====================================
+
+In both, ``times`` are the knot times (segment starts for ``piecewise_constant``):
+the first is 0 and they strictly increase; ``pressures`` has one value per time.
+Equal neighbouring levels and collinear knots are kept as they are. A ``table``
+with the same points gives the same pressures, but merges flat runs and collinear
+points, so its shape depends on the values.
+
 Conventions, the same in :meth:`Profile.value` (numpy) and :meth:`Profile.expr`
 (CasADi), which agree bit for bit:
 
@@ -28,7 +49,9 @@ Conventions, the same in :meth:`Profile.value` (numpy) and :meth:`Profile.expr`
 * before the command (``t < 0``) a profile holds its value at ``t = 0``.
 
 :meth:`Profile.breakpoints` lists the times > 0 of every jump or kink; the
-simulator stops its integration there so that no step straddles one.
+simulator stops its integration there so that no step straddles one. For the
+fixed-shape kinds it lists every knot after ``t = 0``, also where the jump or
+kink happens to be zero.
 
 A profile file (``controllers/*.toml``) holds one table ``[profile]`` with the
 ``kind`` and its fields in SI units (Pa, s). A pressure may also be a string with a
@@ -40,6 +63,9 @@ unit, read by :func:`parse_pressure` (``p_high = "8 MPa"``)::
     p_final = "6 MPa"
     t_start = 0.005       # s
     t_end = 0.040         # s
+
+:meth:`Profile.to_toml` writes such a file; :func:`load_profile` reads it back to an
+equal profile (every float is written with ``repr``, so bit for bit).
 
 Every class of bad input raises :class:`~dctctrl.errors.InputError` with one line
 naming the file and the field (``controllers/x.toml: profile.t_end = 0.01 s must be
@@ -196,18 +222,25 @@ class Profile:
 
     A profile is a right-continuous piecewise-linear function of time. Internally it
     is a list of segments ``(start, p, slope)``: on ``[start_k, start_{k+1})`` the
-    pressure is ``p_k + slope_k * (t - start_k)``; the last segment is flat.
+    pressure is ``p_k + slope_k * (t - start_k)``; the last segment is flat. The
+    kinds with ``fixed_shape`` keep one segment per knot; the others drop
+    zero-width segments and merge a segment into the previous one where the same
+    line goes on.
 
     Attributes
     ----------
     kind : str
-        ``"constant"``, ``"step"``, ``"ramp"``, ``"two_level"`` or ``"table"``.
+        ``"constant"``, ``"step"``, ``"ramp"``, ``"two_level"``, ``"table"``,
+        ``"piecewise_constant"`` or ``"piecewise_linear"``.
+    fixed_shape : bool
+        Class attribute: the segments are the knots, whatever their values.
     source : str
         Where the profile came from (a file, or ``"<memory>"``); names it in error
         messages. It is not part of equality.
     """
 
     kind: ClassVar[str] = ""
+    fixed_shape: ClassVar[bool] = False
     source: str = field(default="<memory>", kw_only=True, compare=False)
 
     # --- construction -----------------------------------------------------------------
@@ -229,11 +262,17 @@ class Profile:
                 value = tuple(_check_time(v, f"{where}[{i}]") for i, v in enumerate(items))
             object.__setattr__(self, f.name, value)
         self._check()
-        starts, ps, slopes = _normalise(self._raw_segments())
-        object.__setattr__(self, "_starts", np.array(starts))
-        object.__setattr__(self, "_p", np.array(ps))
-        object.__setattr__(self, "_slopes", np.array(slopes))
-        object.__setattr__(self, "_breaks", _breaks(starts, ps, slopes))
+        segs = self._raw_segments()
+        if self.fixed_shape:  # one segment per knot: the shape does not depend on the values
+            starts, ps, slopes = ([float(v) for v in col] for col in zip(*segs))
+            breaks = tuple(starts[1:])
+        else:
+            starts, ps, slopes = _normalise(segs)
+            breaks = _breaks(starts, ps, slopes)
+        object.__setattr__(self, "_starts", np.array(starts, dtype=float))
+        object.__setattr__(self, "_p", np.array(ps, dtype=float))
+        object.__setattr__(self, "_slopes", np.array(slopes, dtype=float))
+        object.__setattr__(self, "_breaks", breaks)
 
     @classmethod
     def _fields(cls):
@@ -342,7 +381,8 @@ class Profile:
         """Times > 0 [s] of every jump or kink, sorted; empty for a flat profile.
 
         Table points that lie on one straight line (to 1e-9 relative, the rounding
-        of the slopes) are not kinks and are left out.
+        of the slopes) are not kinks and are left out. A fixed-shape profile
+        lists every knot after ``t = 0``, a zero jump or kink included.
         """
         return list(self._breaks)
 
@@ -494,35 +534,115 @@ class Table(Profile):
     pressures: tuple = _spec("Pa[]", "pressures at the breakpoint times")
 
     def _check(self):
-        src, t, p = self.source, self.times, self.pressures
-        if len(p) != len(t):
-            raise InputError(
-                f"{src}: profile.pressures has {len(p)} values but profile.times has {len(t)}; they must match"
-            )
-        if t[0] != 0.0:
-            raise InputError(
-                f"{src}: profile.times[0] = {t[0]:g} s must be 0 (the table starts at the pressure command)"
-            )
-        for i in range(1, len(t)):
-            if t[i] <= t[i - 1]:
-                raise InputError(
-                    f"{src}: profile.times[{i}] = {t[i]:g} s is not greater than "
-                    f"profile.times[{i - 1}] = {t[i - 1]:g} s; times must strictly increase"
-                )
+        _check_knots(self, "the table", linear=True)
 
     def _raw_segments(self):
-        t, p = self.times, self.pressures
-        segs = [(t[i], p[i], (p[i + 1] - p[i]) / (t[i + 1] - t[i])) for i in range(len(t) - 1)]
-        return segs + [(t[-1], p[-1], 0.0)]
+        return _linear_segments(self)
 
     def _levels(self):
-        return [(f"profile.pressures[{i}]", p, t) for i, (t, p) in enumerate(zip(self.times, self.pressures))]
+        return _knot_levels(self)
 
     def describe(self):
         return (
             f"table of {len(self.times)} points over {_ms(self.times[0])} to {_ms(self.times[-1])}, "
             f"{_mpa(self.min_pressure())} to {_mpa(self.max_pressure())}"
         )
+
+
+@dataclass(frozen=True)
+class PiecewiseConstant(Profile):
+    """``pressures[i]`` on ``[times[i], times[i+1])``, holding the last level; fixed shape.
+
+    ``times`` (segment starts) start at 0 and strictly increase; one pressure per
+    segment. Equal neighbouring levels stay separate segments, so
+    :attr:`n_segments` is ``len(times)`` whatever the pressures.
+    """
+
+    kind: ClassVar[str] = "piecewise_constant"
+    fixed_shape: ClassVar[bool] = True
+    times: tuple = _spec("s[]", "segment start times, from 0, strictly increasing")
+    pressures: tuple = _spec("Pa[]", "pressure of each segment")
+
+    def _check(self):
+        _check_knots(self, "the first segment", linear=False)
+
+    def _raw_segments(self):
+        return [(t, p, 0.0) for t, p in zip(self.times, self.pressures)]
+
+    def _levels(self):
+        return _knot_levels(self)
+
+    def describe(self):
+        return (
+            f"piecewise constant, {len(self.times)} levels to {_ms(self.times[-1])}, "
+            f"{_mpa(self.min_pressure())} to {_mpa(self.max_pressure())}"
+        )
+
+
+@dataclass(frozen=True)
+class PiecewiseLinear(Profile):
+    """Linear between the knots ``(times[i], pressures[i])``, holding the last value; fixed shape.
+
+    ``times`` start at 0 and strictly increase. Collinear knots and flat runs stay
+    separate segments, so :attr:`n_segments` is ``len(times)`` whatever the
+    pressures (the last segment is the hold).
+    """
+
+    kind: ClassVar[str] = "piecewise_linear"
+    fixed_shape: ClassVar[bool] = True
+    times: tuple = _spec("s[]", "knot times, from 0, strictly increasing")
+    pressures: tuple = _spec("Pa[]", "pressures at the knots")
+
+    def _check(self):
+        _check_knots(self, "the first knot", linear=True)
+
+    def _raw_segments(self):
+        return _linear_segments(self)
+
+    def _levels(self):
+        return _knot_levels(self)
+
+    def describe(self):
+        return (
+            f"piecewise linear, {len(self.times)} knots to {_ms(self.times[-1])}, "
+            f"{_mpa(self.min_pressure())} to {_mpa(self.max_pressure())}"
+        )
+
+
+def _check_knots(prof, first: str, linear: bool) -> None:
+    """``times`` from 0, strictly increasing, one pressure each; with ``linear``, finite slopes between them."""
+    src, t, p = prof.source, prof.times, prof.pressures
+    if len(p) != len(t):
+        raise InputError(
+            f"{src}: profile.pressures has {len(p)} values but profile.times has {len(t)}; they must match"
+        )
+    if t[0] != 0.0:
+        raise InputError(
+            f"{src}: profile.times[0] = {t[0]:g} s must be 0 ({first} starts at the pressure command)"
+        )
+    for i in range(1, len(t)):
+        if t[i] <= t[i - 1]:
+            raise InputError(
+                f"{src}: profile.times[{i}] = {t[i]:g} s is not greater than "
+                f"profile.times[{i - 1}] = {t[i - 1]:g} s; times must strictly increase"
+            )
+    if linear:
+        for i in range(1, len(t)):
+            if not math.isfinite((p[i] - p[i - 1]) / (t[i] - t[i - 1])):
+                raise InputError(
+                    f"{src}: profile.times[{i}] = {t[i]!r} s is too close to profile.times[{i - 1}] = "
+                    f"{t[i - 1]!r} s: the slope between them is not a finite number of Pa/s"
+                )
+
+
+def _linear_segments(prof):
+    t, p = prof.times, prof.pressures
+    segs = [(t[i], p[i], (p[i + 1] - p[i]) / (t[i + 1] - t[i])) for i in range(len(t) - 1)]
+    return segs + [(t[-1], p[-1], 0.0)]
+
+
+def _knot_levels(prof):
+    return [(f"profile.pressures[{i}]", p, t) for i, (t, p) in enumerate(zip(prof.times, prof.pressures))]
 
 
 def _normalise(segs):
@@ -556,7 +676,9 @@ def _breaks(starts, ps, slopes, rtol: float = 1e-9) -> tuple[float, ...]:
 
 
 #: kind -> class.
-KINDS: dict[str, type[Profile]] = {cls.kind: cls for cls in (Constant, Step, Ramp, TwoLevel, Table)}
+KINDS: dict[str, type[Profile]] = {
+    cls.kind: cls for cls in (Constant, Step, Ramp, TwoLevel, Table, PiecewiseConstant, PiecewiseLinear)
+}
 
 
 # ----------------------------------------------------------------------------- factories
@@ -592,6 +714,16 @@ def two_level(p_high: float | str, t_high: float, p_low: float | str, *, source:
 def table(times, pressures, *, source: str = "<memory>") -> Table:
     """Piecewise linear through ``(times [s], pressures [Pa])``, holding the last value."""
     return Table(times, pressures, source=source)
+
+
+def piecewise_constant(times, pressures, *, source: str = "<memory>") -> PiecewiseConstant:
+    """``pressures[i]`` [Pa] from ``times[i]`` [s] on, one segment per level (fixed shape)."""
+    return PiecewiseConstant(times, pressures, source=source)
+
+
+def piecewise_linear(times, pressures, *, source: str = "<memory>") -> PiecewiseLinear:
+    """Linear through the knots ``(times [s], pressures [Pa])``, one segment per knot (fixed shape)."""
+    return PiecewiseLinear(times, pressures, source=source)
 
 
 # ----------------------------------------------------------------------------- files
@@ -684,8 +816,11 @@ def check_limit(profile: Profile, p_max: float, source: str | None = None) -> No
     name, p, t = max(profile._levels(), key=lambda level: level[1])
     if p > p_max:
         a, b = _distinct(p / 1e6, p_max / 1e6)
-        at = f" at t = {_ms(t)}" if profile.kind == "table" else ""
+        at = f" at t = {_ms(t)}" if profile.kind in _KNOT_KINDS else ""
         raise InputError(f"{source}: {name} = {a} MPa{at} exceeds the line-pressure limit p_max = {b} MPa")
+
+
+_KNOT_KINDS = ("table", "piecewise_constant", "piecewise_linear")
 
 
 def _distinct(a: float, b: float) -> tuple[str, str]:
@@ -702,6 +837,8 @@ __all__ = [
     "KINDS",
     "PRESSURE_UNITS",
     "Constant",
+    "PiecewiseConstant",
+    "PiecewiseLinear",
     "Profile",
     "Ramp",
     "Step",
@@ -713,6 +850,8 @@ __all__ = [
     "from_pressure",
     "load_profile",
     "parse_pressure",
+    "piecewise_constant",
+    "piecewise_linear",
     "ramp",
     "resolve_profile",
     "step",

@@ -1,9 +1,15 @@
 """Line-pressure profiles (``dctctrl.profiles``).
 
 * ``expr`` (CasADi, SX and MX) and ``value`` (numpy) agree bit for bit at random
-  times, exactly at the breakpoints and one ulp either side of them;
+  times, exactly at the breakpoints and one ulp either side of them, with the
+  profile's numbers as constants and with them as the symbols ``q = values()``;
+* one expression ``expr(t, q)`` serves every fixed-shape profile with as many
+  knots: evaluated at another profile's ``values()`` it gives that profile's
+  ``value`` bit for bit, and the shape (``n_segments``) depends only on the knot
+  count, never on the values (equal levels, collinear knots);
 * the breakpoints are exactly the jumps and kinks: the profile is linear between
-  them, and changes value or slope at each of them;
+  them, and changes value or slope at each of them (fixed-shape kinds: every
+  knot after 0, a zero jump or kink included);
 * every class of bad input raises :class:`InputError` with a one-line message that
   names the field and the file;
 * :func:`parse_pressure` accepts and rejects the documented forms;
@@ -28,7 +34,8 @@ from dctctrl import profiles as P
 from dctctrl.errors import InputError
 from dctctrl.profiles import check_limit, load_profile, parse_pressure
 
-EXAMPLES = ["constant_2mpa", "step", "ramp", "two_level", "table"]
+EXAMPLES = ["constant_2mpa", "step", "ramp", "two_level", "table", "piecewise_constant", "piecewise_linear"]
+FIXED = (P.piecewise_constant, P.piecewise_linear)
 
 # ----------------------------------------------------------------------------- strategies
 
@@ -58,13 +65,30 @@ def ramps(draw):
     return P.ramp(draw(pressure), draw(pressure), t0, t1)
 
 
-profiles = st.one_of(
+@st.composite
+def knot_times(draw, n):
+    times = [0.0]
+    for dt in draw(st.lists(st.floats(1e-4, 0.03), min_size=n - 1, max_size=n - 1)):
+        times.append(times[-1] + dt)
+    return times
+
+
+@st.composite
+def fixed_shapes(draw, n=None, kinds=FIXED):
+    """A piecewise-constant or piecewise-linear profile; repeated values are likely."""
+    n = draw(st.integers(1, 8)) if n is None else n
+    ps = draw(st.lists(st.sampled_from([0.0, 1e6, 2e6, 3e6]) | pressure, min_size=n, max_size=n))
+    return draw(st.sampled_from(kinds))(draw(knot_times(n)), ps)
+
+
+merging = st.one_of(
     st.builds(P.constant, pressure),
     st.builds(P.step, pressure, pressure, time),
     ramps(),
     st.builds(P.two_level, pressure, time, pressure),
     tables(),
 )
+profiles = st.one_of(merging, fixed_shapes())
 
 FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -74,6 +98,13 @@ def casadi_values(profile, ts, sym=ca.SX):
     f = ca.Function("f", [t], [profile.expr(t)])
     fm = f.map(len(ts))
     return np.array(fm(np.asarray(ts, dtype=float).reshape(1, -1))).ravel()
+
+
+def symbolic_values(built, ts, values, sym=ca.SX):
+    """``built.expr(t, q)`` (q symbolic, as the simulator builds it) evaluated at ``q = values``."""
+    t, q = sym.sym("t"), sym.sym("q", built.n_values)
+    f = ca.Function("f", [t, q], [built.expr(t, q)]).map(len(ts))
+    return np.array(f(np.asarray(ts, dtype=float).reshape(1, -1), np.asarray(values, dtype=float))).ravel()
 
 
 def probe_times(profile, rng):
@@ -96,6 +127,10 @@ def test_expr_and_value_agree_exactly(profile, seed):
     assert v.shape == ts.shape
     np.testing.assert_array_equal(casadi_values(profile, ts, ca.SX), v)
     np.testing.assert_array_equal(casadi_values(profile, ts, ca.MX), v)
+    # the simulator's route: the profile's numbers as parameters q = values()
+    assert profile.values().shape == (profile.n_values,) == (3 * profile.n_segments,)
+    np.testing.assert_array_equal(symbolic_values(profile, ts, profile.values(), ca.SX), v)
+    np.testing.assert_array_equal(symbolic_values(profile, ts, profile.values(), ca.MX), v)
     # scalar route, float and DM arguments
     for t in ts[-6:]:
         assert profile.value(float(t)) == v[list(ts).index(t)]
@@ -145,6 +180,53 @@ def test_expr_types_and_derivative():
     assert float(P.from_pressure("2MPa")(0.1)) == 2e6
 
 
+# ----------------------------------------------------------------------------- fixed shapes
+
+
+@FAST
+@given(st.integers(1, 8).flatmap(lambda n: st.tuples(fixed_shapes(n), fixed_shapes(n))), st.integers(0, 2**32 - 1))
+def test_one_expression_serves_every_profile_of_a_shape(pair, seed):
+    """Built once on A (any values, either fixed-shape kind), ``expr(t, q)`` at B's values is B, bit for bit."""
+    a, b = pair
+    assert a.n_segments == b.n_segments == len(a.times) and a.n_values == b.n_values == 3 * len(a.times)
+    ts = probe_times(b, np.random.default_rng(seed))
+    np.testing.assert_array_equal(symbolic_values(a, ts, b.values(), ca.SX), b.value(ts))
+    np.testing.assert_array_equal(symbolic_values(a, ts, b.values(), ca.MX), b.value(ts))
+
+
+@FAST
+@given(st.integers(1, 8).flatmap(knot_times), st.sampled_from([0.0, 2e6]), st.sampled_from(FIXED))
+def test_shape_depends_only_on_the_knot_count(times, level, make):
+    """All levels equal (a flat profile): still one segment per knot, every knot after 0 a breakpoint."""
+    prof = make(times, [level] * len(times))
+    assert prof.n_segments == len(times) and prof.breakpoints() == times[1:]
+    assert np.all(prof.value(probe_times(prof, np.random.default_rng(0))) == level)
+    # the merging table of the same points has one segment
+    assert P.table(times, [level] * len(times)).n_segments == 1
+
+
+def test_fixed_shapes_by_example():
+    pc = P.piecewise_constant([0.0, 0.01, 0.02, 0.03], [8e6, 4e6, 4e6, 2e6])
+    assert pc.n_segments == 4 and pc.breakpoints() == [0.01, 0.02, 0.03]
+    assert [pc.value(t) for t in (0.0, 0.00999, 0.01, 0.02, 0.025, 0.03, 1.0)] == [8e6, 8e6, 4e6, 4e6, 4e6, 2e6, 2e6]
+    assert pc.value(np.nextafter(0.03, 0)) == 4e6 and pc.value(-1.0) == 8e6  # right-continuous, held before 0
+    assert list(pc.values()) == [0.0, 0.01, 0.02, 0.03, 8e6, 4e6, 4e6, 2e6, 0.0, 0.0, 0.0, 0.0]
+    pl = P.piecewise_linear([0.0, 0.25, 0.5, 0.75], [1e6, 2e6, 3e6, 3e6])  # exactly collinear, then flat
+    assert pl.n_segments == 4 and pl.breakpoints() == [0.25, 0.5, 0.75]
+    assert [pl.value(t) for t in pl.times] == list(pl.pressures)
+    assert pl.value(0.375) == 2.5e6 and pl.value(0.6) == 3e6 and pl.value(9.0) == 3e6
+    assert list(pl.values()[8:]) == [4e6, 4e6, 0.0, 0.0]  # slopes [Pa/s]; the last segment holds
+    tb = P.table(pl.times, pl.pressures)
+    assert tb.n_segments == 2 and tb.breakpoints() == [0.5]
+    np.testing.assert_array_equal(tb.value(np.linspace(0, 1, 41)), pl.value(np.linspace(0, 1, 41)))
+    # one knot: a constant
+    one = P.piecewise_linear([0.0], [2e6])
+    assert one.n_segments == 1 and one.breakpoints() == [] and one.value(0.5) == 2e6
+    # scaling keeps the shape, also where the table would merge differently
+    assert pc.scaled(1.5).n_segments == 4 and pc.scaled(1.5).value(0.015) == 6e6
+    assert P.piecewise_constant([0.0, 0.01], [0.0, 0.0]).scaled(2.0).n_segments == 2
+
+
 # ----------------------------------------------------------------------------- breakpoints
 
 
@@ -173,6 +255,8 @@ def test_breakpoints_by_kind():
 @given(profiles, st.integers(0, 2**32 - 1))
 def test_breakpoints_are_the_kinks(profile, seed):
     bps = profile.breakpoints()
+    if profile.fixed_shape:  # every knot after 0, also where the jump or kink is zero
+        assert bps == list(profile.times[1:])
     assert bps == sorted(bps) and len(set(bps)) == len(bps) and all(b > 0 for b in bps)
     knots = [0.0] + bps + [(bps[-1] if bps else 0.0) + 0.1]
     rng = np.random.default_rng(seed)
@@ -194,6 +278,8 @@ def test_breakpoints_are_the_kinks(profile, seed):
         slope_left = (left - profile.value(b - h)) / h
         slope_right = (profile.value(b + h) - right) / h
         jump = right != left
+        if profile.fixed_shape:
+            continue  # a knot need not bend
         if not jump and abs(profile.value(b + h) - profile.value(b - h)) <= 1e-12 * scale:
             continue  # a slope change below float resolution (a ramp of a few ulps)
         kink = abs(slope_right - slope_left) > 1e-7 * max(abs(slope_left), abs(slope_right))
@@ -223,6 +309,10 @@ def test_example_values():
     assert load_profile(P.resolve_profile("constant_2mpa")) == P.constant(2e6)
     assert load_profile(P.resolve_profile("two_level")) == P.two_level(8e6, 0.01, 2e6)
     assert load_profile(P.resolve_profile("ramp")) == P.ramp(1e6, 6e6, 0.005, 0.04)
+    pc = load_profile(P.resolve_profile("piecewise_constant"))
+    assert pc == P.piecewise_constant([0.0, 0.005, 0.01, 0.02], [8e6, 5e6, 5e6, 3e6]) and pc.n_segments == 4
+    pl = load_profile(P.resolve_profile("piecewise_linear"))
+    assert pl == P.piecewise_linear([0.0, 0.005, 0.01, 0.02, 0.04], [8e6, 8e6, 5e6, 5e6, 6e6]) and pl.n_segments == 5
 
 
 @FAST
@@ -231,7 +321,8 @@ def test_toml_round_trip(tmp_path_factory, profile):
     path = tmp_path_factory.mktemp("p") / "p.toml"
     path.write_text(profile.to_toml())
     back = load_profile(path)
-    assert back == profile
+    assert back == profile and type(back) is type(profile)
+    assert np.array_equal(back.values(), profile.values())  # the same shape and numbers, to the bit
     np.testing.assert_array_equal(back.value(np.linspace(0, 0.2, 50)), profile.value(np.linspace(0, 0.2, 50)))
 
 
@@ -241,6 +332,10 @@ def test_describe():
     assert P.ramp(1e6, 6e6, 0.005, 0.04).describe() == "ramp 1 MPa to 6 MPa from 5 ms to 40 ms"
     assert P.two_level(8e6, 0.01, 2e6).describe() == "two-level 8 MPa for 10 ms, then 2 MPa"
     assert P.table([0, 0.06], [1e6, 3e6]).describe() == "table of 2 points over 0 ms to 60 ms, 1 MPa to 3 MPa"
+    assert (P.piecewise_constant([0, 0.01, 0.02], [8e6, 2e6, 2e6]).describe()
+            == "piecewise constant, 3 levels to 20 ms, 2 MPa to 8 MPa")
+    assert (P.piecewise_linear([0, 0.01, 0.04], [1e6, 5e6, 3e6]).describe()
+            == "piecewise linear, 3 knots to 40 ms, 1 MPa to 5 MPa")
 
 
 def test_pressure_strings_in_files(tmp_path):
@@ -257,6 +352,8 @@ GOOD = {
     "ramp": 'kind = "ramp"\np_initial = 1.0e6\np_final = 6.0e6\nt_start = 0.005\nt_end = 0.04\n',
     "two_level": 'kind = "two_level"\np_high = 8.0e6\nt_high = 0.01\np_low = 2.0e6\n',
     "table": 'kind = "table"\ntimes = [0.0, 0.01, 0.02]\npressures = [6e6, 3e6, 3e6]\n',
+    "piecewise_constant": 'kind = "piecewise_constant"\ntimes = [0.0, 0.01, 0.02]\npressures = [6e6, 3e6, 3e6]\n',
+    "piecewise_linear": 'kind = "piecewise_linear"\ntimes = [0.0, 0.01, 0.02]\npressures = [6e6, 3e6, 3e6]\n',
 }
 
 
@@ -299,6 +396,23 @@ BAD = [
     ("table not a list", edit("table", "times", "0.0"), "profile.times"),
     ("table bad entry", edit("table", "pressures", '[6e6, "x", 3e6]'), "profile.pressures[1]"),
     ("table negative pressure", edit("table", "pressures", "[6e6, -3e6, 3e6]"), "profile.pressures[1]"),
+    ("table slope overflows", edit("table", "times", "[0.0, 5e-324, 0.02]"), "profile.times[1]"),
+    *[(f"{kind} {name}", edit(kind, key, value), needle) for kind in ("piecewise_constant", "piecewise_linear")
+      for name, key, value, needle in [
+          ("times start late", "times", "[0.001, 0.01, 0.02]", "profile.times[0]"),
+          ("times repeat", "times", "[0.0, 0.01, 0.01]", "profile.times[2]"),
+          ("times decrease", "times", "[0.0, 0.02, 0.01]", "profile.times[2]"),
+          ("lengths", "pressures", "[6e6, 3e6]", "profile.pressures"),
+          ("empty", "times", "[]", "profile.times"),
+          ("not a list", "pressures", "6e6", "profile.pressures"),
+          ("negative pressure", "pressures", "[6e6, -3e6, 3e6]", "profile.pressures[1]"),
+          ("bad unit", "pressures", '[6e6, "3 atm", 3e6]', "profile.pressures[1]"),
+          ("time inf", "times", "[0.0, 0.01, inf]", "profile.times[2]"),
+          ("missing pressures", "pressures", None, "profile.pressures"),
+          ("unknown key", "p", "2e6", "profile.p"),
+      ]],
+    ("piecewise_linear slope overflows", edit("piecewise_linear", "times", "[0.0, 5e-324, 0.02]"),
+     "profile.times[1]"),
     ("profile not a table", 'profile = 3\n', "[profile]"),
     ("missing profile table", '[optimizer]\nx = 1\n', "[optimizer]"),
     ("empty file", "", "[profile]"),
@@ -356,6 +470,9 @@ def test_unreadable_files(tmp_path):
         (lambda: P.table("0 0.01", [1e6, 2e6]), "profile.times"),
         (lambda: P.table(np.array([0.0, 0.0]), np.array([1e6, 2e6])), "profile.times[1]"),
         (lambda: P.from_dict([1, 2]), "[profile]"),
+        (lambda: P.piecewise_constant([0.0, 0.01], [1e6]), "profile.pressures"),
+        (lambda: P.piecewise_linear([0.0, 0.0], [1e6, 2e6]), "profile.times[1]"),
+        (lambda: P.piecewise_linear([0.01], [1e6]), "profile.times[0]"),
     ],
 )
 def test_bad_in_memory(build, field):
@@ -459,6 +576,9 @@ def test_check_limit():
     with pytest.raises(InputError) as exc:
         check_limit(P.table([0, 0.01, 0.02], [1e6, 11e6, 12.5e6]), 10e6, "--profile")
     assert_one_line(exc, "--profile", "profile.pressures[2]", "12.5 MPa", "20 ms", "p_max = 10 MPa")
+    with pytest.raises(InputError) as exc:
+        check_limit(P.piecewise_constant([0, 0.01, 0.02], [1e6, 13e6, 13e6]), 12e6, "opt.toml")
+    assert_one_line(exc, "opt.toml", "profile.pressures[1]", "13 MPa", "10 ms", "p_max = 12 MPa")
     with pytest.raises(InputError) as exc:  # close to the limit: enough digits to tell them apart
         check_limit(P.constant(10e6 + 1.0), 10e6, "s")
     assert_one_line(exc, "10.000001 MPa", "p_max = 10 MPa")
