@@ -166,9 +166,11 @@ def _profile(args, p):
     if args.pressure is not None and args.profile is not None:
         raise InputError("give either --pressure or --profile, not both")
     if args.profile is not None:
+        if not args.profile.strip():
+            raise InputError("--profile: empty; give a profile TOML file or a name in controllers/")
         prof = profiles.load_profile(profiles.resolve_profile(args.profile))
-    else:
-        prof = profiles.from_pressure(profiles.parse_pressure(args.pressure or "2MPa"))
+    else:  # an empty --pressure is bad input, not the default
+        prof = profiles.from_pressure(profiles.parse_pressure("2MPa" if args.pressure is None else args.pressure))
     profiles.check_limit(prof, p.actuator.p_max, prof.source if args.profile else "--pressure")
     return prof
 
@@ -250,7 +252,8 @@ def cmd_sweep(args) -> None:
         raise InputError("give either --backlash or --variant, not both (--backlash is --variant backlash)")
     variant = "backlash" if args.backlash else (args.variant or sweep.DEFAULT_VARIANT)
     grid = sweep.make_grid(args.model, pressure=args.pressure, chamfer=args.chamfer, variant=variant,
-                           param=args.param, rtol=args.rtol, atol=args.atol, compiled=args.compiled)
+                           param=args.param, rtol=args.rtol, atol=args.atol, compiled=args.compiled,
+                           profile=args.profile)
     out = Path(args.out) if args.out else RESULTS_DIR / "sweep" / grid.model
     try:
         summary = sweep.run_sweep(grid, out, workers=args.workers, scheduler=args.scheduler)
@@ -362,9 +365,12 @@ def make_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("sweep", help="a grid of engagements in parallel (local processes or a Dask cluster)")
     common(sp)
-    sp.add_argument("--pressure", default="1MPa:10MPa:10",
-                    help="line pressures: LO:HI:N (N points, ends included) or a list, e.g. 1MPa,2.5MPa "
-                    "(default 1MPa:10MPa:10)")
+    sp.add_argument("--pressure",
+                    help="constant line pressures: LO:HI:N (N points, ends included) or a list, e.g. 1MPa,2.5MPa "
+                    "(default 1MPa:10MPa:10 without --profile)")
+    sp.add_argument("--profile",
+                    help="pressure profiles: names in controllers/ or TOML files, comma-separated, e.g. "
+                    "two_level,ramp (with --pressure: both)")
     sp.add_argument("--chamfer", default="+,-", help="chamfer alignments, e.g. + or +,- (default +,-; "
                     "write --chamfer=-,+ when the list starts with -)")
     sp.add_argument("--variant", help="model variants, e.g. no-backlash,backlash (default both)")

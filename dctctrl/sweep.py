@@ -1,16 +1,33 @@
 """Sweeps: a grid of engagements run in parallel, streamed to one CSV table, resumable.
 
-A grid is the product of line pressures, chamfer alignments, model variants and
-any number of swept parameters (``--param section.field=v1,v2``) of one parameter
-file. Every grid point is a :class:`Case` with a stable :attr:`Case.case_id` (a
-hash of everything that changes its result: the parameter file's text, the
-overrides, variant, pressure, chamfer and solver tolerances).
+A grid is the product of line-pressure profiles (constant pressures,
+``--pressure``, and any profile files, ``--profile``), chamfer alignments, model
+variants and any number of swept parameters (``--param section.field=v1,v2``) of
+one parameter file. Every grid point is a :class:`Case` with a stable
+:attr:`Case.case_id` (a hash of everything that changes its result: the parameter
+file's text, the overrides, variant, profile, chamfer and solver tolerances).
+
+Case ids are versioned so that old result tables stay resumable:
+
+* a constant-pressure case (``--pressure``, or a profile file of kind
+  ``constant``) keeps the original, unversioned id
+  ``<variant><chamfer><p in MPa>MPa-<hash>`` with the hash over
+  ``[model sha, variant, repr(p), chamfer, overrides, repr(rtol), repr(atol)]``;
+* any other profile has the id ``<variant><chamfer><kind>-v2-<hash>`` with the
+  hash over ``["v2", model sha, variant, profile, chamfer, overrides, repr(rtol),
+  repr(atol)]``, where ``profile`` is the profile's canonical dict
+  (:func:`profile_key`: :meth:`~dctctrl.profiles.Profile.to_dict` as sorted,
+  compact JSON). The file's name and path are not part of it: the same profile
+  under another name is the same case.
 
 :func:`run_case` is the worker: a top-level, picklable function that runs one
 case and returns one flat row; a failing case becomes a row whose ``status`` is
 the error message, never an exception. Workers keep the last few
-:class:`~dctctrl.simulate.Simulator` objects, so the two chamfer alignments of one
-pressure share one build when they land on the same process.
+:class:`~dctctrl.simulate.Simulator` objects, one per model, variant, tolerances
+and profile shape (:attr:`~dctctrl.profiles.Profile.n_segments`), so the chamfer
+alignments, pressures and same-shape profiles of one setting share one build
+when they land on the same process; a simulator is reused only for a profile it
+:meth:`~dctctrl.simulate.Simulator.accepts`.
 
 :func:`run_sweep` executes the cases on a local
 :class:`concurrent.futures.ProcessPoolExecutor` (default) or on an existing Dask
@@ -55,6 +72,8 @@ CONNECT_TIMEOUT_S = 10.0
 #: Simulators kept per worker process.
 CACHE_SIZE = 4
 DEFAULT_PRESSURE = "1MPa:10MPa:10"
+#: Version tag of the case ids of non-constant profiles (constant pressures keep the unversioned id).
+PROFILE_ID_VERSION = "v2"
 DEFAULT_CHAMFER = "+,-"
 DEFAULT_VARIANT = ",".join(VARIANTS)
 #: Result columns after the case fields; ``clonk_<body>_rad_s`` columns are inserted per propshaft element.
@@ -75,9 +94,28 @@ class SweepStopped(Exception):
 # ----------------------------------------------------------------------------- grid
 
 
+def profile_key(profile: profiles.Profile) -> str:
+    """The canonical text of a profile: :meth:`~dctctrl.profiles.Profile.to_dict` as sorted, compact JSON.
+
+    Floats are written by ``repr`` (exactly); the file a profile came from is not part of it.
+    """
+    return json.dumps(profile.to_dict(), sort_keys=True, separators=(",", ":"))
+
+
+def profile_sha(profile: profiles.Profile) -> str:
+    """First 12 hex digits of the SHA-256 of :func:`profile_key`."""
+    return hashlib.sha256(profile_key(profile).encode()).hexdigest()[:12]
+
+
 @dataclass(frozen=True)
 class Case:
-    """One grid point: a parameter file (by content), overrides, variant, pressure, chamfer, tolerances."""
+    """One grid point: a parameter file (by content), overrides, variant, profile, chamfer, tolerances.
+
+    ``profile`` is None for a constant line pressure ``pressure_pa`` [Pa]; otherwise
+    the case runs that (non-constant) profile and ``pressure_pa`` is its highest
+    pressure, for the tables and plots only. ``profile_name`` is what the user
+    called it (a name in ``controllers/`` or a file); it does not change the result.
+    """
 
     model: str
     source: str
@@ -90,33 +128,60 @@ class Case:
     atol: float = 1e-10
     model_toml: str = field(default="", repr=False, compare=False)
     compiled: bool = field(default=False, compare=False)  # how, not what: results are bit-identical
+    profile: profiles.Profile | None = None
+    profile_name: str = field(default="", compare=False)
 
     @property
     def case_id(self) -> str:
-        key = json.dumps([self.model_sha, self.variant, repr(float(self.pressure_pa)), self.chamfer,
-                          [[n, repr(float(v))] for n, v in self.overrides], repr(self.rtol), repr(self.atol)])
+        """Stable id; the scheme (module docstring) is part of the resume contract."""
+        overrides = [[n, repr(float(v))] for n, v in self.overrides]
+        if self.profile is None:  # constant pressure: the original, unversioned id
+            key = json.dumps([self.model_sha, self.variant, repr(float(self.pressure_pa)), self.chamfer,
+                              overrides, repr(self.rtol), repr(self.atol)])
+            digest = hashlib.sha256(key.encode()).hexdigest()[:10]
+            return f"{self.variant}{self.chamfer}{self.pressure_pa / 1e6:g}MPa-{digest}"
+        key = json.dumps([PROFILE_ID_VERSION, self.model_sha, self.variant, profile_key(self.profile), self.chamfer,
+                          overrides, repr(self.rtol), repr(self.atol)])
         digest = hashlib.sha256(key.encode()).hexdigest()[:10]
-        return f"{self.variant}{self.chamfer}{self.pressure_pa / 1e6:g}MPa-{digest}"
+        return f"{self.variant}{self.chamfer}{self.profile.kind}-{PROFILE_ID_VERSION}-{digest}"
+
+    @property
+    def run_profile(self) -> profiles.Profile:
+        """The line-pressure profile this case runs."""
+        return profiles.constant(self.pressure_pa) if self.profile is None else self.profile
 
     @property
     def sim_key(self) -> tuple:
         """One engagement setting but for the chamfer: the groups of the run order."""
-        return (self.model_sha, self.overrides, self.variant, float(self.pressure_pa), self.rtol, self.atol)
+        return (self.model_sha, self.overrides, self.variant, float(self.pressure_pa), self.rtol, self.atol,
+                "" if self.profile is None else profile_key(self.profile))
 
     @property
     def build_key(self) -> tuple:
-        """What the stage functions are built for: a :class:`~dctctrl.simulate.Simulator` runs any pressure."""
-        return (self.model_sha, self.overrides, self.variant, self.rtol, self.atol, self.compiled)
+        """What the stage functions are built for: a :class:`~dctctrl.simulate.Simulator` runs any profile
+        with as many segments (any pressure)."""
+        return (self.model_sha, self.overrides, self.variant, self.rtol, self.atol, self.compiled,
+                self.run_profile.n_segments)
 
-    def fields(self) -> dict:
-        return {"case_id": self.case_id, "model": self.model, "variant": self.variant,
-                "pressure_pa": float(self.pressure_pa), "chamfer": self.chamfer,
-                **{n: float(v) for n, v in self.overrides}, "rtol": self.rtol, "atol": self.atol}
+    def fields(self, with_profile: bool | None = None) -> dict:
+        """The case columns of its row; ``with_profile`` adds ``profile`` and ``profile_sha`` (default: if it has one)."""
+        out = {"case_id": self.case_id, "model": self.model, "variant": self.variant,
+               "pressure_pa": float(self.pressure_pa)}
+        if with_profile or (with_profile is None and self.profile is not None):
+            out.update(profile=self.profile_name, profile_sha="" if self.profile is None else profile_sha(self.profile))
+        return {**out, "chamfer": self.chamfer, **{n: float(v) for n, v in self.overrides}, "rtol": self.rtol,
+                "atol": self.atol}
 
 
 @dataclass
 class Grid:
-    """The product of pressures x chamfers x variants x swept parameters of one parameter file."""
+    """The product of profiles x chamfers x variants x swept parameters of one parameter file.
+
+    The profiles are the constant ``pressures`` [Pa] and the non-constant
+    ``profiles``, a list of ``(name, Profile)``. With any of the latter the table
+    has the columns ``profile`` (the name, empty for a constant pressure) and
+    ``profile_sha`` (:func:`profile_sha`) after ``pressure_pa``.
+    """
 
     model: str
     source: str
@@ -130,6 +195,7 @@ class Grid:
     rtol: float
     atol: float
     compiled: bool = False
+    profiles: list = field(default_factory=list)
 
     def combos(self) -> list[tuple]:
         """Every combination of the swept parameters as ``((name, value), ...)``."""
@@ -137,19 +203,26 @@ class Grid:
         return [tuple(zip(names, vals)) for vals in itertools.product(*self.sweep_params.values())]
 
     def cases(self) -> list[Case]:
+        points = [(p, None, "") for p in self.pressures] + [(prof.max_pressure(), prof, name)
+                                                             for name, prof in self.profiles]
         return [Case(self.model, self.source, self.model_sha, v, p, c, combo, self.rtol, self.atol, self.model_toml,
-                     self.compiled)
-                for v in self.variants for combo in self.combos() for p in self.pressures for c in self.chamfers]
+                     self.compiled, prof, name)
+                for v in self.variants for combo in self.combos() for p, prof, name in points for c in self.chamfers]
 
     def header(self) -> list[str]:
         clonk = [f"clonk_{b}_rad_s" for b in self.bodies]
-        return (["case_id", "model", "variant", "pressure_pa", "chamfer", *self.sweep_params, "rtol", "atol",
-                 "engagement_time_s", *clonk, "clonk_max_rad_s", "lockup_impulse_nms", "second_bump_ratio",
+        profile = ["profile", "profile_sha"] if self.profiles else []
+        return (["case_id", "model", "variant", "pressure_pa", *profile, "chamfer", *self.sweep_params, "rtol",
+                 "atol", "engagement_time_s", *clonk, "clonk_max_rad_s", "lockup_impulse_nms", "second_bump_ratio",
                  *META_COLUMNS])
 
     def describe(self) -> dict:
-        return {"pressures_pa": self.pressures, "chamfers": self.chamfers, "variants": self.variants,
-                "params": self.sweep_params, "rtol": self.rtol, "atol": self.atol}
+        out = {"pressures_pa": self.pressures, "chamfers": self.chamfers, "variants": self.variants,
+               "params": self.sweep_params, "rtol": self.rtol, "atol": self.atol}
+        if self.profiles:
+            out["profiles"] = [{"name": name, "source": prof.source, "sha": profile_sha(prof),
+                                "profile": prof.to_dict()} for name, prof in self.profiles]
+        return out
 
 
 def _clean(x: float) -> float:
@@ -192,6 +265,8 @@ def _range_or_list(text: str, option: str, read) -> list[float]:
 
 def parse_pressures(text: str, option: str = "--pressure") -> list[float]:
     """``"1MPa:10MPa:10"`` (10 points, ends included) or ``"1MPa,2.5MPa"`` -> pressures [Pa], each > 0."""
+    if not str(text).strip():
+        raise InputError(f"{option}: empty; give LO:HI:N (N points, ends included) or a list such as 1MPa,2.5MPa")
 
     def read(item):
         p = profiles.parse_pressure(item, option)
@@ -200,6 +275,30 @@ def parse_pressures(text: str, option: str = "--pressure") -> list[float]:
         return p
 
     return _range_or_list(text, option, read)
+
+
+def parse_profiles(text: str, option: str = "--profile") -> list[tuple[str, profiles.Profile]]:
+    """``"two_level,ramp"`` (names in ``controllers/`` or TOML files) -> ``[(name, Profile), ...]``.
+
+    Raises
+    ------
+    InputError
+        One line: an empty list or item, a bad profile file (naming the file and
+        the field), a profile that never rises above 0 Pa, or the same profile
+        twice (by content, under any name).
+    """
+    if not str(text).strip():
+        raise InputError(f"{option}: empty; give profile names in controllers/ or TOML files, e.g. two_level,ramp")
+    out: list[tuple[str, profiles.Profile]] = []
+    for name in _split(text, option):
+        prof = profiles.load_profile(profiles.resolve_profile(name))
+        if prof.max_pressure() <= 0:
+            raise InputError(f"{prof.source}: the profile never rises above 0 Pa; an engagement needs a pressure")
+        twin = next((n for n, q in out if q == prof), None)
+        if twin is not None:
+            raise InputError(f"{option}: {name!r} is the same profile as {twin!r} (repeated value in {text!r})")
+        out.append((name, prof))
+    return out
 
 
 def parse_chamfers(text: str, option: str = "--chamfer") -> list[str]:
@@ -252,10 +351,19 @@ def parse_param(text: str, p: params_mod.PowertrainParams, option: str = "--para
     return name, vals
 
 
-def make_grid(model: str | Path | None = None, pressure: str = DEFAULT_PRESSURE, chamfer: str = DEFAULT_CHAMFER,
+def make_grid(model: str | Path | None = None, pressure: str | None = None, chamfer: str = DEFAULT_CHAMFER,
               variant: str = DEFAULT_VARIANT, param: list[str] | tuple = (), rtol: float = 1e-8,
-              atol: float = 1e-10, compiled: bool = False) -> Grid:
-    """Validate a sweep specification against the parameter file; raises :class:`InputError` (one line)."""
+              atol: float = 1e-10, compiled: bool = False, profile: str | None = None) -> Grid:
+    """Validate a sweep specification against the parameter file; raises :class:`InputError` (one line).
+
+    ``pressure`` (:func:`parse_pressures`) and ``profile`` (:func:`parse_profiles`)
+    together give the profiles of the grid; with neither, ``pressure`` is
+    :data:`DEFAULT_PRESSURE`. A profile file of kind ``constant`` is a constant
+    pressure like those of ``pressure`` (the same case id); giving one pressure
+    both ways is a repeated value.
+    """
+    if pressure is None and profile is None:
+        pressure = DEFAULT_PRESSURE
     path = params_mod.resolve_model(model)
     p = params_mod.load(path)
     text = Path(path).read_text(encoding="utf-8")
@@ -265,11 +373,21 @@ def make_grid(model: str | Path | None = None, pressure: str = DEFAULT_PRESSURE,
         if name in sweep_params:
             raise InputError(f"--param {name}: given twice; put all its values in one --param")
         sweep_params[name] = vals
-    pressures = parse_pressures(pressure)
+    pressures = [] if pressure is None else parse_pressures(pressure)
+    shaped = []
+    for name, prof in ([] if profile is None else parse_profiles(profile)):
+        if prof.kind != "constant":
+            shaped.append((name, prof))
+            continue
+        value = _clean(prof.p)  # a constant pressure, as if given to --pressure
+        if value in pressures:
+            raise InputError(f"--profile: {name!r} is the constant {value / 1e6:g} MPa, already in --pressure "
+                             "(repeated value)")
+        pressures.append(value)
     chamfers = parse_chamfers(chamfer)
     variants = parse_variants(variant)
     grid = Grid(p.name, p.source, hashlib.sha256(text.encode()).hexdigest()[:16], text, propshaft_bodies(p),
-                pressures, chamfers, variants, sweep_params, float(rtol), float(atol), bool(compiled))
+                pressures, chamfers, variants, sweep_params, float(rtol), float(atol), bool(compiled), shaped)
     for combo in grid.combos():
         q, shown = p, ", ".join(f"{n}={v:g}" for n, v in combo)
         if combo:
@@ -277,9 +395,14 @@ def make_grid(model: str | Path | None = None, pressure: str = DEFAULT_PRESSURE,
                 q = params_mod.replace(p, dict(combo))
             except InputError as exc:
                 raise InputError(f"--param {shown}: {exc}") from None
-        if max(pressures) > q.actuator.p_max:
+        if pressures and max(pressures) > q.actuator.p_max:
             raise InputError(f"--pressure: {max(pressures) / 1e6:g} MPa exceeds actuator.p_max = "
                              f"{q.actuator.p_max / 1e6:g} MPa of {p.source}" + (f" (with {shown})" if combo else ""))
+        for _, prof in shaped:
+            try:
+                profiles.check_limit(prof, q.actuator.p_max, f"{prof.source} (actuator.p_max of {p.source})")
+            except InputError as exc:
+                raise InputError(f"--param {shown}: {exc}" if combo else str(exc)) from None
     return grid
 
 
@@ -290,19 +413,21 @@ _PARAMS: dict = {}
 
 
 def _simulator(case: Case):
+    """A simulator for ``case``: the cached one of its :attr:`Case.build_key` if it accepts the case's profile."""
     from dctctrl.simulate import Options, Simulator
 
     key = case.build_key
-    if key in _SIMULATORS:
+    prof = case.run_profile
+    if key in _SIMULATORS and _SIMULATORS[key].accepts(prof):
         _SIMULATORS.move_to_end(key)
         return _SIMULATORS[key]
     pkey = (case.model_sha, case.overrides)
     if pkey not in _PARAMS:
         p = params_mod.from_dict(tomllib.loads(case.model_toml), name=case.model, source=case.source)
         _PARAMS[pkey] = params_mod.replace(p, dict(case.overrides)) if case.overrides else p
-    sim = Simulator(_PARAMS[pkey], profiles.constant(case.pressure_pa), case.variant,
-                    Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled))
+    sim = Simulator(_PARAMS[pkey], prof, case.variant, Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled))
     _SIMULATORS[key] = sim
+    _SIMULATORS.move_to_end(key)
     while len(_SIMULATORS) > CACHE_SIZE:
         _SIMULATORS.popitem(last=False)
     return sim
@@ -319,18 +444,30 @@ def _message(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+def result_columns(res) -> dict:
+    """The result columns of a row from a :class:`~dctctrl.simulate.Result`.
+
+    A measure that does not exist for the run is ``None``, written as an empty
+    cell: the second-bump ratio when the blocking or dog-indexing stage took no
+    time (:meth:`~dctctrl.simulate.Result.second_bump_ratio`).
+    """
+    clonk = res.clonk()
+    out = {"engagement_time_s": float(res.engagement_time_s)}
+    for b, v in zip(res.propshaft, clonk.elements_rad_s):
+        out[f"clonk_{b}_rad_s"] = float(v)
+    bump = res.second_bump_ratio()
+    out.update(clonk_max_rad_s=float(clonk.max_rad_s), lockup_impulse_nms=float(res.lockup_impulse_nms()),
+               second_bump_ratio=None if bump is None else float(bump))
+    return out
+
+
 def run_case(case: Case) -> dict:
     """Run one engagement; returns the flat row (``status`` "ok" or the error message). Never raises."""
     t0, c0 = time.perf_counter(), time.process_time()
     row = case.fields()
     try:
-        res = _simulator(case).run(+1 if case.chamfer == "+" else -1, profile=profiles.constant(case.pressure_pa))
-        clonk = res.clonk()
-        row["engagement_time_s"] = float(res.engagement_time_s)
-        for b, v in zip(res.propshaft, clonk.elements_rad_s):
-            row[f"clonk_{b}_rad_s"] = float(v)
-        row.update(clonk_max_rad_s=float(clonk.max_rad_s), lockup_impulse_nms=res.lockup_impulse_nms(),
-                   second_bump_ratio=float(res.second_bump_ratio()), status="ok")
+        res = _simulator(case).run(+1 if case.chamfer == "+" else -1, profile=case.run_profile)
+        row.update(result_columns(res), status="ok")
     except Exception as exc:  # a failing case is a row, not the end of the sweep
         row["status"] = _message(exc)
     row.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0,
@@ -720,7 +857,7 @@ def _series(grid: Grid, rows: list[dict]) -> dict:
     """``{label: (pressures_mpa, engagement_ms, clonk_max)}``: one line per variant, chamfer and parameter set."""
     lines: OrderedDict = OrderedDict()
     for r in rows:
-        label = f"{r['variant']}, chamfer {r['chamfer']}" + "".join(
+        label = f"{r['variant']}, chamfer {r['chamfer']}" + (f", {r['profile']}" if r.get("profile") else "") + "".join(
             f", {n}={_num(r.get(n)):g}" for n in grid.sweep_params)
         lines.setdefault(label, []).append((_num(r["pressure_pa"]) / 1e6, 1e3 * _num(r["engagement_time_s"]),
                                             _num(r["clonk_max_rad_s"])))
@@ -738,7 +875,7 @@ def _plot(grid: Grid, ok: list[dict], path: Path) -> None:
         axes[1].plot(p, c, style, ms=4, label=label)
     axes[0].set_ylabel("engagement time [ms]")
     axes[1].set_ylabel("clonk max (RMS 300-5000 Hz) [rad/s]")
-    axes[1].set_xlabel("line pressure [MPa]")
+    axes[1].set_xlabel("line pressure [MPa] (of a profile: its highest)" if grid.profiles else "line pressure [MPa]")
     axes[0].set_title(f"Sweep of {grid.model}: {len(ok)} engagements")
     for ax in axes:
         ax.grid(alpha=0.3)
@@ -756,10 +893,16 @@ def _report(grid: Grid, summary: dict, rows: list[dict]) -> str:
 
     c = summary["counts"]
     pnames = list(grid.sweep_params)
-    table = [[r["variant"], r["chamfer"], f"{_num(r['pressure_pa']) / 1e6:g}", *[f"{_num(r.get(n)):g}" for n in pnames],
+    shaped = ["profile"] if grid.profiles else []
+
+    def bump(v):  # an empty cell: no second bump for this run
+        return "" if v in ("", None) else f"{_num(v):.3f}"
+
+    table = [[r["variant"], r["chamfer"], f"{_num(r['pressure_pa']) / 1e6:g}", *[r.get(c, "") for c in shaped],
+              *[f"{_num(r.get(n)):g}" for n in pnames],
               *(["", "", "", ""] if r["status"] != "ok" else
                 [f"{1e3 * _num(r['engagement_time_s']):.2f}", f"{_num(r['clonk_max_rad_s']):.4g}",
-                 f"{_num(r['lockup_impulse_nms']):.4g}", f"{_num(r['second_bump_ratio']):.3f}"]),
+                 f"{_num(r['lockup_impulse_nms']):.4g}", bump(r.get("second_bump_ratio"))]),
               r["status"]] for r in rows]
     rps = summary["runs_per_second"]
     workers = markdown_table(["worker", "runs", "busy [s]", "CPU [s]", "busy / wall"],
@@ -772,6 +915,6 @@ def _report(grid: Grid, summary: dict, rows: list[dict]) -> str:
             + (f", {rps:.3f} runs/s" if rps else "") + "\n\n"
             + (workers + "\n" if summary["worker_stats"] else "")
             + "![engagement time and clonk vs pressure](sweep.png)\n\n"
-            + markdown_table(["variant", "chamfer", "p [MPa]", *pnames, "engagement [ms]", "clonk max [rad/s]",
+            + markdown_table(["variant", "chamfer", "p [MPa]", *shaped, *pnames, "engagement [ms]", "clonk max [rad/s]",
                               "lock-up impulse [N m s]", "second bump", "status"], table)
             + f"\nData: [{SWEEP_CSV}]({SWEEP_CSV}), [summary.json](summary.json)\n")

@@ -1,5 +1,8 @@
-"""Sweeps: grid specification, local pool vs Dask LocalCluster, resume, Ctrl-C and a killed worker."""
+"""Sweeps: grid specification, profile axis and case ids, local pool vs Dask LocalCluster, resume, Ctrl-C
+and a killed worker."""
 
+import dataclasses
+import hashlib
 import json
 import logging
 import os
@@ -8,13 +11,16 @@ import signal
 import subprocess
 import sys
 import time
+from collections import OrderedDict
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from dctctrl import sweep
+from dctctrl import params, profiles, sweep
 from dctctrl.cli import main
 from dctctrl.errors import InputError
+from dctctrl.simulate import Options, Simulator
 
 SMALL = dict(pressure="8MPa,10MPa", chamfer="+,-", variant="no-backlash", rtol=1e-6, atol=1e-8)
 SMALL_ARGS = ["--pressure", "8MPa,10MPa", "--chamfer", "+,-", "--variant", "no-backlash", "--rtol", "1e-6",
@@ -79,6 +85,14 @@ def test_param_sweep_is_validated_against_the_parameter_file():
     (["--pressure", "3furlongs"], "--pressure: unknown pressure unit"),
     (["--pressure", "2MPa,,3MPa"], "--pressure: empty item"),
     (["--pressure", "60MPa"], "exceeds actuator.p_max = 12 MPa"),
+    (["--pressure", ""], "--pressure: empty"),
+    (["--pressure", "  "], "--pressure: empty"),
+    (["--profile", ""], "--profile: empty"),
+    (["--profile", "two_level,,ramp"], "--profile: empty item"),
+    (["--profile", "two_level,two_level"], "--profile: repeated value"),
+    (["--profile", "two_level,controllers/two_level.toml"], "is the same profile as 'two_level'"),
+    (["--profile", "nosuchprofile"], "nosuchprofile: cannot read profile file"),
+    (["--profile", "constant_2mpa", "--pressure", "2MPa"], "already in --pressure"),
     (["--chamfer", "+,x"], "--chamfer: chamfer alignment must be + or -"),
     (["--variant", "stiff"], "--variant: unknown variant 'stiff'"),
     (["--backlash", "--variant", "backlash"], "either --backlash or --variant"),
@@ -99,6 +113,122 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(args, needle, tmp_pa
     lines = cap.err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], cap.err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('kind = "piecewise_linear"\ntimes = [0.0, 0.01]\npressures = [6e6]\n', "profile.pressures"),
+    ('kind = "piecewise_constant"\ntimes = [0.0, 0.01]\npressures = [6e6, 13e6]\n',
+     "profile.pressures[1] = 13 MPa at t = 10 ms exceeds the line-pressure limit p_max = 12 MPa"),
+    ('kind = "piecewise_constant"\ntimes = [0.0, 0.01]\npressures = [0, 0]\n', "never rises above 0 Pa"),
+    ('kind = "two_level"\np_high = 8e6\nt_high = 0.01\n', "profile.p_low"),
+])
+def test_bad_profile_files_exit_2_naming_the_file_and_field(tmp_path, capsys, text, needle):
+    bad = tmp_path / "bad_profile.toml"
+    bad.write_text("[profile]\n" + text)
+    out = tmp_path / "sweep"
+    assert main(["sweep", "--profile", f"two_level,{bad}", "--out", str(out)]) == 2
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert cap.out == "" and len(lines) == 1 and str(bad) in lines[0] and needle in lines[0], cap.err
+    assert not out.exists()
+
+
+def test_profile_axis_alone_or_with_pressures():
+    g = sweep.make_grid(profile="two_level,ramp", chamfer="+,-", variant="no-backlash")
+    assert g.pressures == [] and [n for n, _ in g.profiles] == ["two_level", "ramp"]  # no default pressures
+    cases = g.cases()
+    assert [(c.profile_name, c.chamfer) for c in cases] == [("two_level", "+"), ("two_level", "-"), ("ramp", "+"),
+                                                           ("ramp", "-")]
+    assert all(c.pressure_pa == c.profile.max_pressure() for c in cases)
+    assert g.header()[:7] == ["case_id", "model", "variant", "pressure_pa", "profile", "profile_sha", "chamfer"]
+    assert [p["name"] for p in g.describe()["profiles"]] == ["two_level", "ramp"]
+    both = sweep.make_grid(pressure="2MPa,4MPa", profile="piecewise_linear,ramp")
+    assert both.pressures == [2e6, 4e6] and len(both.cases()) == 4 * 2 * 2  # profiles x chamfers x variants
+    # a constant profile file is a constant pressure: the same case as --pressure
+    const = sweep.make_grid(profile="constant_2mpa", chamfer="+", variant="backlash")
+    plain = sweep.make_grid(pressure="2MPa", chamfer="+", variant="backlash")
+    assert const.profiles == [] and [c.case_id for c in const.cases()] == [c.case_id for c in plain.cases()]
+    assert len(sweep.make_grid().cases()) == 40 and sweep.make_grid().profiles == []  # neither: the default
+
+
+def test_case_ids_are_versioned_by_profile_and_old_ids_stay(tmp_path):
+    """Constant pressures keep the original id (resume contract); other profiles hash their canonical dict."""
+    base = dict(model="m", source="m.toml", model_sha="0123456789abcdef", variant="backlash", chamfer="-",
+                overrides=(("synchronizer.mu_static", 0.12),), rtol=1e-8, atol=1e-10)
+    assert sweep.Case(**base, pressure_pa=2e6).case_id == "backlash-2MPa-998581a04b"  # unchanged by the profile axis
+    prof = profiles.piecewise_constant([0.0, 0.01, 0.02], [8e6, 2e6, 2e6], source="a/opt.toml")
+    case = sweep.Case(**base, pressure_pa=8e6, profile=prof, profile_name="opt")
+    canonical = ('{"kind":"piecewise_constant","pressures":[8000000.0,2000000.0,2000000.0],'
+                 '"times":[0.0,0.01,0.02]}')
+    assert sweep.profile_key(prof) == canonical
+    key = json.dumps(["v2", "0123456789abcdef", "backlash", canonical, "-", [["synchronizer.mu_static", "0.12"]],
+                      "1e-08", "1e-10"])
+    assert case.case_id == f"backlash-piecewise_constant-v2-{hashlib.sha256(key.encode()).hexdigest()[:10]}"
+    # the content decides, not the file name, the source or the displayed pressure
+    same = profiles.load_profile(_write(case.profile, tmp_path / "same.toml"))
+    assert sweep.Case(**base, pressure_pa=1.0, profile=same, profile_name="other").case_id == case.case_id
+    other = profiles.piecewise_constant([0.0, 0.01, 0.02], [8e6, 2e6, 2.000001e6])
+    assert sweep.Case(**base, pressure_pa=8e6, profile=other).case_id != case.case_id
+    as_table = profiles.table(prof.times, prof.pressures)  # the same pressures, another kind (another shape)
+    assert sweep.Case(**base, pressure_pa=8e6, profile=as_table).case_id != case.case_id
+    assert case.build_key[-1] == 3 and sweep.Case(**base, pressure_pa=2e6).build_key[-1] == 1
+
+
+def _write(prof, path):
+    path.write_text(prof.to_toml())
+    return path
+
+
+def test_profile_cases_reuse_a_simulator_only_of_their_shape(tmp_path, monkeypatch):
+    """Same-shape profiles share one build (and give what a fresh simulator gives); another shape builds anew."""
+    monkeypatch.setattr(sweep, "_SIMULATORS", OrderedDict())
+    other = _write(profiles.piecewise_constant([0.0, 0.004, 0.008, 0.012], [9e6, 6e6, 6e6, 6e6]), tmp_path / "b.toml")
+    g = sweep.make_grid(pressure="10MPa", profile=f"piecewise_constant,{other},two_level", chamfer="+",
+                        variant="no-backlash", rtol=1e-6, atol=1e-8)
+    a, b, two, const = sorted(g.cases(), key=lambda c: [str(other), "two_level", ""].index(c.profile_name)
+                              if c.profile_name != "piecewise_constant" else -1)
+    assert (a.profile.n_segments, b.profile.n_segments, two.profile.n_segments) == (4, 4, 2) and const.profile is None
+    rows = {}
+    for c in (a, b, two, const):
+        rows[c.case_id] = sweep.run_case(c)
+        assert rows[c.case_id]["status"] == "ok", rows[c.case_id]["status"]
+    built = list(sweep._SIMULATORS.values())
+    assert len(built) == 3 and all(s.accepts(c.run_profile) for s, c in zip(built, (b, two, const)))
+    assert [s.profile.n_segments for s in built] == [4, 2, 1]
+    fresh = Simulator(params.reference(), b.profile, "no-backlash", Options(rtol=1e-6, atol=1e-8)).run(+1)
+    assert rows[b.case_id]["engagement_time_s"] == fresh.engagement_time_s
+    assert rows[b.case_id]["clonk_max_rad_s"] == fresh.clonk().max_rad_s
+    assert rows[b.case_id]["engagement_time_s"] != rows[a.case_id]["engagement_time_s"]  # it ran b, not a
+    assert rows[b.case_id]["profile"] == str(other) and rows[b.case_id]["profile_sha"] == sweep.profile_sha(b.profile)
+
+
+def test_no_second_bump_is_an_empty_cell_not_a_failed_row(tmp_path):
+    """Regression: a run whose second-bump ratio is None (blocking took no time) was written as a failed row
+    (float(None)). A real Result, with its blocking stage shrunk to zero length."""
+    res = Simulator(params.reference(), profiles.constant(10e6), "no-backlash", Options(rtol=1e-6, atol=1e-8)).run(+1)
+    full = sweep.result_columns(res)
+    assert full["second_bump_ratio"] == res.second_bump_ratio() > 0
+    stages = [dict(s, end_s=s["start_s"]) if s["name"] == "blocking" else s for s in res.stages]
+    none = dataclasses.replace(res, stages=stages)
+    assert none.second_bump_ratio() is None
+    cols = sweep.result_columns(none)
+    assert cols["second_bump_ratio"] is None
+    assert {k: v for k, v in cols.items() if k != "second_bump_ratio"} == {
+        k: v for k, v in full.items() if k != "second_bump_ratio"}
+    # in the table: an empty cell in a row that is ok
+    grid = sweep.make_grid(pressure="10MPa", chamfer="+", variant="no-backlash")
+    case = grid.cases()[0]
+    table = sweep._Table(tmp_path / sweep.SWEEP_CSV, grid.header(), {case.case_id})
+    table.append({**case.fields(), **cols, "status": "ok"})
+    table.close()
+    (row,) = rows(tmp_path)
+    assert row["status"] == "ok" and row["second_bump_ratio"] == "" and float(row["engagement_time_s"]) > 0
+    assert "nan" not in sweep._report(grid, _summary(), [row])
+
+
+def _summary():
+    return {"counts": {"total": 1, "ok": 1, "failed": 0, "resumed": 0, "computed": 1}, "wall_s": 1.0,
+            "runs_per_second": None, "workers": 1, "engine": "local", "worker_stats": []}
 
 
 def test_missing_dask_is_a_clear_input_error(tmp_path, monkeypatch):
@@ -177,6 +307,23 @@ def test_resume_recomputes_only_missing_failed_and_torn_rows(local_sweep, tmp_pa
     assert (out / "sweep.csv").read_text().count("\n") == 5
     again = sweep.run_sweep(sweep.make_grid(**SMALL), out, progress=False)  # nothing left to do
     assert again["counts"]["computed"] == 0 and again["counts"]["resumed"] == 4 and again["engine"] is None
+
+
+def test_profiles_added_to_an_old_pressure_sweep_resume_its_rows(local_sweep, tmp_path):
+    """Old constant-pressure rows keep their ids: adding a --profile axis computes only the profile cases."""
+    src, _ = local_sweep
+    out = tmp_path / "mixed"
+    shutil.copytree(src, out)
+    s = sweep.run_sweep(sweep.make_grid(**SMALL, profile="two_level"), out, workers=1, progress=False)
+    assert s["counts"] == {"total": 6, "ok": 6, "failed": 0, "resumed": 4, "computed": 2}
+    old, new = results(src), results(out)
+    assert all(new[k] == {**v, "profile": "", "profile_sha": ""} for k, v in old.items())
+    shaped = [r for k, r in new.items() if k not in old]
+    assert [r["profile"] for r in shaped] == ["two_level", "two_level"] and all("-v2-" in r["case_id"] for r in shaped)
+    assert {r["chamfer"] for r in shaped} == {"+", "-"} and all(float(r["engagement_time_s"]) > 0 for r in shaped)
+    header = sweep.read_rows(out / sweep.SWEEP_CSV)[0]
+    assert header[3:6] == ["pressure_pa", "profile", "profile_sha"]
+    assert "two_level" in (out / "report.md").read_text()
 
 
 # ----------------------------------------------------------------------------- interruption
