@@ -58,6 +58,12 @@ def test_calibrate_writes_a_valid_model(tmp_path, capsys):
     assert p.crank.k == pytest.approx(data["fit"]["crank.k"]["final"], rel=1e-5)
 
 
+def _bad_profile(tmp_path):
+    f = tmp_path / "bad_profile.toml"
+    f.write_text('[profile]\nkind = "piecewise_linear"\ntimes = [0.0, 0.01, 0.01]\npressures = [1e6, 2e6, 3e6]\n')
+    return str(f)
+
+
 def _bad_model(tmp_path, old, new):
     assert old in REF_TEXT
     f = tmp_path / "bad.toml"
@@ -83,6 +89,9 @@ def _bad_model(tmp_path, old, new):
     (lambda t: ["simulate", "--pressure", "20MPa"], "p_max"),
     (lambda t: ["simulate", "--pressure", "two"], "--pressure"),
     (lambda t: ["simulate", "--pressure", "nan"], "--pressure"),
+    (lambda t: ["simulate", "--pressure", ""], "--pressure: cannot read pressure ''"),  # not the 2 MPa default
+    (lambda t: ["simulate", "--profile", ""], "--profile: empty"),
+    (lambda t: ["simulate", "--profile", _bad_profile(t)], "profile.times[2]"),
     (lambda t: ["simulate", "--profile", str(t / "nope.toml")], "nope.toml"),
     (lambda t: ["simulate", "--pressure", "2MPa", "--profile", "step"], "--profile"),
     (lambda t: ["simulate", "--chamfer", "x"], "--chamfer"),
@@ -151,6 +160,21 @@ def test_simulate_json_contract(tmp_path, capsys):
     import scipy.io
     mat = scipy.io.loadmat(out / "trajectories.mat")
     assert "omega_SH1" in mat and "t" in mat
+
+
+def test_simulate_runs_a_profile_file_written_by_to_toml(tmp_path, capsys):
+    """What an optimiser writes (Profile.to_toml) is what `dctctrl simulate --profile FILE` runs."""
+    from dctctrl import profiles
+
+    prof = profiles.piecewise_linear([0.0, 0.004, 0.012, 0.03], [9.5e6, 9.5e6, 5.25e6, 5.25e6])
+    path = tmp_path / "optimum.toml"
+    path.write_text(prof.to_toml())
+    out = tmp_path / "sim"
+    assert main(["simulate", "--profile", str(path), "--rtol", "1e-6", "--atol", "1e-8", "--out", str(out),
+                 "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["profile"] == prof.to_dict() and data["pressure_pa"] == 9.5e6
+    assert 0.01 < data["engagement_time_s"] < 0.05 and (out / "summary.json").exists()
 
 
 def test_simulate_neighbours_reports_the_clonk_spread(tmp_path, capsys):
