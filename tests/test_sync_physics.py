@@ -290,9 +290,10 @@ def test_chamber_pressure_follows_compressibility(x, p, p_L, opening, v, source)
     assert rate == pytest.approx(AC.bulk_modulus / V * (Q - dV), rel=1e-9, abs=tol)
     if v == 0.0:
         assert rate == pytest.approx(AC.bulk_modulus / V * Q, rel=1e-9, abs=tol)
-    books = float(comp.input_power(s)) - float(comp.dissipation(s))
-    assert books == pytest.approx(p * Q, rel=1e-9, abs=1e-12 * abs(p_L - p) * abs(Q))
-    assert books == pytest.approx(float(comp.stored_power(s)) + p * dV, rel=1e-9, abs=1e-12 * p * (abs(Q) + abs(dV)))
+    books = float(comp.input_power(s)) - float(comp.dissipation(s))  # p_src Q - (p_src - p) Q: cancels
+    tol = 1e-14 * (max(p_L, p) * abs(Q) + p * abs(dV))
+    assert books == pytest.approx(p * Q, rel=1e-9, abs=tol)
+    assert books == pytest.approx(float(comp.stored_power(s)) + p * dV, rel=1e-9, abs=tol)
 
 
 # ----------------------------------------------------------------------------- detent, end stop
