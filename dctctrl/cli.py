@@ -5,7 +5,13 @@ The only module that parses arguments, prints and sets exit codes:
 * 0 success;
 * 2 bad input (parameter file, targets, option) -- one line on stderr;
 * 3 a solver failed -- one line saying where and what to try;
-* 130 interrupted.
+* 130 interrupted;
+* 141 stdout was closed early (``dctctrl ... --json | head``): quietly, as a process ended by SIGPIPE.
+
+A results folder is written only where nothing is, into an empty folder, or over
+a folder dctctrl wrote itself (:mod:`dctctrl.outdir`); anything else is bad input.
+Figures are drawn with matplotlib's Agg backend, selected by :func:`main` (importing
+the library leaves the caller's backend alone).
 
 ``--json`` prints exactly one JSON object on stdout and nothing else there.
 """
@@ -13,20 +19,23 @@ The only module that parses arguments, prints and sets exit codes:
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
 import json
+import os
 import sys
 import tomllib
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 
 from dctctrl import calibrate as cal
 from dctctrl import linear, metrics, params, profiles, report, simulate
 from dctctrl.errors import InputError, SolverError
+from dctctrl.outdir import check_target
 from dctctrl.powertrain import build, propshaft_bodies
+from dctctrl.resources import experiment_names
 
-EXPERIMENTS_DIR = params.MODELS_DIR.parent / "experiments"
 RESULTS_DIR = Path("results")
 
 
@@ -45,8 +54,15 @@ def _variant(args) -> str:
     return "backlash" if args.backlash else "no-backlash"
 
 
+def _out(args, default: Path) -> Path:
+    """The results folder (``--out`` or ``default``), refused before any work if it holds foreign files."""
+    out = Path(args.out) if args.out else default
+    check_target(out)
+    return out
+
+
 def _out_dir(args, command: str, p: params.PowertrainParams, variant: str) -> Path:
-    return Path(args.out) if args.out else RESULTS_DIR / command / f"{p.name}-{variant}"
+    return _out(args, RESULTS_DIR / command / f"{p.name}-{variant}")
 
 
 def _emit(args, summary: dict, text: str) -> None:
@@ -56,8 +72,8 @@ def _emit(args, summary: dict, text: str) -> None:
 def cmd_modes(args) -> None:
     p = _load(args.model)
     variant = _variant(args)
-    model, op, ma = linear.analyse(p, variant)
     out = _out_dir(args, "modes", p, variant)
+    model, op, ma = linear.analyse(p, variant)
     rows = report.mode_rows(ma)
     with report.results_folder(out) as tmp:
         report.write_csv(tmp / "modes.csv", report.MODE_HEADER, rows)
@@ -83,13 +99,13 @@ def cmd_modes(args) -> None:
 def cmd_bode(args) -> None:
     p = _load(args.model)
     variant = _variant(args)
+    out = _out_dir(args, "bode", p, variant)
     model = build(p, variant)
     sys_lin = linear.linearize(model, p)
     inputs = ["T_e", "T_sync"]
     outputs = [f"omega_{b}" for b in propshaft_bodies(p)]
     f_hz = np.logspace(np.log10(args.fmin), np.log10(args.fmax), args.points)
     resp = linear.frequency_response(sys_lin, inputs, outputs, f_hz)
-    out = _out_dir(args, "bode", p, variant)
     with report.results_folder(out) as tmp:
         report.plot_bode(resp, inputs, outputs, tmp / "bode.png",
                          f"{p.name} ({variant}): engine and synchronizer torque to propshaft element speeds")
@@ -117,6 +133,7 @@ def cmd_bode(args) -> None:
 def cmd_calibrate(args) -> None:
     p = _load(args.model)
     variant = _variant(args)
+    out = _out_dir(args, "calibrate", p, variant)
     column = "table1_backlash.csv" if args.backlash else "table1_no_backlash.csv"
     targets_path = Path(args.targets or params.MODELS_DIR / column)
     targets = cal.read_targets(targets_path)
@@ -125,7 +142,6 @@ def cmd_calibrate(args) -> None:
     res = cal.calibrate(p, targets, fit, variant, prior_weight=args.prior_weight, max_nfev=args.max_nfev)
     note = f"dctctrl calibrate vs {targets_path.name}"
     text = cal.rewrite_toml(Path(p.source).read_text(), res.final, note)
-    out = _out_dir(args, "calibrate", p, variant)
     bnds = params.bounds(p)
     rows = [[r["target_hz"], f"{r['model_hz']:.2f}", f"{100 * r['deviation']:+.2f}",
              "" if r["target_damping"] is None else f"{100 * r['target_damping']:.3f}",
@@ -182,10 +198,10 @@ def cmd_simulate(args) -> None:
     variant = _variant(args)
     prof = _profile(args, p)
     chamfer = +1 if args.chamfer == "+" else -1
+    tag = f"{prof.max_pressure() / 1e6:g}MPa" if prof.kind == "constant" else Path(prof.source).stem
+    out = _out(args, RESULTS_DIR / "simulate" / f"{p.name}-{variant}-{tag}")
     sim = simulate.Simulator(p, prof, variant, _options(args))
     res = sim.run(chamfer)
-    tag = f"{prof.max_pressure() / 1e6:g}MPa" if prof.kind == "constant" else Path(prof.source).stem
-    out = Path(args.out) if args.out else RESULTS_DIR / "simulate" / f"{p.name}-{variant}-{tag}"
     summary = {**res.summary(), "results_dir": str(out)}
     line = ""
     if args.neighbours:
@@ -212,7 +228,7 @@ def cmd_bench(args) -> None:
     from dctctrl import bench
 
     p = _load(args.model)
-    out = Path(args.out) if args.out else RESULTS_DIR / "bench" / p.name
+    out = _out(args, RESULTS_DIR / "bench" / p.name)
     res = bench.run(p, quick=args.quick, progress=lambda msg: print(msg, file=sys.stderr))
     summary = {**res["summary"], "results_dir": str(out)}
     keys = ["case", "method", "wall_s", "engagement_time_rel", "clonk_rel", "final_state_rel"]
@@ -227,14 +243,13 @@ def cmd_bench(args) -> None:
 
 
 def cmd_run(args) -> None:
-    path = EXPERIMENTS_DIR / f"{args.experiment}.py"
-    if not path.exists():
-        known = sorted(q.stem for q in EXPERIMENTS_DIR.glob("*.py") if not q.stem.startswith("_"))
-        raise InputError(f"unknown experiment {args.experiment!r} (known: {', '.join(known)})")
-    spec = importlib.util.spec_from_file_location(f"dctctrl_experiment_{args.experiment}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    out = Path(args.out) if args.out else RESULTS_DIR / args.experiment
+    """An experiment shipped in ``dctctrl.experiments``, by name only: a path is never executed."""
+    known = experiment_names()
+    if args.experiment not in known:
+        raise InputError(f"dctctrl run: unknown experiment {args.experiment!r}; it takes one of the names "
+                         f"{', '.join(known)} (not a path)")
+    out = _out(args, RESULTS_DIR / args.experiment)
+    module = importlib.import_module(f"dctctrl.experiments.{args.experiment}")
     with report.results_folder(out) as tmp:
         summary = module.run(tmp, quick=args.quick)
         summary["results_dir"] = str(out)
@@ -251,7 +266,7 @@ def cmd_sweep(args) -> None:
     variant = "backlash" if args.backlash else (args.variant or sweep.DEFAULT_VARIANT)
     grid = sweep.make_grid(args.model, pressure=args.pressure, chamfer=args.chamfer, variant=variant,
                            param=args.param, rtol=args.rtol, atol=args.atol, compiled=args.compiled)
-    out = Path(args.out) if args.out else RESULTS_DIR / "sweep" / grid.model
+    out = Path(args.out) if args.out else RESULTS_DIR / "sweep" / grid.model  # run_sweep checks it
     try:
         summary = sweep.run_sweep(grid, out, workers=args.workers, scheduler=args.scheduler)
     except sweep.SweepStopped as exc:
@@ -353,8 +368,8 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     sp.set_defaults(func=cmd_bench)
 
-    sp = sub.add_parser("run", help="run an experiment from experiments/")
-    sp.add_argument("experiment", help="experiment name (file stem in experiments/)")
+    sp = sub.add_parser("run", help="run an experiment shipped with dctctrl (experiments/)")
+    sp.add_argument("experiment", help=f"experiment name: {', '.join(experiment_names())}")
     sp.add_argument("--quick", action="store_true", help="small, fast version (smoke test)")
     sp.add_argument("--out", help="results folder")
     sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -380,11 +395,20 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns the exit code (see the module docstring)."""
+    matplotlib.use("Agg")  # figures go to files; the command line, not the library, picks the backend
     try:
         args = make_parser().parse_args(argv)
         if getattr(args, "command", None) == "bode" and args.fmin >= args.fmax:
             raise InputError(f"dctctrl bode: --fmin {args.fmin:g} must be below --fmax {args.fmax:g}")
         args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handlers below, not at interpreter exit
+    except BrokenPipeError:
+        # the reader of stdout is gone (``| head``): no traceback, and none at exit when Python flushes stdout
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return 141
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

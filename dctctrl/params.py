@@ -21,9 +21,10 @@ from pathlib import Path
 from typing import Any
 
 from dctctrl.errors import InputError
+from dctctrl.resources import package_dir
 
-#: Directory of the parameter sets shipped with the package source tree.
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+#: Directory of the parameter sets shipped with the package (``models/`` in a checkout).
+MODELS_DIR = package_dir("dctctrl.models")
 #: The built-in reference model.
 REFERENCE_MODEL = MODELS_DIR / "reference.toml"
 

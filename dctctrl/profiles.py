@@ -61,9 +61,10 @@ import numpy as np
 
 from dctctrl.errors import InputError
 from dctctrl.params import read_toml, resolve_named
+from dctctrl.resources import package_dir
 
-#: Directory of the profiles shipped with the package source tree.
-CONTROLLERS_DIR = Path(__file__).resolve().parent.parent / "controllers"
+#: Directory of the profiles shipped with the package (``controllers/`` in a checkout).
+CONTROLLERS_DIR = package_dir("dctctrl.controllers")
 
 #: Pressure units accepted by :func:`parse_pressure` (lower case) -> Pa.
 PRESSURE_UNITS = {

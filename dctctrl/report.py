@@ -1,43 +1,20 @@
-"""Results on disk: atomic result folders, CSV/JSON tables and report figures."""
+"""Results on disk: atomic result folders, CSV/JSON tables and report figures.
+
+Importing this module leaves matplotlib's backend alone; the command line selects Agg.
+"""
 
 from __future__ import annotations
 
 import csv
 import json
-import shutil
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from dctctrl.linear import ModalAnalysis  # noqa: E402
-from dctctrl.metrics import CLONK_BAND_HZ  # noqa: E402
-
-
-@contextmanager
-def results_folder(path: str | Path):
-    """Write a results folder atomically.
-
-    Yields a temporary sibling folder; on success it replaces ``path`` in one
-    rename, on any exception it is removed, so a failed or interrupted run
-    never leaves a half-written folder behind.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if path.exists():
-        shutil.rmtree(path)
-    tmp.rename(path)
+from dctctrl.linear import ModalAnalysis
+from dctctrl.metrics import CLONK_BAND_HZ
+from dctctrl.outdir import results_folder  # noqa: F401 - report.results_folder, as the commands use it
 
 
 def write_json(path: Path, data: dict) -> None:

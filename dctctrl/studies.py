@@ -12,16 +12,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from dctctrl import metrics, profiles, report  # noqa: E402
-from dctctrl.powertrain import STAGES  # noqa: E402
-from dctctrl.profiles import Profile  # noqa: E402
-from dctctrl.simulate import Options, Result, Simulator  # noqa: E402
+from dctctrl import metrics, profiles, report
+from dctctrl.powertrain import STAGES
+from dctctrl.profiles import Profile
+from dctctrl.simulate import Options, Result, Simulator
 
 #: Quick-mode solver settings (about 3-4 s a run).
 QUICK_OPTIONS = Options(rtol=1e-6, atol=1e-8)

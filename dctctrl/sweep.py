@@ -46,6 +46,7 @@ import numpy as np
 from dctctrl import params as params_mod
 from dctctrl import profiles
 from dctctrl.errors import InputError
+from dctctrl.outdir import check_target, mark
 from dctctrl.powertrain import VARIANTS, propshaft_bodies
 
 SWEEP_CSV = "sweep.csv"
@@ -574,7 +575,8 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
     Parameters
     ----------
     grid : from :func:`make_grid`.
-    out : the results folder; created if missing, and resumed if it holds a ``sweep.csv``.
+    out : the results folder; created if missing, and resumed if it holds a ``sweep.csv``. It must be absent,
+        empty or a folder dctctrl wrote (with :data:`dctctrl.outdir.MARKER`, written when a sweep starts).
     workers : local worker processes (default 2); not with ``scheduler``.
     scheduler : a Dask scheduler address (``tcp://host:port``): run on that cluster instead.
     progress : show a tqdm progress bar on stderr (default: when stderr is a terminal).
@@ -582,7 +584,8 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
     Raises
     ------
     InputError
-        Bad ``workers``/``scheduler``, Dask missing or the scheduler unreachable (before anything is written).
+        Bad ``workers``/``scheduler``, Dask missing, the scheduler unreachable, or ``out`` holds files
+        dctctrl did not write (before anything is written).
     SweepStopped
         Ctrl-C (``exit_code`` 130) or a dead local worker (3); the finished rows are in ``sweep.csv``.
     """
@@ -592,8 +595,7 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
     if workers < 1:
         raise InputError(f"--workers must be a positive integer, got {workers}")
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
+    check_target(out)
     table_path = out / SWEEP_CSV
     if table_path.exists():
         header = read_rows(table_path)[0]
@@ -621,6 +623,7 @@ def _execute(grid, cases, ids, out, table_path, engine, progress) -> dict:
 
     total = len(cases)
     out.mkdir(parents=True, exist_ok=True)
+    mark(out)
     table = _Table(table_path, grid.header(), ids)
     resumed = set(table.done)
     todo = [c for c in cases if c.case_id not in resumed]

@@ -1,32 +1,24 @@
 """Smoke tests of the engagement experiments in quick mode.
 
-Each experiment file is loaded by location, as ``dctctrl run`` does, and its
-``run(tmp_path, quick=True)`` is checked for its files and a sensible summary.
-Every test simulates engagements (about 5-15 s each on two cores, under a minute
-for the file); set ``DCTCTRL_SKIP_SLOW=1`` to skip them.
+Each experiment is imported from ``dctctrl.experiments`` by name, as ``dctctrl run``
+does, and its ``run(tmp_path, quick=True)`` is checked for its files and a sensible
+summary. Every test simulates engagements (about 5-15 s each on two cores, under a
+minute for the file): they are marked ``slow`` (``pytest -m "not slow"`` skips them).
 """
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import json
 import math
-import os
 
 import pytest
 
-from dctctrl import params
-
-EXPERIMENTS = params.MODELS_DIR.parent / "experiments"
-
-slow = pytest.mark.skipif(os.environ.get("DCTCTRL_SKIP_SLOW") == "1",
-                          reason="simulates engagements; DCTCTRL_SKIP_SLOW=1")
+slow = pytest.mark.slow
 
 
 def _run(name, tmp_path):
-    spec = importlib.util.spec_from_file_location(f"dctctrl_experiment_{name}", EXPERIMENTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = importlib.import_module(f"dctctrl.experiments.{name}")
     summary = module.run(tmp_path, quick=True)
     json.dumps(summary)  # JSON-able, as cmd_run writes it
     return summary

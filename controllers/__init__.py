@@ -1,0 +1,1 @@
+"""The pressure profiles shipped with dctctrl (data files only)."""
