@@ -12,7 +12,8 @@ events and profile breakpoints). Both return the quadratures of
   rtol=1e-4, atol=1e-7)``), for benchmarks and independent checks.
 
 :func:`compiled` turns CasADi functions into C, compiled once per machine and
-kept in :func:`cache_dir`; ``Cvodes.build(..., compiled=True)`` runs CVODES on
+kept in :func:`cache_dir` (private to the user, mode 0700; a library is loaded
+only if it matches the hashes recorded when it was built); ``Cvodes.build(..., compiled=True)`` runs CVODES on
 the compiled right-hand side, Jacobian and quadratures. The C code performs
 the same floating-point operations in the same order as CasADi's virtual
 machine (no contraction into fused multiply-adds), so results do not change.
@@ -21,8 +22,10 @@ machine (no contraction into fused multiply-adds), so results do not change.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
 import time
@@ -90,6 +93,66 @@ def cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "dctctrl"
 
 
+def private_cache_dir() -> Path:
+    """:func:`cache_dir`, created if missing, as a folder only its owner can use (mode 0700).
+
+    A looser mode of an existing folder is tightened to 0700.
+
+    Raises
+    ------
+    SolverError
+        The folder is a symlink, not a folder, or belongs to another user (nothing is loaded from it).
+    """
+    d = cache_dir()
+    d.mkdir(parents=True, exist_ok=True, mode=0o700)
+    st = os.lstat(d)
+    if not stat.S_ISDIR(st.st_mode):
+        raise SolverError(f"compiled-code cache {d} is not a folder (a symlink or a file)")
+    if st.st_uid != os.getuid():
+        raise SolverError(f"compiled-code cache {d} belongs to another user (uid {st.st_uid})")
+    if stat.S_IMODE(st.st_mode) != 0o700:
+        os.chmod(d, 0o700)
+    return d
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _record_path(lib: Path) -> Path:
+    """The record beside a library: the hashes of the C source and of the library as built."""
+    return lib.with_name(lib.name + ".json")
+
+
+def _verified(lib: Path, source_sha256: str) -> bool:
+    """Whether ``lib`` is the library built from the source with hash ``source_sha256``, unchanged since."""
+    try:
+        if lib.is_symlink() or not lib.is_file():
+            return False
+        record = json.loads(_record_path(lib).read_text())
+        return (isinstance(record, dict) and record.get("source_sha256") == source_sha256
+                and record.get("library_sha256") == _sha256(lib.read_bytes()))
+    except (OSError, ValueError):
+        return False
+
+
+def _build(cc: str, flags: tuple, source: str, lib: Path, name: str) -> None:
+    """Compile ``source`` into ``lib`` and record its hashes beside it, each file renamed into place."""
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+        (Path(tmp) / "fn.c").write_text(source)
+        # relative names and cwd=tmp: the library does not depend on the temporary folder's name
+        run = subprocess.run([cc, "-shared", "-fPIC", *flags, "-o", lib.name, "fn.c", "-lm"],
+                             capture_output=True, text=True, cwd=tmp)
+        if run.returncode != 0:
+            raise SolverError(f"compiling {name} failed: {run.stderr.strip()[:500]}")
+        out = Path(tmp) / lib.name
+        record = Path(tmp) / "record.json"
+        record.write_text(json.dumps({"function": name, "source_sha256": _sha256(source.encode()),
+                                      "library_sha256": _sha256(out.read_bytes())}) + "\n")
+        os.replace(out, lib)
+        os.replace(record, _record_path(lib))
+
+
 def compiler() -> str | None:
     """The C compiler :func:`compiled` uses (``$CC``, else ``cc``), or ``None`` if there is none."""
     return shutil.which(os.environ.get("CC", "cc"))
@@ -101,12 +164,15 @@ def compiled_library(functions: list[ca.Function], flags: tuple = CFLAGS) -> Pat
     The key is a hash of the generated C source, the compiler, its flags and the
     CasADi version: the same functions are compiled once per machine. A library
     is written under a temporary name and renamed into place, so concurrent
-    processes never load a partial file.
+    processes never load a partial file. Beside it, ``<library>.json`` records the
+    SHA-256 of the C source and of the library; a cached library is returned only
+    if both match (the source generated now, the library's bytes now), otherwise
+    it is compiled again. The cache folder is private (:func:`private_cache_dir`).
 
     Raises
     ------
     SolverError
-        No C compiler, or the compilation failed.
+        No C compiler, the cache folder is not the user's own, or the compilation failed.
     """
     cc = compiler()
     if cc is None:
@@ -116,19 +182,9 @@ def compiled_library(functions: list[ca.Function], flags: tuple = CFLAGS) -> Pat
         gen.add(f)
     source = gen.dump()
     key = hashlib.sha256("\0".join([source, cc, *flags, ca.__version__]).encode()).hexdigest()[:32]
-    lib = cache_dir() / f"{functions[0].name()}-{key}.so"
-    if lib.exists():
-        return lib
-    lib.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
-        src = Path(tmp) / "fn.c"
-        src.write_text(source)
-        out = Path(tmp) / lib.name
-        run = subprocess.run([cc, "-shared", "-fPIC", *flags, "-o", str(out), str(src), "-lm"],
-                             capture_output=True, text=True)
-        if run.returncode != 0:
-            raise SolverError(f"compiling {functions[0].name()} failed: {run.stderr.strip()[:500]}")
-        os.replace(out, lib)
+    lib = private_cache_dir() / f"{functions[0].name()}-{key}.so"
+    if not _verified(lib, _sha256(source.encode())):
+        _build(cc, flags, source, lib, functions[0].name())
     return lib
 
 
