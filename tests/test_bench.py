@@ -2,6 +2,8 @@
 
 import math
 
+import pytest
+
 from dctctrl import bench, params
 
 
@@ -13,6 +15,7 @@ def test_refined_propshaft_keeps_total_inertia_and_compliance():
     assert math.isclose(17 / q.propshaft.k_element, 5 / p.propshaft.k_element)
 
 
+@pytest.mark.slow
 def test_quick_benchmark_reports_every_field():
     res = bench.run(params.reference(), quick=True, progress=lambda msg: None)
     s = res["summary"]
@@ -45,6 +48,7 @@ def test_limit_is_steps_times_cost_per_step():
     assert math.isclose(lim["us_per_step_for_target"], 10.0)
 
 
+@pytest.mark.slow
 def test_equal_accuracy_finds_the_loosest_tolerance_as_accurate_as_a_target():
     p = params.reference()
     opts = bench.Options()
@@ -59,6 +63,7 @@ def test_equal_accuracy_finds_the_loosest_tolerance_as_accurate_as_a_target():
     assert not bench._as_accurate(bench._accuracy(loose, ref), target)  # the default is not that accurate
 
 
+@pytest.mark.slow
 def test_full_run_comparison_reports_the_equal_accuracy_speedup(monkeypatch):
     """The full-run path, with a fast stand-in for the paper's method so that it fits in a test."""
     monkeypatch.setitem(bench.PAPER, "no-backlash", bench.Scipy("LSODA", rtol=1e-6, atol=1e-8))

@@ -26,17 +26,22 @@ def ref():
     return params.reference()
 
 
-def test_backlash_rattle_separates_neighbouring_runs_exponentially(ref):
-    a = run(ref, 10e6, "backlash")
-    b = run(ref, 10e6 * (1 + E.PREDICTABILITY_STEP), "backlash")
+def shared_run(simulator, pressure, variant):
+    """``run`` of the reference model on a shared simulator (the same result, one build)."""
+    return simulator(variant, DEFAULT).run(+1, profile=profiles.constant(pressure))
+
+
+def test_backlash_rattle_separates_neighbouring_runs_exponentially(simulator):
+    a = shared_run(simulator, 10e6, "backlash")
+    b = shared_run(simulator, 10e6 * (1 + E.PREDICTABILITY_STEP), "backlash")
     div = E.predictability(a, b)
     # the separation reaches 5 % of the clonk within the clonk window, growing at > 100 1/s
     assert div.horizon_s < 0.1 and div.lyapunov_1_s > 100, (div.horizon_s, div.lyapunov_1_s)
 
 
-def test_without_backlash_neighbouring_runs_stay_together(ref):
-    a = run(ref, 10e6, "no-backlash")
-    b = run(ref, 10e6 * (1 + E.PREDICTABILITY_STEP), "no-backlash")
+def test_without_backlash_neighbouring_runs_stay_together(simulator):
+    a = shared_run(simulator, 10e6, "no-backlash")
+    b = shared_run(simulator, 10e6 * (1 + E.PREDICTABILITY_STEP), "no-backlash")
     div = E.predictability(a, b)
     assert div.horizon_s == float("inf")
     assert div.distance.max() < 1e-3 * a.clonk().max_rad_s

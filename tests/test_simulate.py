@@ -26,10 +26,15 @@ def ref():
     return params.reference()
 
 
+def shared_run(simulator, pressure, variant="no-backlash", chamfer=+1, options=FAST):
+    """``run`` of the reference model on a shared simulator (the same result, one build)."""
+    return simulator(variant, options).run(chamfer, profile=profiles.constant(pressure))
+
+
 @pytest.fixture(scope="module")
-def runs(ref):
+def runs(simulator):
     """No-backlash engagements at 1-5 and 10 MPa."""
-    return {mpa: run(ref, mpa * 1e6) for mpa in (1, 2, 3, 4, 5, 10)}
+    return {mpa: shared_run(simulator, mpa * 1e6) for mpa in (1, 2, 3, 4, 5, 10)}
 
 
 def test_engagement_times_match_paper_section_4_1(runs):
@@ -41,9 +46,9 @@ def test_engagement_times_match_paper_section_4_1(runs):
     assert all(a > b for a, b in zip(seq, seq[1:])), seq
 
 
-def test_every_stage_transition_fires_in_order(runs, ref):
+def test_every_stage_transition_fires_in_order(runs, simulator):
     """Every stage is visited, first visits in the order of STAGES, ending engaged; no gaps."""
-    for r in [*runs.values(), run(ref, 10e6, chamfer=-1), run(ref, 10e6, "backlash")]:
+    for r in [*runs.values(), shared_run(simulator, 10e6, chamfer=-1), shared_run(simulator, 10e6, "backlash")]:
         names = [s["name"] for s in r.stages]
         first = sorted(set(names), key=names.index)
         assert first == list(STAGES) and names[-1] == "engaged", names
@@ -125,12 +130,12 @@ def test_first_stage_agrees_with_scipy_radau(ref):
     assert np.max(np.abs(sol.y[:, -1] - xf) / scale) < 1e-5
 
 
-def test_backlash_carries_more_clonk_than_no_backlash_at_10_mpa(ref, runs):
-    assert run(ref, 10e6, "backlash").clonk().max_rad_s > runs[10].clonk().max_rad_s
+def test_backlash_carries_more_clonk_than_no_backlash_at_10_mpa(simulator, runs):
+    assert shared_run(simulator, 10e6, "backlash").clonk().max_rad_s > runs[10].clonk().max_rad_s
 
 
 @pytest.mark.parametrize("variant", ["no-backlash", "backlash"])
-def test_output_path_matches_the_output_function(ref, monkeypatch, variant):
+def test_output_path_matches_the_output_function(simulator, monkeypatch, variant):
     """Every stored chunk of a real 10 MPa run: the vectorised outputs against ``out`` sample by sample."""
     stored = []
     store = Simulator._store
@@ -140,7 +145,7 @@ def test_output_path_matches_the_output_function(ref, monkeypatch, variant):
         stored.append((st, X, p.copy(), np.asarray(tg, float) - t0, t0, ys[-1]))
 
     monkeypatch.setattr(Simulator, "_store", spy)
-    run(ref, 10e6, variant)
+    shared_run(simulator, 10e6, variant)
     assert {s[0].name for s in stored} == set(STAGES)
     for st, X, p, tau, t0, Y in stored:
         assert Y.shape == (len(st.out_names), X.shape[1])
@@ -151,9 +156,9 @@ def test_output_path_matches_the_output_function(ref, monkeypatch, variant):
             assert np.all(np.abs(Y[:, k] - direct) <= 1e-12 * scale), (st.name, k)
 
 
-def test_outputs_split_into_state_terms_and_casadi(ref):
+def test_outputs_split_into_state_terms_and_casadi(simulator):
     """Body speeds and angles mostly go through numpy; the contact forces and torques through CasADi."""
-    sim = Simulator(ref, profiles.constant(10e6), "no-backlash", FAST)
+    sim = simulator("no-backlash", FAST)
     for st in sim.stages.values():
         numpy_side = {st.out_names[i] for i in st._scaled}
         casadi_side = {st.out_names[i] for i in st._nonlinear}
@@ -175,6 +180,7 @@ def test_solver_counters_are_per_run_and_add_up(ref):
 
 
 @pytest.mark.skipif(integrators.compiler() is None, reason="no C compiler")
+@pytest.mark.slow
 def test_compiled_stage_functions_give_the_same_engagement(ref, tmp_path, monkeypatch):
     """Options(compiled=True): the same samples, to the bit, and the same step counts, from a fresh cache."""
     monkeypatch.setenv("DCTCTRL_CACHE", str(tmp_path))

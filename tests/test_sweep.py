@@ -143,6 +143,7 @@ def test_local_pool_runs_the_grid_and_writes_the_results_folder(local_sweep):
     assert all(float(x["clonk_max_rad_s"]) == max(float(x[f"clonk_SH{k}_rad_s"]) for k in range(1, 5)) for x in r)
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_identical_results(local_sweep, tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     out_local, _ = local_sweep
@@ -154,6 +155,7 @@ def test_dask_local_cluster_gives_identical_results(local_sweep, tmp_path):
     assert results(tmp_path / "dask") == results(out_local)  # every number, to the last digit
 
 
+@pytest.mark.slow
 def test_compiled_sweep_gives_identical_results(local_sweep, tmp_path):
     """Compiled stage functions are how, not what: same case ids, every number to the last digit."""
     out_local, _ = local_sweep
@@ -246,6 +248,7 @@ def _resume_completes(out, kept, capsys):
     assert len(final) == STOP_N and all(final[k] == v for k, v in kept.items())  # finished rows untouched
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_finished_runs_and_resume_completes(tmp_path, capsys):
     out = tmp_path / "sigint"
     proc = _start(out, tmp_path)
@@ -255,6 +258,7 @@ def test_ctrl_c_keeps_finished_runs_and_resume_completes(tmp_path, capsys):
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the pool's workers")
+@pytest.mark.slow
 def test_killed_worker_keeps_finished_runs_and_resume_completes(tmp_path, capsys):
     out = tmp_path / "sigkill"
     proc = _start(out, tmp_path)
