@@ -42,17 +42,27 @@ def check_target(path: str | Path) -> None:
     Raises
     ------
     InputError
-        ``path`` is a file or a symlink, or a non-empty folder without :data:`MARKER`;
-        one line naming it. Nothing is changed.
+        ``path`` is a file or a symlink, a non-empty folder without :data:`MARKER`, or
+        cannot be a folder (a parent is a file, the folder cannot be read); one line
+        naming it. Nothing is changed.
     """
     path = Path(path)
     if not os.path.lexists(path):
+        parent = path.parent
+        while not os.path.lexists(parent) and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            raise InputError(f"results folder {path}: {parent} is not a folder; nothing was changed")
         return
     if path.is_symlink() or not path.is_dir():
         raise InputError(f"results folder {path}: exists and is not a folder; nothing was changed")
     if (path / MARKER).is_file():
         return
-    if any(path.iterdir()):
+    try:
+        empty = not any(path.iterdir())
+    except OSError as exc:
+        raise InputError(f"results folder {path}: cannot be read ({exc.strerror}); nothing was changed") from None
+    if not empty:
         raise InputError(f"results folder {path}: not empty and not written by dctctrl (no {MARKER} file); "
                          "give another --out or an empty folder; nothing was changed")
 
@@ -82,8 +92,11 @@ def results_folder(path: str | Path):
     """
     path = Path(path)
     check_target(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    except OSError as exc:
+        raise InputError(f"results folder {path}: cannot be created ({exc.strerror})") from None
     try:
         mark(tmp)
         yield tmp

@@ -195,3 +195,10 @@ def test_the_command_line_draws_with_agg(tmp_path):
             "assert main(['modes', '--out', 'm']) == 0\n"
             "print(matplotlib.get_backend())")
     assert _python(code, tmp_path).lower() == "agg"
+
+
+def test_a_results_folder_under_a_file_is_bad_input(tmp_path, capsys):
+    (tmp_path / "afile").write_text("keep me")
+    assert main(["modes", "--out", str(tmp_path / "afile" / "sub")]) == 2
+    _one_error_line(capsys, "afile", "not a folder")
+    assert (tmp_path / "afile").read_text() == "keep me"
