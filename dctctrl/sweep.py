@@ -731,8 +731,7 @@ def _series(grid: Grid, rows: list[dict]) -> dict:
 
 
 def _plot(grid: Grid, ok: list[dict], path: Path) -> None:
-    from dctctrl import report  # noqa: F401 - selects the Agg backend
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the backend is the caller's (the command line selects Agg)
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     for label, (p, t, c) in _series(grid, ok).items():
