@@ -1,7 +1,8 @@
-"""The wheel: built from the checkout, installed in a fresh venv, run from a folder outside the checkout.
+"""The shipped data by package name; the wheel, built from the checkout, installed in a fresh venv and run
+from a folder outside the checkout.
 
-Slow (a wheel build, a venv with dctctrl's dependencies from the package index, and
-a few commands): ``pytest -m "not slow"`` skips it.
+The wheel tests are slow (a wheel build, a venv with dctctrl's dependencies from the
+package index, and a few commands): ``pytest -m "not slow"`` skips them.
 """
 
 import json
@@ -14,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow
+import dctctrl
+from dctctrl import params, profiles, resources
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout holding pyproject.toml
 SOURCES = ("pyproject.toml", "README.md", "dctctrl", "models", "controllers", "experiments")
@@ -56,6 +58,20 @@ def installed(tmp_path_factory):
     return wheel, venv, work, env
 
 
+def test_the_shipped_data_is_found_by_package_name():
+    assert (params.MODELS_DIR / "reference.toml").is_file() and params.REFERENCE_MODEL.is_file()
+    assert {"table1_no_backlash.csv", "table1_backlash.csv"} <= {f.name for f in params.MODELS_DIR.iterdir()}
+    assert profiles.resolve_profile("two_level") == profiles.CONTROLLERS_DIR / "two_level.toml"
+    assert profiles.resolve_profile("two_level").is_file()
+    for name in resources.experiment_names():
+        __import__(f"dctctrl.experiments.{name}")
+    if Path(dctctrl.__file__).resolve().is_relative_to(ROOT):  # a checkout: the top-level folders themselves
+        assert params.MODELS_DIR.resolve() == ROOT / "models"
+        assert profiles.CONTROLLERS_DIR.resolve() == ROOT / "controllers"
+        assert resources.package_dir("dctctrl.experiments").resolve() == ROOT / "experiments"
+
+
+@pytest.mark.slow
 def test_the_wheel_holds_every_model_controller_and_experiment(installed):
     wheel = installed[0]
     names = set(zipfile.ZipFile(wheel).namelist())
@@ -65,6 +81,7 @@ def test_the_wheel_holds_every_model_controller_and_experiment(installed):
             "dctctrl/experiments/table1.py"} <= names
 
 
+@pytest.mark.slow
 def test_the_installed_package_loads_its_own_files(installed):
     _, venv, work, env = installed
     r = _run([venv / "bin" / "python", "-c",
@@ -78,6 +95,7 @@ def test_the_installed_package_loads_its_own_files(installed):
                                       and not Path(f).stem.startswith("_"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args", [["modes", "--json"], ["simulate", "--json"],
                                   ["simulate", "--profile", "two_level", "--json"],
                                   ["run", "table1", "--quick", "--json"]], ids=" ".join)
