@@ -63,6 +63,7 @@ import numpy as np
 from dctctrl import params as params_mod
 from dctctrl import profiles
 from dctctrl.errors import InputError
+from dctctrl.outdir import check_target, mark
 from dctctrl.powertrain import VARIANTS, propshaft_bodies
 
 SWEEP_CSV = "sweep.csv"
@@ -445,19 +446,18 @@ def _message(exc: BaseException) -> str:
 
 
 def result_columns(res) -> dict:
-    """The result columns of a row from a :class:`~dctctrl.simulate.Result`.
+    """The result columns of a row from a :class:`~dctctrl.simulate.Result` (:func:`dctctrl.measures.engagement_measures`).
 
     A measure that does not exist for the run is ``None``, written as an empty
     cell: the second-bump ratio when the blocking or dog-indexing stage took no
-    time (:meth:`~dctctrl.simulate.Result.second_bump_ratio`).
+    time (:func:`dctctrl.measures.second_bump_ratio`).
     """
-    clonk = res.clonk()
-    out = {"engagement_time_s": float(res.engagement_time_s)}
-    for b, v in zip(res.propshaft, clonk.elements_rad_s):
+    m = res.measures()
+    out = {"engagement_time_s": m.engagement_time_s}
+    for b, v in zip(res.propshaft, m.clonk.elements_rad_s):
         out[f"clonk_{b}_rad_s"] = float(v)
-    bump = res.second_bump_ratio()
-    out.update(clonk_max_rad_s=float(clonk.max_rad_s), lockup_impulse_nms=float(res.lockup_impulse_nms()),
-               second_bump_ratio=None if bump is None else float(bump))
+    out.update(clonk_max_rad_s=m.clonk_max_rad_s, lockup_impulse_nms=m.lockup_impulse_nms,
+               second_bump_ratio=m.second_bump_ratio)
     return out
 
 
@@ -711,7 +711,8 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
     Parameters
     ----------
     grid : from :func:`make_grid`.
-    out : the results folder; created if missing, and resumed if it holds a ``sweep.csv``.
+    out : the results folder; created if missing, and resumed if it holds a ``sweep.csv``. It must be absent,
+        empty or a folder dctctrl wrote (with :data:`dctctrl.outdir.MARKER`, written when a sweep starts).
     workers : local worker processes (default 2); not with ``scheduler``.
     scheduler : a Dask scheduler address (``tcp://host:port``): run on that cluster instead.
     progress : show a tqdm progress bar on stderr (default: when stderr is a terminal).
@@ -719,7 +720,8 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
     Raises
     ------
     InputError
-        Bad ``workers``/``scheduler``, Dask missing or the scheduler unreachable (before anything is written).
+        Bad ``workers``/``scheduler``, Dask missing, the scheduler unreachable, or ``out`` holds files
+        dctctrl did not write (before anything is written).
     SweepStopped
         Ctrl-C (``exit_code`` 130) or a dead local worker (3); the finished rows are in ``sweep.csv``.
     """
@@ -729,8 +731,7 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
     if workers < 1:
         raise InputError(f"--workers must be a positive integer, got {workers}")
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
+    check_target(out)
     table_path = out / SWEEP_CSV
     if table_path.exists():
         header = read_rows(table_path)[0]
@@ -758,6 +759,7 @@ def _execute(grid, cases, ids, out, table_path, engine, progress) -> dict:
 
     total = len(cases)
     out.mkdir(parents=True, exist_ok=True)
+    mark(out)
     table = _Table(table_path, grid.header(), ids)
     resumed = set(table.done)
     todo = [c for c in cases if c.case_id not in resumed]
@@ -865,8 +867,7 @@ def _series(grid: Grid, rows: list[dict]) -> dict:
 
 
 def _plot(grid: Grid, ok: list[dict], path: Path) -> None:
-    from dctctrl import report  # noqa: F401 - selects the Agg backend
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # the backend is the caller's (the command line selects Agg)
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     for label, (p, t, c) in _series(grid, ok).items():

@@ -179,7 +179,7 @@ def test_simulate_runs_a_profile_file_written_by_to_toml(tmp_path, capsys):
 
 def test_simulate_neighbours_reports_the_clonk_spread(tmp_path, capsys):
     out = tmp_path / "sim"
-    assert main(["simulate", "--pressure", "10MPa", "--rtol", "1e-6", "--atol", "1e-8", "--neighbours", "2",
+    assert main(["simulate", "--pressure", "10MPa", "--rtol", "1e-8", "--atol", "1e-10", "--neighbours", "2",
                  "--out", str(out), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     nb = data["neighbours"]
