@@ -163,12 +163,12 @@ class Case:
         return (self.model_sha, self.overrides, self.variant, self.rtol, self.atol, self.compiled,
                 self.run_profile.n_segments)
 
-    def fields(self, with_profile: bool | None = None) -> dict:
-        """The case columns of its row; ``with_profile`` adds ``profile`` and ``profile_sha`` (default: if it has one)."""
+    def fields(self) -> dict:
+        """The case columns of its row (``profile`` and ``profile_sha`` only for a non-constant profile)."""
         out = {"case_id": self.case_id, "model": self.model, "variant": self.variant,
                "pressure_pa": float(self.pressure_pa)}
-        if with_profile or (with_profile is None and self.profile is not None):
-            out.update(profile=self.profile_name, profile_sha="" if self.profile is None else profile_sha(self.profile))
+        if self.profile is not None:
+            out.update(profile=self.profile_name, profile_sha=profile_sha(self.profile))
         return {**out, "chamfer": self.chamfer, **{n: float(v) for n, v in self.overrides}, "rtol": self.rtol,
                 "atol": self.atol}
 

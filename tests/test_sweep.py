@@ -14,7 +14,6 @@ import time
 from collections import OrderedDict
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from dctctrl import params, profiles, sweep
