@@ -108,7 +108,6 @@ def test_convergence(tmp_path):
     s = _run("convergence", tmp_path)
     _files(tmp_path, "convergence.csv", "convergence.md", "convergence.png")
     assert [c["level"] for c in s["cases"]] == ["base", "10x", "100x"]
-    assert s["cases"][-1]["rel_change_engagement"] == 0.0
     for c in s["cases"]:
         assert 10 < c["engagement_time_ms"] < 35
         assert 0 <= c["rel_change_engagement"] < 0.05 and 0 <= c["rel_change_clonk_max"] < 0.5

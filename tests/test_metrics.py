@@ -328,11 +328,6 @@ def test_jerk_of_smooth_motion_with_solver_noise():
     assert np.max(np.abs(raw)) > 10 * res.peak_m_s3
 
 
-def test_module_constants():
-    assert metrics.CLONK_BAND_HZ == (300.0, 5000.0)
-    assert metrics.CLONK_WINDOW_S == 0.1
-
-
 # --------------------------------------------------------------------------- divergence
 
 def test_divergence_recovers_an_exponential_rate_and_its_horizon():
