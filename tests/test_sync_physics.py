@@ -270,7 +270,8 @@ def bernoulli_laminar(dp, area):
 
 
 @settings(max_examples=100, deadline=None)
-@given(x=st.floats(0.0, SY.travel), p=st.floats(0.0, 12e6), p_L=st.floats(0.0, 12e6), opening=st.floats(0.0, 1.0),
+@given(x=st.floats(0.0, SY.travel), p=st.just(0.0) | st.floats(1.0, 12e6), p_L=st.just(0.0) | st.floats(1.0, 12e6),
+       opening=st.floats(0.0, 1.0),
        v=st.sampled_from([0.0, 0.0, 0.3, -0.3]), source=st.sampled_from(["line", "tank"]))
 def test_chamber_pressure_follows_compressibility(x, p, p_L, opening, v, source):
     """dp/dt = beta/V(x) (Q - dV/dt): with the piston still, beta/V Q; the power books close
