@@ -72,8 +72,7 @@ def clonk(res) -> metrics.Clonk:
 
 def jerk_peak_m_s3(res) -> float:
     """Peak vehicle jerk over the run [m/s^3] (:func:`dctctrl.metrics.jerk` of the wheel's ground speed)."""
-    radius = res.wheel_radius_m
-    return float(metrics.jerk(res.t, res.signals["omega_T"] * radius).peak_m_s3)
+    return float(metrics.jerk(res.t, res.signals["omega_T"] * res.wheel_radius_m).peak_m_s3)
 
 
 @dataclass(frozen=True)
@@ -111,6 +110,6 @@ def engagement_measures(res) -> Measures:
         slip_at_lockup_rad_s=float(res.lockup["slip_before_rad_s"]),
         second_bump_ratio=None if sbr is None else float(sbr),
         clonk=clonk(res),
-        jerk_peak_m_s3=jerk_peak_m_s3(res) if getattr(res, "wheel_radius_m", None) else None,
+        jerk_peak_m_s3=None if res.wheel_radius_m is None else jerk_peak_m_s3(res),
         energy_residual_rel=float(res.audit["residual_rel"]),
     )

@@ -581,12 +581,12 @@ class PiecewiseConstant(Profile):
 
 
 @dataclass(frozen=True)
-class PiecewiseLinear(Profile):
+class PiecewiseLinear(Table):
     """Linear between the knots ``(times[i], pressures[i])``, holding the last value; fixed shape.
 
-    ``times`` start at 0 and strictly increase. Collinear knots and flat runs stay
-    separate segments, so :attr:`n_segments` is ``len(times)`` whatever the
-    pressures (the last segment is the hold).
+    A :class:`Table` whose collinear knots and flat runs stay separate segments, so
+    :attr:`n_segments` is ``len(times)`` whatever the pressures (the last segment is
+    the hold). ``times`` start at 0 and strictly increase.
     """
 
     kind: ClassVar[str] = "piecewise_linear"
@@ -596,12 +596,6 @@ class PiecewiseLinear(Profile):
 
     def _check(self):
         _check_knots(self, "the first knot", linear=True)
-
-    def _raw_segments(self):
-        return _linear_segments(self)
-
-    def _levels(self):
-        return _knot_levels(self)
 
     def describe(self):
         return (

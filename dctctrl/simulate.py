@@ -36,7 +36,7 @@ from dctctrl.linear import lash_free_parameters, rigid_body_pattern, stiffness_j
 from dctctrl.params import PowertrainParams
 from dctctrl.powertrain import VARIANTS, build, propshaft_bodies
 from dctctrl.profiles import Profile, check_limit
-from dctctrl.stages import SIGNAL_UNITS, Stage, StageTable
+from dctctrl.stages import Stage, StageTable
 
 
 @dataclass(frozen=True)
@@ -560,11 +560,14 @@ class Simulator:
     def _check_chatter(self, events: list) -> None:
         o, e = self.opts, events[-1]
         burst = events[-o.zeno_events:]
-        if len(events) > o.max_events or (len(burst) == o.zeno_events
-                                          and burst[-1]["t_s"] - burst[0]["t_s"] < o.zeno_window):
-            raise SolverError(f"{len(burst) if len(events) <= o.max_events else len(events)} stage changes by "
-                              f"t = {e['t_s']:.6f} s (last: {e['from']} -> {e['to']}, '{e['name']}'): the stages "
-                              "chatter; check the synchronizer friction and geometry")
+        if len(burst) == o.zeno_events and e["t_s"] - burst[0]["t_s"] < o.zeno_window:
+            count = f"{o.zeno_events} stage changes within {o.zeno_window:g} s"
+        elif len(events) > o.max_events:
+            count = f"more than {o.max_events} stage changes"
+        else:
+            return
+        raise SolverError(f"{count} by t = {e['t_s']:.6f} s (last: {e['from']} -> {e['to']}, '{e['name']}'): the "
+                          "stages chatter; check the synchronizer friction and geometry")
 
 
 def _slip(m: Model, x, p) -> float:

@@ -149,9 +149,6 @@ class Stage:
         return next((c for c in self.model.graph.components if c.name == name), None)
 
     # ----------------------------------------------------------------- pieces
-    def _state(self):
-        return self.model.state
-
     def _ring_group(self) -> list[str]:
         """The bodies rigidly tied to the ring, the hub ``S2`` left out."""
         m = self.model
@@ -164,7 +161,7 @@ class Stage:
         return self.model.coupling_load(gear_side, "P2")
 
     def _guards(self) -> list[Guard]:
-        s, P, name = self._state(), self._P, self.name
+        s, P, name = self.model.state, self._P, self.name
         x = s.theta["sleeve"]
         ring_passed = Guard("ring passed", "free_fly_2",
                             P["synchronizer.ring_gap"] + P["synchronizer.ring_chamfer_length"] - x)
@@ -201,7 +198,7 @@ class Stage:
         return []
 
     def _outputs(self) -> tuple[list[str], list]:
-        m, s = self.model, self._state()
+        m, s = self.model, self.model.state
         names, out = [], []
 
         def add(name, expr):

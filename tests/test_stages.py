@@ -139,3 +139,14 @@ def test_falling_pressure_during_the_cone_phases_engages_without_chatter(ref, va
     """Two- and three-level profiles that drop the pressure in blocking, cone lock and ring unblocking:
     every one engages, the energy audit closes, and every stage is visited."""
     assert _engages(ref, variant, _grid_profiles(2) + _grid_profiles(3)) == set(STAGES)
+
+
+@pytest.mark.parametrize("opts, message", [
+    (Options(rtol=1e-7, atol=1e-9, zeno_events=3, zeno_window=1.0), "3 stage changes within 1 s"),
+    (Options(rtol=1e-7, atol=1e-9, max_events=4), "more than 4 stage changes"),
+])
+def test_too_many_stage_changes_stop_with_where_and_what(ref, opts, message):
+    from dctctrl.errors import SolverError
+
+    with pytest.raises(SolverError, match=f"{message} by t = .* s \\(last: .*\\): the stages chatter"):
+        Simulator(ref, profiles.constant(10e6), "no-backlash", opts).run(+1)
