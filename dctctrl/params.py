@@ -174,6 +174,10 @@ class ActuatorParams:
     """Hydraulic actuation of synchronizer 2: on/off solenoid valves and a double-acting piston."""
 
     p_max: float = spec("Pa", 1e5, 5e7, "highest line pressure the actuator accepts", positive=True)
+    # Bounds: 1e6 Pa/s is 10 MPa in 10 s, slower than any shift valve; 1e11 Pa/s is 10 MPa in 0.1 ms,
+    # faster than the spool of any proportional valve can move.
+    p_rate_max: float = spec("Pa/s", 1e6, 1e11, "largest rate of change of the line-pressure command that the "
+                             "line-pressure regulator follows", positive=True)
     piston_area_apply: float = spec("m^2", 1e-5, 0.01, "piston area of the apply chamber A", positive=True)
     piston_area_release: float = spec("m^2", 1e-5, 0.01, "piston area of the release chamber B", positive=True)
     dead_volume_apply: float = spec("m^3", 1e-8, 1e-3, "volume of chamber A at neutral", positive=True)

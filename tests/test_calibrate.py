@@ -82,3 +82,22 @@ def test_rewrite_keeps_comments_and_provenance():
     again = rewrite_toml(out, {"crank.k": 3.2e5}, "fit2").splitlines()[1]
     assert again.endswith("start 310000.0; [lit] crank stiffness")
     assert out.splitlines()[2] == "c = 1.0  # N m s/rad [plausible]"
+
+
+def test_reference_carries_every_uncalibrated_value_of_the_literature_file(ref):
+    """``calibrate --save-model`` rewrites only fitted lines, so the committed reference must hold the
+    literature file's value of every other field (e.g. ``actuator.p_rate_max``); a field added to one
+    file and not the other, or edited in one only, breaks the documented reproduction."""
+    from dctctrl.calibrate import BACKLASH_FIT
+    lit = params.flat(params.load(params.MODELS_DIR / "reference_literature.toml"))
+    ref_flat = params.flat(ref)
+    assert list(lit) == list(ref_flat)
+    fitted = set(DEFAULT_FIT) | set(BACKLASH_FIT)
+    differ = [n for n in lit if n not in fitted and lit[n] != ref_flat[n]]
+    assert not differ
+    assert ref.actuator.p_rate_max == lit["actuator.p_rate_max"]
+    # and the rewrite keeps the line itself, comment included
+    text = (params.MODELS_DIR / "reference_literature.toml").read_text()
+    line = next(x for x in text.splitlines() if x.startswith("p_rate_max"))
+    assert line in rewrite_toml(text, {n: ref_flat[n] for n in DEFAULT_FIT}, "fit").splitlines()
+    assert line in params.REFERENCE_MODEL.read_text().splitlines()

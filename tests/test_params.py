@@ -626,3 +626,31 @@ def test_cross_field_rules(tmp_path, old, new, field):
     assert old in REF_TEXT
     msg = load_error(write(tmp_path, REF_TEXT.replace(old, new, 1)))
     assert field in msg and "\n" not in msg
+
+
+# ------------------------------------------------------------- line-pressure rate limit
+def test_p_rate_max_is_a_rate_a_regulator_can_follow(params):
+    """The reference regulator needs 10..50 ms for its full pressure range: neither a step nor a crawl."""
+    a = params.actuator
+    assert a.p_rate_max == 5e8
+    assert 0.01 <= a.p_max / a.p_rate_max <= 0.05  # [s] time to ramp 0 -> p_max
+
+
+@pytest.mark.parametrize("value, words", [
+    ("1.0e12", "above its upper bound 1e+11 [Pa/s]"),
+    ("1.0e5", "below its lower bound 1e+06 [Pa/s]"),
+    ("0.0", "must be positive [Pa/s]"),
+    ("-5.0e8", "must be positive [Pa/s]"),
+    ("nan", "is not finite"),
+    ("inf", "is not finite"),
+    ('"fast"', "must be a number"),
+])
+def test_p_rate_max_bad_values_name_field_and_file(tmp_path, value, words):
+    path = write(tmp_path, set_value(REF_TEXT, "actuator", "p_rate_max", value))
+    msg = load_error(path)
+    assert msg.startswith(f"{path}: actuator.p_rate_max") and words in msg, msg
+
+
+def test_p_rate_max_missing_names_field_unit_and_file(tmp_path):
+    path = write(tmp_path, delete_key(REF_TEXT, "actuator", "p_rate_max"))
+    assert load_error(path) == f"{path}: missing parameter 'actuator.p_rate_max' [Pa/s]"
