@@ -30,7 +30,7 @@ import matplotlib
 import numpy as np
 
 from dctctrl import calibrate as cal
-from dctctrl import linear, metrics, params, profiles, report, simulate
+from dctctrl import linear, metrics, params, pressure_linear, profiles, report, simulate
 from dctctrl.errors import InputError, SolverError
 from dctctrl.outdir import check_target
 from dctctrl.powertrain import build, propshaft_bodies
@@ -96,36 +96,87 @@ def cmd_modes(args) -> None:
     _emit(args, summary, text)
 
 
+#: Inputs ``dctctrl bode`` knows, with their unit; the torques come from the engaged powertrain
+#: (:func:`dctctrl.linear.linearize`), the line pressure from the blocking stage
+#: (:func:`dctctrl.pressure_linear.linearize_blocking`).
+BODE_INPUTS = {"T_e": "N m", "T_sync": "N m", "p_L": "Pa"}
+BODE_DEFAULT_INPUTS = "T_e,T_sync"
+
+
+def _bode_inputs(text: str) -> list[str]:
+    names = [s.strip() for s in text.split(",")]
+    for name in names:
+        if name not in BODE_INPUTS:
+            raise InputError(f"--input: unknown input {name!r}; give a comma-separated list of "
+                             f"{', '.join(BODE_INPUTS)}")
+    if len(set(names)) != len(names):
+        raise InputError(f"--input: {text!r} names an input twice")
+    return names
+
+
 def cmd_bode(args) -> None:
+    inputs = _bode_inputs(args.input)
     p = _load(args.model)
     variant = _variant(args)
+    pressure = None
+    if "p_L" in inputs:
+        pressure = profiles.parse_pressure("2MPa" if args.pressure is None else args.pressure, "--pressure")
+        profiles.check_limit(profiles.constant(pressure), p.actuator.p_max, "--pressure")
+        if pressure <= 0.0:
+            raise InputError("--pressure: 0 Pa engages nothing; the blocking stage needs a line pressure above 0")
+    elif args.pressure is not None:
+        raise InputError("--pressure sets the blocking-stage operating point of --input p_L; add p_L to --input")
     out = _out_dir(args, "bode", p, variant)
-    model = build(p, variant)
-    sys_lin = linear.linearize(model, p)
-    inputs = ["T_e", "T_sync"]
     outputs = [f"omega_{b}" for b in propshaft_bodies(p)]
     f_hz = np.logspace(np.log10(args.fmin), np.log10(args.fmax), args.points)
-    resp = linear.frequency_response(sys_lin, inputs, outputs, f_hz)
+    resp = {"f_hz": f_hz}
+    torques = [i for i in inputs if i != "p_L"]
+    if torques:
+        resp.update(linear.frequency_response(linear.linearize(build(p, variant), p), torques, outputs, f_hz))
+    point = None
+    if pressure is not None:
+        sys_p = pressure_linear.linearize_blocking(p, variant, pressure)
+        resp.update(linear.frequency_response(sys_p, ["p_L"], outputs, f_hz))
+        pt = sys_p.blocking_point
+        sig = pt.signals()
+        point = {"stage": pressure_linear.STAGE, "pressure_pa": pressure, "t_s": pt.t_s,
+                 "blocking_window_s": list(pt.blocking_window_s), "slip_rad_s": sig["slip"],
+                 "cone_torque_nm": sig["T_cone"], "axial_force_n": sig["F_axial"],
+                 "static_cone_torque_gain_nm_per_pa": pressure_linear.static_cone_torque_gain(p)}
+    units = {i: BODE_INPUTS[i] for i in inputs}
+    what = {"T_e": "engine torque", "T_sync": "synchronizer torque", "p_L": "line pressure"}
+    title = (f"{p.name} ({variant}): engine and synchronizer torque to propshaft element speeds"
+             if inputs == ["T_e", "T_sync"] else
+             f"{p.name} ({variant}): {', '.join(what[i] for i in inputs)} to propshaft element speeds")
     with report.results_folder(out) as tmp:
-        report.plot_bode(resp, inputs, outputs, tmp / "bode.png",
-                         f"{p.name} ({variant}): engine and synchronizer torque to propshaft element speeds")
+        report.plot_bode(resp, inputs, outputs, tmp / "bode.png", title, units)
         files = ["bode.png"]
         if args.csv:
-            report.write_csv(tmp / "frequency_response.csv", *report.bode_rows(resp, inputs, outputs))
+            report.write_csv(tmp / "frequency_response.csv", *report.bode_rows(resp, inputs, outputs, units))
             files.append("frequency_response.csv")
         band = (f_hz >= metrics.CLONK_BAND_HZ[0]) & (f_hz <= metrics.CLONK_BAND_HZ[1])
         peaks = {f"{o}/{i}": {"peak_in_clonk_band_hz": float(f_hz[band][np.argmax(np.abs(resp[(o, i)][band]))]),
-                              "peak_magnitude": float(np.max(np.abs(resp[(o, i)][band])))}
-                 for i in inputs for o in outputs}
+                              "peak_magnitude": float(np.max(np.abs(resp[(o, i)][band]))),
+                              "unit": report.speed_per(units[i])}
+                 for i in inputs for o in outputs} if band.any() else {}
         summary = {"model": p.name, "variant": variant, "inputs": inputs, "outputs": outputs,
                    "f_range_hz": [args.fmin, args.fmax], "clonk_band_peaks": peaks, "files": files,
                    "results_dir": str(out)}
+        if point is not None:
+            summary["operating_point_p_L"] = point
         report.write_json(tmp / "summary.json", summary)
+        note = ""
+        if point is not None:
+            note = (f"The response to the line pressure `p_L` is that of the blocking stage, linearised half-way "
+                    f"through the first blocking stage of an engagement at constant {pressure / 1e6:g} MPa "
+                    f"(t = {1e3 * point['t_s']:.2f} ms, cone slip {point['slip_rad_s']:.3g} rad/s, cone torque "
+                    f"{point['cone_torque_nm']:.3g} N m). Its speeds drift (rigid-body integrator): below the "
+                    "first elastic mode the magnitude falls as 1/f.\n\n")
         (tmp / "report.md").write_text(
-            f"# Frequency response: {p.name} ({variant})\n\n![bode](bode.png)\n\n"
-            + report.markdown_table(["path", "peak in 300-5000 Hz [Hz]", "|H| [(rad/s)/(N m)]"],
-                                    [[k, f"{v['peak_in_clonk_band_hz']:.0f}", f"{v['peak_magnitude']:.3g}"]
-                                     for k, v in peaks.items()])
+            f"# Frequency response: {p.name} ({variant})\n\n![bode](bode.png)\n\n" + note
+            + report.markdown_table(["path", "peak in 300-5000 Hz [Hz]", "|H|", "unit"],
+                                    [[k, f"{v['peak_in_clonk_band_hz']:.0f}", f"{v['peak_magnitude']:.3g}",
+                                      v["unit"]] for k, v in peaks.items()])
         )
     _emit(args, summary, f"wrote {', '.join(files)} to {out}")
 
@@ -330,8 +381,14 @@ def make_parser() -> argparse.ArgumentParser:
     common(sp)
     sp.set_defaults(func=cmd_modes)
 
-    sp = sub.add_parser("bode", help="Bode plots from engine and synchronizer torque to propshaft speeds")
+    sp = sub.add_parser("bode", help="Bode plots from engine torque, synchronizer torque or line pressure to "
+                        "propshaft speeds")
     common(sp)
+    sp.add_argument("--input", default=BODE_DEFAULT_INPUTS,
+                    help=f"inputs, comma-separated, of {', '.join(BODE_INPUTS)} (default {BODE_DEFAULT_INPUTS}); "
+                    "p_L is the line-pressure command, linearised in the blocking stage")
+    sp.add_argument("--pressure", help="with --input p_L: constant line pressure of the engagement whose "
+                    "mid-blocking state is the operating point, e.g. 2MPa (default 2MPa)")
     sp.add_argument("--csv", action="store_true", help="also save the frequency response as CSV")
     sp.add_argument("--fmin", type=_positive_float, default=1.0, help="lowest frequency [Hz] (default 1)")
     sp.add_argument("--fmax", type=_positive_float, default=1e4, help="highest frequency [Hz] (default 10000)")

@@ -75,11 +75,23 @@ def plot_mode_shapes(ma: ModalAnalysis, body_order: list[str], path: Path, trans
     plt.close(fig)
 
 
-def plot_bode(resp: dict, inputs: list[str], outputs: list[str], path: Path, title: str) -> None:
-    """Magnitude and phase from each input (column) to each output, clonk band shaded."""
+def speed_per(unit: str) -> str:
+    """The unit of a speed response to an input in ``unit``: ``(rad/s)/(N m)``, ``(rad/s)/Pa``."""
+    return f"(rad/s)/({unit})" if " " in unit else f"(rad/s)/{unit}"
+
+
+def plot_bode(resp: dict, inputs: list[str], outputs: list[str], path: Path, title: str,
+              units: dict | None = None) -> None:
+    """Magnitude and phase from each input (column) to each output, clonk band shaded.
+
+    ``units`` maps an input to its unit (default ``"N m"``, a torque); the outputs are
+    speeds [rad/s].
+    """
+    units = units or {}
     f = resp["f_hz"]
     fig, axes = plt.subplots(2, len(inputs), figsize=(6.5 * len(inputs), 7), sharex=True, squeeze=False)
     for j, inp in enumerate(inputs):
+        unit = units.get(inp, "N m")
         mag_ax, ph_ax = axes[0, j], axes[1, j]
         for o in outputs:
             h = resp[(o, inp)]
@@ -88,8 +100,8 @@ def plot_bode(resp: dict, inputs: list[str], outputs: list[str], path: Path, tit
         for ax in (mag_ax, ph_ax):
             ax.axvspan(*CLONK_BAND_HZ, color="orange", alpha=0.12, label="clonk band 300-5000 Hz")
             ax.grid(which="both", alpha=0.3)
-        mag_ax.set_title(f"from {inp} [N m]")
-        mag_ax.set_ylabel("magnitude [dB re 1 (rad/s)/(N m)]")
+        mag_ax.set_title(f"from {inp} [{unit}]")
+        mag_ax.set_ylabel(f"magnitude [dB re 1 {speed_per(unit)}]")
         ph_ax.set_ylabel("phase [deg]")
         ph_ax.set_xlabel("frequency [Hz]")
         ph_ax.set_xlim(f[0], f[-1])
@@ -101,13 +113,18 @@ def plot_bode(resp: dict, inputs: list[str], outputs: list[str], path: Path, tit
     plt.close(fig)
 
 
-def bode_rows(resp: dict, inputs: list[str], outputs: list[str]):
-    """CSV header and rows: magnitude and phase of every input/output pair per frequency."""
+def bode_rows(resp: dict, inputs: list[str], outputs: list[str], units: dict | None = None):
+    """CSV header and rows: magnitude and phase of every input/output pair per frequency.
+
+    ``units`` maps an input to its unit (default ``"N m"``).
+    """
+    units = units or {}
     header = ["f_hz"]
     cols = []
     for inp in inputs:
+        unit = units.get(inp, "N m")
         for o in outputs:
-            header += [f"mag_{o}_per_{inp} [(rad/s)/(N m)]", f"phase_{o}_per_{inp} [deg]"]
+            header += [f"mag_{o}_per_{inp} [{speed_per(unit)}]", f"phase_{o}_per_{inp} [deg]"]
             h = resp[(o, inp)]
             cols += [np.abs(h), np.degrees(np.unwrap(np.angle(h)))]
     rows = np.column_stack([resp["f_hz"], *cols])
