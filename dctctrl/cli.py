@@ -170,8 +170,9 @@ def cmd_bode(args) -> None:
             note = (f"The response to the line pressure `p_L` is that of the blocking stage, linearised half-way "
                     f"through the first blocking stage of an engagement at constant {pressure / 1e6:g} MPa "
                     f"(t = {1e3 * point['t_s']:.2f} ms, cone slip {point['slip_rad_s']:.3g} rad/s, cone torque "
-                    f"{point['cone_torque_nm']:.3g} N m). Its speeds drift (rigid-body integrator): below the "
-                    "first elastic mode the magnitude falls as 1/f.\n\n")
+                    f"{point['cone_torque_nm']:.3g} N m). Between the gear branch's drag relaxation "
+                    "and the first elastic mode the driveline integrates the cone torque (phase near -90 deg); see "
+                    "`dctctrl.pressure_linear`.\n\n")
         (tmp / "report.md").write_text(
             f"# Frequency response: {p.name} ({variant})\n\n![bode](bode.png)\n\n" + note
             + report.markdown_table(["path", "peak in 300-5000 Hz [Hz]", "|H|", "unit"],

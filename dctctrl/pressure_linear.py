@@ -33,13 +33,25 @@ stage:
 
 Rigid-body motion: the angles are absolute, as in :func:`dctctrl.linear.linearize`.
 The blocking stage has two rigid-body motions, the driveline and the gear-2
-branch (clutch 2 open, held only by its drag and the cone), so the response from
-``p_L`` to any speed has an integrator: below the first elastic mode (about
-5.6 Hz on the reference model) its magnitude falls as 1/f, the rigid-body drift
-of the slipping driveline under the cone torque. A Bode plot from 1 Hz shows it
-as the low-frequency slope; there is no finite DC gain. The path to the cone
-torque itself has one: ``dT_cone/dp_L = mu_dynamic * R_c * A_A / sin(alpha)``
-(:func:`static_cone_torque_gain`).
+branch (clutch 2 open, held only by its drag and the cone): two zero eigenvalues,
+in the angles only. The cone torque is internal to the powertrain -- it passes
+momentum from the gear branch to the hub side -- so it does not accelerate the
+whole, and the response from ``p_L`` to a speed is finite at 0 Hz. Three
+frequency ranges (reference model, 2 MPa):
+
+* below the drag relaxation of the gear branch (a real pole at 0.17 Hz: branch
+  inertia over the slope of the clutch-2 drag, which depends on the clutch-2 slip
+  at the point) the drag hands the torque on to the engine side;
+* from there to the first elastic mode (5.6 Hz) the driveline integrates the cone
+  torque, phase near -90 deg: the drift of the speeds during blocking;
+* above, the elastic modes; in the 300-5000 Hz clonk band the propshaft modes.
+
+The path to the cone torque has the static gain
+``dT_cone/dp_L = mu_dynamic * R_c * A_A / sin(alpha)`` (:func:`static_cone_torque_gain`),
+and above about 20 Hz 0.93 of it on the reference model: the blocked sleeve's
+regularised chamfer friction (``synchronizer.sliding_speed_ref``) acts as a stiff
+damper, with a real pole of the sleeve at 19 Hz, and shares the piston force
+with the chamfer normal.
 
 Lash (``backlash`` variant): linearised with every lash width set to zero, i.e.
 every lash in contact, as :func:`dctctrl.linear.operating_point` does.

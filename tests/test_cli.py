@@ -48,6 +48,29 @@ def test_bode_writes_png_and_csv(tmp_path, capsys):
     assert (out / "bode.png").stat().st_size > 0
 
 
+def test_bode_line_pressure_input(tmp_path, capsys, ref):
+    """``--input p_L``: the blocking stage's response; torques and pressure together in one call."""
+    from dctctrl.pressure_linear import static_cone_torque_gain
+
+    out = tmp_path / "bode_p"
+    assert main(["bode", "--input", "T_e,p_L", "--csv", "--points", "50", "--out", str(out), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["inputs"] == ["T_e", "p_L"] and len(data["outputs"]) == 4
+    op = data["operating_point_p_L"]
+    t0, t1 = op["blocking_window_s"]
+    assert op["stage"] == "blocking" and op["pressure_pa"] == 2e6 and t0 < op["t_s"] < t1
+    k_t = static_cone_torque_gain(ref)
+    assert op["static_cone_torque_gain_nm_per_pa"] == pytest.approx(k_t)
+    assert op["cone_torque_nm"] == pytest.approx(k_t * 2e6) and op["slip_rad_s"] > 0
+    peak = data["clonk_band_peaks"]["omega_SH1/p_L"]
+    assert peak["unit"] == "(rad/s)/Pa" and 300 <= peak["peak_in_clonk_band_hz"] <= 5000
+    assert data["clonk_band_peaks"]["omega_SH1/T_e"]["unit"] == "(rad/s)/(N m)"
+    header = (out / "frequency_response.csv").read_text().splitlines()[0].split(",")
+    assert "mag_omega_SH1_per_T_e [(rad/s)/(N m)]" in header and "mag_omega_SH4_per_p_L [(rad/s)/Pa]" in header
+    assert len(header) == 1 + 2 * 2 * 4
+    assert (out / "bode.png").stat().st_size > 0 and "blocking stage" in (out / "report.md").read_text()
+
+
 def test_calibrate_writes_a_valid_model(tmp_path, capsys):
     dest = tmp_path / "cal.toml"
     assert main(["calibrate", "--fit", "crank.k,damper.k", "--max-nfev", "20", "--out", str(tmp_path / "c"),
@@ -99,6 +122,13 @@ def _bad_model(tmp_path, old, new):
     (lambda t: ["simulate", "--format", "xlsx"], "--format"),
     (lambda t: ["simulate", "--neighbours", "1"], "--neighbours"),
     (lambda t: ["simulate", _bad_model(t, "p_max = 1.2e7", "p_max = 1.2e9")], "actuator.p_max"),
+    (lambda t: ["bode", "--input", "p_X"], "--input: unknown input 'p_X'"),
+    (lambda t: ["bode", "--input", "T_e,,p_L"], "--input: unknown input ''"),
+    (lambda t: ["bode", "--input", "p_L,p_L"], "--input"),
+    (lambda t: ["bode", "--input", "p_L", "--pressure", "20MPa"], "p_max"),
+    (lambda t: ["bode", "--input", "p_L", "--pressure", "0"], "--pressure"),
+    (lambda t: ["bode", "--pressure", "3MPa"], "--pressure"),
+    (lambda t: ["bode", _bad_model(t, "p_rate_max = 5.0e8", "p_rate_max = 5.0e12")], "actuator.p_rate_max"),
 ])
 def test_bad_input_exits_2_with_one_line_and_no_results(tmp_path, capsys, make_args, needle):
     out = tmp_path / "results_here"
