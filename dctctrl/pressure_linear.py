@@ -27,9 +27,9 @@ stage:
   solved as the quasi-steady equilibrium of its own equations with the driveline
   held, i.e. valve open, ``p_A = p_L``, ``p_B = 0`` and the sleeve at rest where
   the chamfer contact balances the piston. The actuator settles in well under
-  a millisecond, so the simulated state at mid-blocking agrees with it to about
-  1e-6 relative; the equilibrium makes the small-signal linearisation of the
-  orifice (laminar about zero pressure drop) exact.
+  a millisecond, so the simulated state at mid-blocking agrees with it (at 2 MPa:
+  ``p_A`` within 2 Pa, the sleeve within 0.1 um); the equilibrium makes the
+  small-signal linearisation of the orifice (laminar about zero pressure drop) exact.
 
 Rigid-body motion: the angles are absolute, as in :func:`dctctrl.linear.linearize`.
 The blocking stage has two rigid-body motions, the driveline and the gear-2
