@@ -103,6 +103,10 @@ class Result:
     solver_stats: dict = field(default_factory=dict)
     #: wheel rolling radius [m] (the vehicle speed of the jerk measure)
     wheel_radius_m: float | None = None
+    #: one entry per event, in order: ``{"source", "guard", "target", "t_s", "x", "p", "u", "x_next",
+    #: "p_next"}``, the states and stage parameter vectors either side of the transfer (the
+    #: optimiser's warm start and the lock-up state of the clonk Gramian)
+    transitions: list = field(default_factory=list)
 
     @property
     def engagement_time_s(self) -> float:
@@ -418,6 +422,7 @@ class _Run:
     events: list = field(default_factory=list)
     lockup: dict = field(default_factory=dict)
     stage_start: float = 0.0
+    transitions: list = field(default_factory=list)
 
 
 class Simulator:
@@ -539,7 +544,7 @@ class Simulator:
                       {n: units[n] for n in recorder.names}, run.stages, run.events, run.lockup,
                       audit.close(self.stages[run.stage].model, run.x, run.params), self.opts,
                       propshaft_bodies(self.params), self.rigid_ratios, {"stages": per_stage, "total": total},
-                      self.params.vehicle.wheel_radius)
+                      self.params.vehicle.wheel_radius, run.transitions)
 
     def _switch(self, run: _Run, guard_index: int, q: np.ndarray, audit: EnergyAudit) -> None:
         """Follow the edge of the guard that fired: record the event, reset, transfer, audit."""
@@ -551,6 +556,8 @@ class Simulator:
         u = self.stages[edge.source].inputs(run.t, q)
         x_new, p_new = self.transfer(edge.source, edge.guard, run.x, run.params, u)
         ke_loss = audit.transition(old, run.x, run.params, new, x_new, p_new)
+        run.transitions.append({"source": edge.source, "guard": edge.guard, "target": edge.target, "t_s": run.t,
+                                "x": run.x.copy(), "p": run.params.copy(), "u": u, "x_next": x_new, "p_next": p_new})
         if edge.target == self.table.final:
             run.lockup = {"t_s": run.t, "slip_before_rad_s": _slip(old, run.x, run.params),
                           **_impulse(old, run.x, run.params, new, x_new, p_new, ke_loss)}

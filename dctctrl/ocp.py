@@ -1,0 +1,514 @@
+"""Optimal line-pressure profiles: a multi-phase optimal control problem over the stage table.
+
+The problem (BRIEF section 5, issue 9): choose the line-pressure command ``p_L(t)``
+that minimises the post-lockup propshaft clonk subject to an engagement time
+``<= T`` (or the engagement time subject to a clonk bound, or a weighted sum).
+
+* **Control.** ``p_L`` is piecewise linear on a uniform grid of knots
+  (:class:`dctctrl.profiles.PiecewiseLinear`), each knot within ``[0,
+  actuator.p_max]`` and every slope within ``actuator.p_rate_max``.
+* **Phases.** The stages of :mod:`dctctrl.stages` up to lock-up. Each phase ends
+  where its guard crosses zero (located by the simulator), its duration is free
+  (a function of the control), and the transition follows the stage layer's
+  ``reset`` and ``transfer``. There is no second copy of the synchronizer logic:
+  the phases are the simulator's own stages.
+* **Cost.** The clonk of the state just after the lock-up transfer, as the
+  Gramian quadratic form of :mod:`dctctrl.gramian` (no backlash: exact, the engaged
+  model being linear).
+* **Transcription** (an object passed in, rockit's style): :class:`HybridShooting`,
+  shooting through the phases on CVODES. Its derivatives are exact: forward
+  sensitivities of every phase in the direction of every knot, carried across each
+  event by the implicit-function rule for the event time (``g(x(t*)) = 0``) and the
+  Jacobians of ``reset`` and ``transfer``. IPOPT (bundled with CasADi) solves the NLP.
+
+The phase sequence is the one the shooting runs through. The warm start fixes the
+sequence the OCP starts from; an iterate that runs through a different sequence is
+a nonsmooth point of the NLP, and :func:`verify` reports an optimum whose sequence
+differs from its warm start's (``sequence_changed``).
+
+Why shooting and not collocation: a Radau collocation of the 36-state stage models
+(stiff hydraulics, 5 kHz driveline modes, a regularised chamfer friction with an
+eigenvalue near 1e8 1/s) needs steps of about 30 us; at even 125 us the NLP had 47,000
+variables, IPOPT's factorisations took 4-8 s per iteration and 40 iterations did not
+converge (measured in issue 9's work). The shooting has one variable per knot.
+
+Units: SI throughout (Pa, s, rad/s).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from dctctrl import measures, profiles
+from dctctrl.errors import InputError, SolverError
+from dctctrl.gramian import ClonkGramian, clonk_gramian
+from dctctrl.params import PowertrainParams
+from dctctrl.simulate import Options, Result, Simulator
+from dctctrl.stages import FINAL_STAGE, StageTable
+
+#: Scale of the knot pressures in the NLP [Pa].
+P_SCALE = 1e7
+
+
+# --------------------------------------------------------------------- objective
+@dataclass(frozen=True)
+class Objective:
+    """What the OCP minimises, and its bounds.
+
+    Attributes
+    ----------
+    kind : {"clonk", "time", "weighted"}
+        ``clonk``: the post-lockup clonk subject to engagement time <= ``max_time_s``;
+        ``time``: the engagement time subject to clonk <= ``max_clonk_rad_s``;
+        ``weighted``: clonk [rad/s] + ``weight`` [rad/s per s] x engagement time [s].
+    max_time_s : float or None
+        [s]
+    max_clonk_rad_s : float or None
+        [rad/s]
+    weight : float
+        [rad/s per s]
+    """
+
+    kind: str = "clonk"
+    max_time_s: float | None = None
+    max_clonk_rad_s: float | None = None
+    weight: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in ("clonk", "time", "weighted"):
+            raise InputError(f"objective kind must be clonk, time or weighted, got {self.kind!r}")
+        need = {"clonk": "max_time_s", "time": "max_clonk_rad_s"}.get(self.kind)
+        if need and not (isinstance(getattr(self, need), (int, float)) and getattr(self, need) > 0):
+            raise InputError(f"objective {self.kind!r} needs {need} > 0, got {getattr(self, need)!r}")
+
+
+# ----------------------------------------------------------------- transcription
+@dataclass(frozen=True)
+class HybridShooting:
+    """Shooting through the phases on CVODES, with exact forward sensitivities.
+
+    Attributes
+    ----------
+    knots : int
+        Knots of the piecewise-linear line pressure (the NLP's variables).
+    span : float
+        The knots cover ``span x`` the time bound; the last value is held after them.
+    rtol, atol : float
+        CVODES tolerances of the shooting and of its sensitivities.
+    """
+
+    knots: int = 25
+    span: float = 1.15
+    rtol: float = 1e-8
+    atol: float = 1e-10
+
+    def times(self, horizon_s: float) -> np.ndarray:
+        """Knot times [s] for a time bound ``horizon_s``."""
+        return np.linspace(0.0, self.span * horizon_s, self.knots)
+
+
+def _profile(times: np.ndarray, pressures: np.ndarray, source: str = "<optimum>") -> profiles.PiecewiseLinear:
+    return profiles.piecewise_linear([float(t) for t in times], [float(p) for p in pressures], source=source)
+
+
+class _PhaseSensitivity:
+    """One stage's ODE on ``[t0, t0 + H]`` and its forward sensitivities in ``n`` directions.
+
+    ``advance(x0, p, q, t0, H, dx0, dp, dq, dt0) -> (xf, dxf)``: the state after ``H``
+    and its derivative for the seeds (state, stage parameter vector, profile values,
+    start time), one column per direction; ``H`` is held fixed.
+    """
+
+    def __init__(self, stage, profile: profiles.Profile, throttle: float, n: int, rtol: float, atol: float):
+        m = stage.model
+        tau, t0, H = ca.SX.sym("tau"), ca.SX.sym("t0"), ca.SX.sym("H")
+        q = ca.SX.sym("q", profile.n_values)
+        u = ca.vertcat(*[{"throttle": throttle, "T_e": 0.0, "p_L": profile.expr(t0 + tau * H, q)}[k]
+                         for k in m.input_names])
+        ode = H * ca.substitute(m.xdot_expr, m.u_sym, u)
+        par = ca.vertcat(m.p_sym, q, t0, H)
+        F = ca.integrator(f"shoot_{stage.name}", "cvodes", {"x": m.x_sym, "p": par, "t": tau, "ode": ode}, 0.0, 1.0,
+                          {"abstol": atol, "reltol": rtol, "max_num_steps": 100000})
+        X0, P = ca.MX.sym("x0", m.nx), ca.MX.sym("p", par.shape[0])
+        S0, SP = ca.MX.sym("dx0", m.nx, n), ca.MX.sym("dp", par.shape[0], n)
+        xf = F(x0=X0, p=P)["xf"]
+        dxf = ca.jtimes(xf, ca.vertcat(X0, P), ca.vertcat(S0, SP))
+        self.F = ca.Function(f"sens_{stage.name}", [X0, P, S0, SP], [xf, dxf])
+        self.nominal = ca.Function(f"nom_{stage.name}", [X0, P], [xf])
+        self.np = m.p_sym.shape[0]
+
+
+# ----------------------------------------------------------------------- problem
+@dataclass
+class Solution:
+    """An optimum (or the last iterate) of the OCP.
+
+    Attributes
+    ----------
+    profile : PiecewiseLinear
+        The optimal line-pressure command.
+    engagement_time_s, clonk_max_rad_s : float
+        Predicted by the OCP (the shooting's lock-up time; the Gramian's clonk).
+    clonk_elements_rad_s : list of float
+        Predicted clonk of every propshaft element [rad/s].
+    sequence : list of (stage, guard)
+        The phases the optimum runs through.
+    success : bool
+        IPOPT's verdict.
+    status : str
+    iterations : int
+    solve_time_s : float
+        Wall time of the solve [s].
+    """
+
+    profile: profiles.PiecewiseLinear
+    engagement_time_s: float
+    clonk_max_rad_s: float
+    clonk_elements_rad_s: list
+    sequence: list
+    success: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+    objective: Objective | None = None
+
+
+@dataclass
+class _Shot:
+    """One shooting of the phases for a knot vector: the lock-up time, clonk^2 per element and derivatives."""
+
+    t_lock: float
+    clonk_sq: np.ndarray  # (k,) [(rad/s)^2]
+    sequence: list
+    d_t_lock: np.ndarray | None = None  # (n,) [s per unit of scaled knot]
+    d_clonk_sq: np.ndarray | None = None  # (k, n)
+
+
+class EngagementOCP:
+    """The line-pressure OCP of one parameter set (no backlash).
+
+    Parameters
+    ----------
+    params : PowertrainParams
+    horizon_s : float
+        The time bound the knot grid is laid out for [s] (``transcription.times``).
+    transcription : HybridShooting
+    chamfer : +1 or -1
+        The chamfer alignment of the engagement.
+    options : dctctrl.simulate.Options
+        Of the simulator that locates the events (its post-lockup window is cut to
+        the transfer: the cost is the Gramian's).
+    """
+
+    variant = "no-backlash"
+
+    def __init__(self, params: PowertrainParams, horizon_s: float, transcription: HybridShooting | None = None,
+                 chamfer: int = +1, options: Options | None = None):
+        if not (isinstance(horizon_s, (int, float)) and horizon_s > 0):
+            raise InputError(f"horizon_s must be a time > 0 s, got {horizon_s!r}")
+        self.params, self.chamfer = params, chamfer
+        self.tc = transcription or HybridShooting()
+        self.times = self.tc.times(horizon_s)
+        self.p_max = params.actuator.p_max
+        self.p_rate_max = params.actuator.p_rate_max
+        base = options or Options()
+        self.options = Options(**{**base.__dict__, "post_lockup": 1e-6})
+        flat = _profile(self.times, np.full(self.tc.knots, 0.5 * self.p_max))
+        self.sim = Simulator(params, flat, self.variant, self.options)
+        self.table: StageTable = self.sim.table
+        self.n = self.tc.knots
+        # profile values q(P): starts fixed, pressures P, slopes from neighbouring knots
+        P = ca.MX.sym("P", self.n)
+        self._q = ca.Function("q", [P], [self._q_expr(P)])
+        self._dq = np.asarray(ca.Function("dq", [P], [ca.jacobian(self._q_expr(P), P)])(np.zeros(self.n)))
+        throttle = params.operating_point.throttle
+        self._sens = {name: _PhaseSensitivity(st, flat, throttle, self.n, self.tc.rtol, self.tc.atol)
+                      for name, st in self.table.stages.items() if name != FINAL_STAGE}
+        self._jac = {}
+        self._cache: dict = {}
+        self.gramian: ClonkGramian | None = None
+
+    def _q_expr(self, P):
+        dt = np.diff(self.times)
+        slopes = ca.vertcat((P[1:] - P[:-1]) * P_SCALE / dt, 0.0)
+        return ca.vertcat(ca.DM(self.times), P * P_SCALE, slopes)
+
+    def profile(self, P: np.ndarray) -> profiles.PiecewiseLinear:
+        """The line-pressure profile of the scaled knots ``P`` (clipped to ``[0, p_max]``: IPOPT may step a
+        rounding outside its bounds)."""
+        return _profile(self.times, np.clip(np.asarray(P, float) * P_SCALE, 0.0, self.p_max))
+
+    # ------------------------------------------------------------ shooting
+    def run(self, P: np.ndarray) -> Result:
+        """The simulator's engagement (to just after lock-up) for the scaled knots ``P``."""
+        return self.sim.run(self.chamfer, profile=self.profile(P))
+
+    def _gramian(self, res: Result) -> ClonkGramian:
+        if self.gramian is None:
+            lock = res.transitions[-1]
+            engaged = self.table.stages[FINAL_STAGE].model
+            self.gramian = clonk_gramian(engaged, lock["p_next"], lock["x_next"], lock["u"], res.propshaft,
+                                         res.rigid_ratios)
+        return self.gramian
+
+    def _edge_jacobians(self, source: str, guard: str):
+        """Jacobians of the edge's reset and transfer, and of the source's guard and dynamics."""
+        key = (source, guard)
+        if key not in self._jac:
+            st = self.table.stages[source]
+            m, edge = st.model, self.table.edges[key]
+            x, u, p = ca.MX.sym("x", m.nx), ca.MX.sym("u", m.nu), ca.MX.sym("p", len(self.table.p_names))
+            pn = edge.reset(x, u, p)
+            pn_s = ca.MX.sym("pn", pn.shape[0])  # the transfer's own argument, evaluated at pn
+            gi = [g.name for g in st.guards].index(guard)
+            g = st.g(x, u, p)[gi]
+            f = m.f(x, u, p)
+            xt = edge.transfer(x, p, pn_s)
+            outs = [ca.jacobian(pn, x), ca.jacobian(pn, u), ca.jacobian(pn, p), ca.jacobian(xt, x), ca.jacobian(xt, p),
+                    ca.jacobian(xt, pn_s), ca.jacobian(g, x), ca.jacobian(g, u), ca.jacobian(g, p), f]
+            outs = [ca.substitute(o, pn_s, pn) for o in outs]
+            self._jac[key] = ca.Function(f"edge_{source}_{gi}", [x, u, p], outs)
+        return self._jac[key]
+
+    def _f(self, stage: str, x, u, p) -> np.ndarray:
+        return np.asarray(self.table.stages[stage].model.f(x, u, p)).ravel()
+
+    def shoot(self, P: np.ndarray, derivatives: bool = True) -> _Shot:
+        """Shoot the phases for the scaled knots ``P``: lock-up time and clonk^2, and their derivatives."""
+        key = (np.asarray(P, float).tobytes(), derivatives)
+        hit = self._cache.get(key) or (self._cache.get((key[0], True)) if not derivatives else None)
+        if hit is not None:
+            return hit
+        res = self.run(P)
+        G = self._gramian(res)
+        tr = res.transitions
+        x_lock = tr[-1]["x_next"]
+        z = np.append(x_lock - G.x_nominal, 1.0)
+        csq = np.einsum("i,kij,j->k", z, G.W, z) / G.window
+        seq = [(e["source"], e["guard"]) for e in tr]
+        shot = _Shot(tr[-1]["t_s"], csq, seq)
+        if derivatives:
+            dx_lock, dt_lock = self._sensitivities(P, res)
+            dz = np.vstack([dx_lock, np.zeros((1, self.n))])
+            shot.d_t_lock = dt_lock
+            shot.d_clonk_sq = 2.0 * np.einsum("i,kij,jn->kn", z, G.W, dz) / G.window
+        if len(self._cache) > 64:
+            self._cache.clear()
+        self._cache[key] = shot
+        return shot
+
+    def _sensitivities(self, P: np.ndarray, res: Result) -> tuple[np.ndarray, np.ndarray]:
+        """d(state after lock-up)/dP (nx, n) and d(lock-up time)/dP (n,), phase by phase."""
+        q = np.asarray(self._q(P)).ravel()
+        prof = self.profile(P)
+        n, nq = self.n, q.size
+        dq = self._dq  # (nq, n)
+        st0 = self.table.initial
+        x = self.sim.initial_state()
+        p = self.table.initial_parameters(self.chamfer)
+        dx, dp, dt = np.zeros((x.size, n)), np.zeros((p.size, n)), np.zeros(n)  # the initial state does not move
+        t0, stage = 0.0, st0
+        for e in res.transitions:
+            sens = self._sens[stage]
+            H = e["t_s"] - t0
+            if H > 0:
+                par = np.concatenate([p, q, [t0, H]])
+                seed = np.vstack([dp, dq, dt[None, :], np.zeros((1, n))])
+                _, dxf = sens.F(x, par, dx, seed)
+                dx = np.asarray(dxf)
+            x_end, u = e["x"], e["u"]
+            (R_x, R_u, R_p, T_x, T_p, T_pn, g_x, g_u, g_p, f_end) = (np.asarray(v) for v in
+                                                                      self._edge_jacobians(stage, e["guard"])(x_end, u, p))
+            iu = self.table.stages[stage].model.input_names.index("p_L")
+            # d p_L at the event: knot weights at the event time (du/dP), slope in time (du/dt)
+            slope = _slope(prof, e["t_s"])
+            du_P = np.zeros((u.size, n))
+            du_P[iu] = _hat_weights(self.times, e["t_s"]) * P_SCALE
+            du_t = np.zeros(u.size)
+            du_t[iu] = slope
+            if H > 0:
+                # the event time moves so that the guard stays zero: g_x (dx + f dH) + g_u (du) + g_p dp = 0
+                num = g_x @ dx + g_u @ (du_P + np.outer(du_t, dt)) + g_p @ dp
+                den = float((g_x @ f_end.ravel() + g_u @ du_t)[0])
+                if abs(den) < 1e-300:
+                    raise SolverError(f"the guard {e['guard']!r} of {stage} crosses zero tangentially at "
+                                      f"t = {e['t_s']:.6f} s: its event time has no derivative; try another warm start")
+                dH = -num.ravel() / den
+                dx = dx + np.outer(f_end.ravel(), dH)
+                dt = dt + dH
+            du = du_P + np.outer(du_t, dt)
+            dp_next = R_x @ dx + R_u @ du + R_p @ dp
+            dx_next = T_x @ dx + T_p @ dp + T_pn @ dp_next
+            x, p, t0, stage, dx, dp = e["x_next"], e["p_next"], e["t_s"], e["target"], dx_next, dp_next
+        return dx, dt
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, objective: Objective, warm: np.ndarray | profiles.Profile, verbose: bool = False,
+              max_iter: int = 80, progress=None) -> Solution:
+        """Solve the OCP for ``objective`` from the warm start ``warm`` (scaled knots or a profile).
+
+        ``progress(iteration, shot)`` is called after every evaluation with derivatives.
+        """
+        P0 = (np.array([warm.value(t) for t in self.times]) / P_SCALE if isinstance(warm, profiles.Profile)
+              else np.asarray(warm, float))
+        P0 = np.clip(P0, 0.0, self.p_max / P_SCALE)
+        warm_shot = self.shoot(P0)
+        self._warm_sequence = warm_shot.sequence
+        cb = _ShootingCallback(self, progress)
+        Pv = ca.MX.sym("P", self.n)
+        y = cb(Pv)  # [t_lock, clonk^2 per element]
+        k = warm_shot.clonk_sq.size
+        c = ca.MX.sym("c")  # epigraph of max clonk^2 [(rad/s)^2]
+        dtk = np.diff(self.times)
+        rate = (Pv[1:] - Pv[:-1]) * P_SCALE / dtk / self.p_rate_max  # within [-1, 1]
+        g = [y[1:] - c, rate]
+        lbg = [np.full(k, -np.inf), -np.ones(self.n - 1)]
+        ubg = [np.zeros(k), np.ones(self.n - 1)]
+        T_SCALE = 1e-2
+        if objective.kind == "clonk":
+            f = c
+            g.append((y[0] - objective.max_time_s) / T_SCALE)
+            lbg.append([-np.inf]), ubg.append([0.0])
+        elif objective.kind == "time":
+            f = y[0] / T_SCALE
+            g.append(c - objective.max_clonk_rad_s ** 2)
+            lbg.append([-np.inf]), ubg.append([0.0])
+        else:
+            f = ca.sqrt(c + 1e-12) + objective.weight * y[0]
+        opts = {"ipopt.max_iter": max_iter, "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4,
+                "ipopt.acceptable_iter": 5, "ipopt.hessian_approximation": "limited-memory",
+                "ipopt.print_level": 5 if verbose else 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.mu_strategy": "adaptive"}
+        solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(Pv, c), "f": f, "g": ca.vertcat(*g)}, opts)
+        x0 = np.append(P0, max(warm_shot.clonk_sq.max(), 1e-8))
+        lbx = np.append(np.zeros(self.n), 0.0)
+        ubx = np.append(np.full(self.n, self.p_max / P_SCALE), np.inf)
+        t0 = time.perf_counter()
+        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=np.concatenate([np.ravel(v) for v in lbg]),
+                     ubg=np.concatenate([np.ravel(v) for v in ubg]))
+        wall = time.perf_counter() - t0
+        stats = solver.stats()
+        Popt = np.clip(np.asarray(sol["x"]).ravel()[: self.n], 0.0, self.p_max / P_SCALE)
+        shot = self.shoot(Popt, derivatives=False)
+        el = np.sqrt(np.maximum(shot.clonk_sq, 0.0))
+        return Solution(self.profile(Popt), shot.t_lock, float(el.max()), el.tolist(), shot.sequence,
+                        bool(stats["success"]), str(stats["return_status"]), int(stats.get("iter_count", 0)), wall,
+                        objective)
+
+
+def _hat_weights(times: np.ndarray, t: float) -> np.ndarray:
+    """d p_L(t) / d (knot pressures) of the piecewise-linear profile on ``times`` (last value held)."""
+    w = np.zeros(times.size)
+    if t >= times[-1]:
+        w[-1] = 1.0
+        return w
+    i = int(np.searchsorted(times, t, side="right") - 1)
+    a = (t - times[i]) / (times[i + 1] - times[i])
+    w[i], w[i + 1] = 1.0 - a, a
+    return w
+
+
+def _slope(prof: profiles.Profile, t: float) -> float:
+    """d p_L / dt at ``t`` [Pa/s] (right-hand slope at a knot, as the profile is right-continuous)."""
+    times, ps = np.asarray(prof.times), np.asarray(prof.pressures)
+    if t >= times[-1]:
+        return 0.0
+    i = int(np.searchsorted(times, t, side="right") - 1)
+    return float((ps[i + 1] - ps[i]) / (times[i + 1] - times[i]))
+
+
+class _ShootingCallback(ca.Callback):
+    """``P -> [lock-up time, clonk^2 per element]`` for IPOPT, with the shooting's exact Jacobian."""
+
+    def __init__(self, ocp: EngagementOCP, progress=None):
+        ca.Callback.__init__(self)
+        self.ocp, self.progress, self.count = ocp, progress, 0
+        self.k = len(ocp.gramian.elements)  # the warm start's shooting built it
+        self.construct("shoot", {"enable_fd": False})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.ocp.n, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1 + self.k, 1)
+
+    def eval(self, arg):
+        shot = self.ocp.shoot(np.asarray(arg[0]).ravel(), derivatives=False)
+        return [ca.DM(np.concatenate([[shot.t_lock], shot.clonk_sq]))]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac_cb = _ShootingJacobian(self, name, opts)
+        return self._jac_cb
+
+
+class _ShootingJacobian(ca.Callback):
+    def __init__(self, parent: _ShootingCallback, name, opts):
+        ca.Callback.__init__(self)
+        self.parent = parent
+        self.construct(name, opts)
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.parent.ocp.n, 1) if i == 0 else ca.Sparsity.dense(1 + self.parent.k, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1 + self.parent.k, self.parent.ocp.n)
+
+    def eval(self, arg):
+        shot = self.parent.ocp.shoot(np.asarray(arg[0]).ravel(), derivatives=True)
+        self.parent.count += 1
+        if self.parent.progress:
+            self.parent.progress(self.parent.count, shot)
+        return [ca.DM(np.vstack([shot.d_t_lock[None, :], shot.d_clonk_sq]))]
+
+
+# ------------------------------------------------------------------ verification
+@dataclass(frozen=True)
+class Verification:
+    """An optimum re-simulated on the full hybrid simulator (default options, full clonk window)."""
+
+    engagement_time_s: float
+    clonk_max_rad_s: float
+    second_bump_ratio: float | None
+    lockup_impulse_nms: float
+    time_error: float
+    clonk_error: float
+    sequence_changed: bool
+    verified: bool
+    result: Result = field(repr=False)
+
+
+#: Agreement that makes an optimum verified (issue 9 item 3): relative errors.
+TIME_TOL, CLONK_TOL = 0.02, 0.10
+
+
+def verify(params: PowertrainParams, sol: Solution, profile: profiles.Profile | None = None, chamfer: int = +1,
+           options: Options | None = None, warm_sequence: list | None = None) -> Verification:
+    """Re-simulate ``profile`` (default ``sol.profile``; pass the one read back from its file) and compare."""
+    res = Simulator(params, profile or sol.profile, "no-backlash", options).run(chamfer)
+    m = measures.engagement_measures(res)
+    seq = [(e["source"], e["guard"]) for e in res.transitions]
+    te = abs(m.engagement_time_s / sol.engagement_time_s - 1.0)
+    ce = abs(m.clonk.max_rad_s / sol.clonk_max_rad_s - 1.0) if sol.clonk_max_rad_s > 0 else math.inf
+    changed = warm_sequence is not None and seq != list(warm_sequence)
+    return Verification(m.engagement_time_s, float(m.clonk.max_rad_s), m.second_bump_ratio, m.lockup_impulse_nms,
+                        te, ce, changed, bool(te <= TIME_TOL and ce <= CLONK_TOL), res)
