@@ -231,6 +231,7 @@ class EngagementOCP:
                       for name, st in self.table.stages.items() if name != FINAL_STAGE}
         self._jac = {}
         self._cache: dict = {}
+        self._stage_index = [i for i, name in enumerate(self.table.p_names) if name.startswith("stage.")]
         self.gramian: ClonkGramian | None = None
 
     def _q_expr(self, P):
@@ -253,7 +254,7 @@ class EngagementOCP:
             lock = res.transitions[-1]
             engaged = self.table.stages[FINAL_STAGE].model
             self.gramian = clonk_gramian(engaged, lock["p_next"], lock["x_next"], lock["u"], res.propshaft,
-                                         res.rigid_ratios)
+                                         res.rigid_ratios, p_index=self._stage_index)
         return self.gramian
 
     def _edge_jacobians(self, source: str, guard: str):
@@ -287,14 +288,13 @@ class EngagementOCP:
         res = self.run(P)
         G = self._gramian(res)
         tr = res.transitions
-        x_lock = tr[-1]["x_next"]
-        z = np.append(x_lock - G.x_nominal, 1.0)
+        z = G.z(tr[-1]["x_next"], tr[-1]["p_next"])
         csq = np.einsum("i,kij,j->k", z, G.W, z) / G.window
         seq = [(e["source"], e["guard"]) for e in tr]
         shot = _Shot(tr[-1]["t_s"], csq, seq)
         if derivatives:
-            dx_lock, dt_lock = self._sensitivities(P, res)
-            dz = np.vstack([dx_lock, np.zeros((1, self.n))])
+            dx_lock, dp_lock, dt_lock = self._sensitivities(P, res)
+            dz = np.vstack([dx_lock, dp_lock[self._stage_index], np.zeros((1, self.n))])
             shot.d_t_lock = dt_lock
             shot.d_clonk_sq = 2.0 * np.einsum("i,kij,jn->kn", z, G.W, dz) / G.window
         if len(self._cache) > 64:
@@ -303,7 +303,7 @@ class EngagementOCP:
         return shot
 
     def _sensitivities(self, P: np.ndarray, res: Result) -> tuple[np.ndarray, np.ndarray]:
-        """d(state after lock-up)/dP (nx, n) and d(lock-up time)/dP (n,), phase by phase."""
+        """d(state after lock-up)/dP (nx, n), d(its parameter vector)/dP and d(lock-up time)/dP (n,)."""
         q = np.asarray(self._q(P)).ravel()
         prof = self.profile(P)
         n, nq = self.n, q.size
@@ -345,7 +345,7 @@ class EngagementOCP:
             dp_next = R_x @ dx + R_u @ du + R_p @ dp
             dx_next = T_x @ dx + T_p @ dp + T_pn @ dp_next
             x, p, t0, stage, dx, dp = e["x_next"], e["p_next"], e["t_s"], e["target"], dx_next, dp_next
-        return dx, dt
+        return dx, dp, dt
 
     # ------------------------------------------------------------------ solve
     def solve(self, objective: Objective, warm: np.ndarray | profiles.Profile, verbose: bool = False,
