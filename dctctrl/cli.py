@@ -1,4 +1,4 @@
-"""Command line: ``dctctrl simulate | modes | bode | calibrate | run EXPERIMENT``.
+"""Command line: ``dctctrl simulate | modes | bode | calibrate | sweep | compare | bench | run EXPERIMENT``.
 
 The only module that parses arguments, prints and sets exit codes:
 
@@ -334,6 +334,68 @@ def cmd_sweep(args) -> None:
                          f"{summary['workers']} workers{rate}; results: {out}")
 
 
+def _optimal_profiles(p: params.PowertrainParams, quick: bool) -> list:
+    """The optimal profiles ``dctctrl compare`` adds: those of a saved front of the same model, or none.
+
+    Reads ``results/optimize/<model>-no-backlash/front.json`` (``dctctrl optimize``'s
+    JSON: ``{"model", "variant", "front": [{..., "verified", "profile": <its TOML>}]}``);
+    a relative ``profile`` path is taken from the front's folder, else from the
+    working folder. With ``quick``, only the first point of the front.
+
+    Returns
+    -------
+    list of dctctrl.compare.OptimalProfile
+        Empty when no front is saved.
+
+    Raises
+    ------
+    InputError
+        The front file is not the optimiser's JSON (one line naming the file and the field).
+    """
+    from dctctrl.compare import OptimalProfile
+
+    path = RESULTS_DIR / "optimize" / f"{p.name}-no-backlash" / "front.json"
+    if not path.is_file():
+        return []
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("front"), list):
+        raise InputError(f"{path}: missing 'front' (a list of optimal points)")
+    if data.get("model") != p.name:
+        raise InputError(f"{path}: model = {data.get('model')!r}, expected {p.name!r}")
+    out = []
+    for i, point in enumerate(data["front"][:1] if quick else data["front"]):
+        where = f"{path}: front[{i}]"
+        if not isinstance(point, dict):
+            raise InputError(f"{where} must be an object")
+        if not isinstance(point.get("profile"), str) or not point["profile"].strip():
+            raise InputError(f"{where}.profile: missing (the path of the point's profile TOML)")
+        if not isinstance(point.get("verified"), bool):
+            raise InputError(f"{where}.verified: missing or not true/false")
+        toml = Path(point["profile"])
+        if not toml.is_absolute() and (path.parent / toml).is_file():
+            toml = path.parent / toml
+        out.append(OptimalProfile(f"optimal_{toml.stem}", toml, point["verified"]))
+    return out
+
+
+def cmd_compare(args) -> None:
+    from dctctrl import compare
+
+    p = _load(args.model)
+    out = _out(args, RESULTS_DIR / "compare" / p.name)
+    plan = compare.make_plan(p, _optimal_profiles(p, args.quick), quick=args.quick, neighbours=args.neighbours,
+                             options=simulate.Options(compiled=args.compiled))
+    cmp = compare.run(plan, workers=args.workers)
+    with report.results_folder(out) as tmp:
+        summary = compare.write_report(cmp, tmp, out)
+    c = summary["counts"]
+    _emit(args, summary, report.markdown_table(compare.TABLE_HEADER, compare.table_rows(summary["profiles"]))
+          + f"{c['ok']} of {c['rows']} rows ok in {cmp.wall_s:.1f} s on {cmp.workers} workers; results: {out}")
+
+
 def _positive_float(text: str) -> float:
     try:
         v = float(text)
@@ -421,6 +483,17 @@ def make_parser() -> argparse.ArgumentParser:
                     help="also run N-1 neighbours, the line pressure scaled by 1 + k*1e-5, and report the clonk's "
                     "spread and the runs' separation (the backlash rattle after lock-up is chaotic)")
     sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("compare", help="constant, open-loop, shaped and optimal pressure profiles on one model, "
+                        "with and without backlash")
+    common(sp, variant=False)
+    sp.add_argument("--quick", action="store_true",
+                    help="small set: 2 and 5 MPa, two_level and the first saved optimum, 4 neighbours")
+    sp.add_argument("--neighbours", type=_neighbour_count, default=None, metavar="N",
+                    help="runs per backlash ensemble (default 16, with --quick 4)")
+    sp.add_argument("--workers", type=_positive_int, default=2, help="local worker processes (default 2)")
+    _compiled_option(sp)
+    sp.set_defaults(func=cmd_compare)
 
     sp = sub.add_parser("bench", help="benchmark the simulator against the paper's solver and scipy")
     sp.add_argument("model", nargs="?", help="parameter file or name in models/ (default: reference)")

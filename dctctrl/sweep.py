@@ -413,7 +413,7 @@ _SIMULATORS: OrderedDict = OrderedDict()
 _PARAMS: dict = {}
 
 
-def _simulator(case: Case):
+def simulator_for(case: Case):
     """A simulator for ``case``: the cached one of its :attr:`Case.build_key` if it accepts the case's profile."""
     from dctctrl.simulate import Options, Simulator
 
@@ -434,7 +434,7 @@ def _simulator(case: Case):
     return sim
 
 
-def _message(exc: BaseException) -> str:
+def failure_message(exc: BaseException) -> str:
     from dctctrl.errors import SolverError
 
     text = (str(exc).strip().splitlines() or [""])[0]
@@ -466,10 +466,10 @@ def run_case(case: Case) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     row = case.fields()
     try:
-        res = _simulator(case).run(+1 if case.chamfer == "+" else -1, profile=case.run_profile)
+        res = simulator_for(case).run(+1 if case.chamfer == "+" else -1, profile=case.run_profile)
         row.update(result_columns(res), status="ok")
     except Exception as exc:  # a failing case is a row, not the end of the sweep
-        row["status"] = _message(exc)
+        row["status"] = failure_message(exc)
     row.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0,
                worker=f"{socket.gethostname()}:{os.getpid()}")
     return row
@@ -488,7 +488,7 @@ def _worker_init() -> None:
 # ----------------------------------------------------------------------------- engines
 
 
-class _LocalEngine:
+class LocalEngine:
     """A process pool on this machine."""
 
     kind = "local"
@@ -505,7 +505,7 @@ class _LocalEngine:
         # cheap fork of it, and the command line's own imports are not repeated in every worker.
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["dctctrl.sweep", "dctctrl.simulate"]
-                                   + (["dctctrl.cli"] if "dctctrl.cli" in sys.modules else []))
+                                   + [m for m in ("dctctrl.cli", "dctctrl.compare") if m in sys.modules])
         # started with SIGINT ignored, the server and every worker forked from it ignore a terminal's Ctrl-C
         # from their first instruction: the parent handles it (this only blocks for the fork and exec)
         main = threading.current_thread() is threading.main_thread()
@@ -517,8 +517,9 @@ class _LocalEngine:
                 signal.signal(signal.SIGINT, old)
         self.ex = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init)
 
-    def submit(self, case):
-        return self.ex.submit(run_case, case)
+    def submit(self, case, fn=None):
+        """Run ``fn(case)`` (default :func:`run_case`) on a worker; returns its future."""
+        return self.ex.submit(run_case if fn is None else fn, case)
 
     def as_completed(self, futures):
         from concurrent.futures import as_completed
@@ -531,7 +532,7 @@ class _LocalEngine:
         try:
             return fut.result()
         except BrokenProcessPool:
-            raise _WorkerDied("a worker process died (killed or crashed)") from None
+            raise WorkerDied("a worker process died (killed or crashed)") from None
 
     def abort(self):
         """Cancel what has not started and stop the workers now (their unfinished runs are lost anyway)."""
@@ -592,7 +593,7 @@ class _DaskEngine:
             pass
 
 
-class _WorkerDied(Exception):
+class WorkerDied(Exception):
     pass
 
 
@@ -742,7 +743,7 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
     todo_count = len(ids - _done_ids(table_path, ids))
     engine = None
     if todo_count:  # connect first: an unreachable scheduler is bad input, reported before anything is written
-        engine = _DaskEngine(scheduler) if scheduler else _LocalEngine(min(workers, todo_count))
+        engine = _DaskEngine(scheduler) if scheduler else LocalEngine(min(workers, todo_count))
     try:
         return _execute(grid, cases, ids, out, table_path, engine, progress)
     except KeyboardInterrupt:  # outside the run loop: while preparing the table or writing the summary
@@ -779,16 +780,16 @@ def _execute(grid, cases, ids, out, table_path, engine, progress) -> dict:
                 case = futures[fut]
                 try:
                     row = engine.result(fut)
-                except _WorkerDied:
+                except WorkerDied:
                     raise
                 except Exception as exc:  # noqa: BLE001 - e.g. Dask KilledWorker: the case failed, the sweep goes on
-                    row = {**case.fields(), "status": _message(exc), "worker": ""}
+                    row = {**case.fields(), "status": failure_message(exc), "worker": ""}
                 table.append(row)
                 new_rows.append(row)
                 failed += row["status"] != "ok"
                 bar.update(1)
                 bar.set_postfix(failed=failed, refresh=False)
-    except (KeyboardInterrupt, _WorkerDied) as exc:
+    except (KeyboardInterrupt, WorkerDied) as exc:
         bar.close()
         table.close()
         engine.abort()

@@ -1,0 +1,601 @@
+"""Open-loop, shaped and optimal line-pressure profiles compared on one model (``dctctrl compare``).
+
+Every profile of a :class:`Plan` is evaluated three ways (:data:`VARIANTS`):
+
+* ``no-backlash``: one run. After lock-up the no-backlash model is linear, so
+  its clonk is deterministic;
+* ``backlash``: the ensemble of ``neighbours`` runs with the line pressure
+  scaled by ``1 + k * studies.ENSEMBLE_STEP`` (``k = 0 .. n-1``, as
+  ``dctctrl simulate --neighbours``): the post-lockup rattle is chaotic, so one
+  run's clonk is one sample, and the row gives the ensemble mean and its
+  standard error (:func:`dctctrl.studies.spread`);
+* ``backlash-damped``: the same ensemble on the backlash model with the contact
+  dampings of :data:`dctctrl.studies.DAMPED_CONTACTS`, which shows whether a
+  conclusion depends on the near-elastic contacts of the calibrated model.
+
+The runs are independent: :func:`run` spreads them over local worker processes
+with the sweep's machinery (:class:`dctctrl.sweep.LocalEngine`,
+:func:`dctctrl.sweep.simulator_for`, :func:`dctctrl.sweep.result_columns`), so
+a worker builds one :class:`~dctctrl.simulate.Simulator` per model variant and
+profile shape and runs every profile and ensemble member of that shape on it.
+A failing run becomes a failed row with its reason; the other rows are kept.
+
+:func:`write_report` writes the results folder: ``compare.csv``, ``plane.png``
+(engagement time against clonk), ``pressures.png``, ``speeds.png`` (constant
+5 MPa against the optimal profile of closest engagement time), each evaluated
+profile as a TOML file in ``profiles/`` and ``report.md``; :func:`summary` is
+the JSON contract of ``dctctrl compare --json``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from dataclasses import replace as dc_replace
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from dctctrl import params as params_mod
+from dctctrl import profiles, report, studies, sweep
+from dctctrl.errors import InputError, SolverError
+from dctctrl.profiles import Profile
+from dctctrl.simulate import Options, Result
+
+#: The three evaluations of every profile, in report order.
+VARIANTS = ("no-backlash", "backlash", "backlash-damped")
+#: The model variant and parameter overrides (``section.field``, value) of each evaluation.
+MODEL_VARIANTS = {
+    "no-backlash": ("no-backlash", ()),
+    "backlash": ("backlash", ()),
+    "backlash-damped": ("backlash", tuple(sorted(studies.DAMPED_CONTACTS.items()))),
+}
+#: Constant line pressures of the default set [Pa] (BRIEF section 5's baselines).
+DEFAULT_PRESSURES_PA = (1e6, 2e6, 3e6, 4e6, 5e6, 10e6)
+#: Profiles shipped in ``controllers/`` that the default set evaluates.
+DEFAULT_SHIPPED = ("step", "ramp", "two_level", "table")
+#: Ensemble size of the backlash evaluations.
+DEFAULT_NEIGHBOURS = 16
+#: The ``--quick`` set: a smoke run for tests and a first look (well under a minute on 2 cores).
+QUICK_PRESSURES_PA = (2e6, 5e6)
+QUICK_SHIPPED = ("two_level",)
+QUICK_NEIGHBOURS = 4
+#: The constant pressure whose speeds ``speeds.png`` draws against the optimum of closest engagement time [Pa].
+SPEEDS_REFERENCE_PA = 5e6
+#: Kind of a row by :attr:`Profile.kind` (the optimal profiles are kind ``optimal`` whatever their file's kind).
+KIND_NAMES = {"constant": "constant", "step": "step", "ramp": "ramp", "two_level": "two-level", "table": "table",
+              "piecewise_constant": "piecewise-constant", "piecewise_linear": "piecewise-linear"}
+#: Signals kept from the nominal no-backlash run of each profile, for the pressure and speed figures.
+TRACE_SIGNALS = ("p_L", "p_A", "p_B", "omega_S2", "omega_P2", "omega_R2")
+#: A profile's name becomes a file name in the results folder.
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+PROFILES_DIR = "profiles"
+
+
+@dataclass(frozen=True)
+class OptimalProfile:
+    """An optimal line-pressure profile to compare, as the optimiser saved it.
+
+    Attributes
+    ----------
+    name : str
+        Row name (letters, digits, ``_ . -``; also its file name in the results folder).
+    profile_path : Path
+        Its profile TOML (written by ``dctctrl optimize``; loadable by :func:`dctctrl.profiles.load_profile`).
+    verified : bool
+        Whether the optimiser's re-simulation agreed with its prediction (BRIEF section 5).
+    """
+
+    name: str
+    profile_path: Path
+    verified: bool
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One profile of a comparison.
+
+    Attributes
+    ----------
+    name : str
+        Row name, unique in the plan.
+    kind : str
+        ``constant``, ``step``, ``ramp``, ``two-level``, ``table`` or ``optimal``.
+    profile : Profile
+        The nominal line-pressure profile [Pa over s].
+    source : str
+        The file it came from, or ``"<memory>"`` for a constant pressure.
+    verified : bool or None
+        For an optimal profile, whether the optimiser verified it; else None.
+    """
+
+    name: str
+    kind: str
+    profile: Profile
+    source: str
+    verified: bool | None = None
+
+    @property
+    def pressure_pa(self) -> float | None:
+        """The line pressure of a constant profile [Pa]; None for any other."""
+        return float(self.profile.p) if self.profile.kind == "constant" else None
+
+
+@dataclass(frozen=True)
+class Job:
+    """One engagement of a comparison: member ``member`` of the ``variant`` evaluation of profile ``entry``."""
+
+    entry: str
+    variant: str
+    member: int
+    case: sweep.Case
+    traces: bool = False
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a comparison evaluates: profiles x :data:`VARIANTS`, with ``neighbours`` runs per backlash ensemble."""
+
+    params: params_mod.PowertrainParams
+    entries: tuple
+    neighbours: int
+    options: Options
+    variants: tuple = VARIANTS
+    model_toml: str = field(default="", repr=False)
+
+    def members(self, variant: str) -> int:
+        """Runs of one evaluation: 1 without backlash (deterministic), else the ensemble size."""
+        return 1 if variant == "no-backlash" else self.neighbours
+
+    def jobs(self) -> list[Job]:
+        """Every engagement, longest first (backlash), one model variant and profile shape together.
+
+        Consecutive jobs share a :attr:`dctctrl.sweep.Case.build_key`, so the simulator a
+        worker keeps (:func:`dctctrl.sweep.simulator_for`) serves the next job too.
+        """
+        sha = hashlib.sha256(self.model_toml.encode()).hexdigest()[:16]
+        out = []
+        for variant in self.variants:
+            model_variant, overrides = MODEL_VARIANTS[variant]
+            for e in self.entries:
+                for k in range(self.members(variant)):
+                    prof = e.profile if k == 0 else e.profile.scaled(1 + k * studies.ENSEMBLE_STEP)
+                    case = sweep.Case(self.params.name, self.params.source, sha, model_variant, prof.max_pressure(),
+                                      "+", overrides, self.options.rtol, self.options.atol, self.model_toml,
+                                      self.options.compiled, prof, e.name)
+                    out.append(Job(e.name, variant, k, case, traces=(variant == "no-backlash" and k == 0)))
+        rank = {v: i for i, v in enumerate(("backlash", "backlash-damped", "no-backlash"))}
+        return sorted(out, key=lambda j: (rank[j.variant], j.case.run_profile.n_segments, j.entry, j.member))
+
+
+def constant_name(p_pa: float) -> str:
+    """Row name of a constant line pressure, e.g. ``constant_2MPa``."""
+    return f"constant_{p_pa / 1e6:g}MPa"
+
+
+def _entry(name: str, kind: str, prof: Profile, p_max: float, verified=None) -> Entry:
+    if not NAME_RE.match(name):
+        raise InputError(f"{prof.source}: profile name {name!r} must be letters, digits, '_', '.' or '-' "
+                         "(it names a file in the results folder)")
+    profiles.check_limit(prof, p_max)
+    if prof.max_pressure() <= 0:
+        raise InputError(f"{prof.source}: the profile never rises above 0 Pa; an engagement needs a pressure")
+    return Entry(name, kind, prof, prof.source, verified)
+
+
+def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, neighbours: int | None = None,
+              options: Options | None = None) -> Plan:
+    """The default (or ``quick``) set of profiles, plus ``optimal``, checked before anything runs.
+
+    Parameters
+    ----------
+    p : PowertrainParams
+        As loaded by :func:`dctctrl.params.load` (its ``source`` file is what the workers read).
+    optimal : iterable of OptimalProfile
+        Optimal profiles to add (kind ``optimal``).
+    quick : bool
+        :data:`QUICK_PRESSURES_PA`, :data:`QUICK_SHIPPED` and :data:`QUICK_NEIGHBOURS`
+        instead of the defaults.
+    neighbours : int, optional
+        Ensemble size of the backlash evaluations (>= 2; default :data:`DEFAULT_NEIGHBOURS`,
+        or :data:`QUICK_NEIGHBOURS` with ``quick``).
+    options : Options, optional
+        Solver settings of every run (default: the simulator defaults).
+
+    Raises
+    ------
+    InputError
+        One line: a malformed or over-limit profile file (naming the file and the field),
+        a bad or repeated profile name, fewer than 2 neighbours.
+    """
+    neighbours = (QUICK_NEIGHBOURS if quick else DEFAULT_NEIGHBOURS) if neighbours is None else int(neighbours)
+    if neighbours < 2:
+        raise InputError(f"--neighbours {neighbours}: a standard error needs at least 2 runs")
+    text = Path(p.source).read_text(encoding="utf-8")
+    # the workers rebuild the parameters from this text: it must be the set the caller holds
+    if params_mod.from_dict(tomllib.loads(text), name=p.name, source=p.source) != p:
+        raise ValueError(f"{p.source}: the parameters differ from their file; compare runs a parameter file")
+    p_max = p.actuator.p_max
+    entries = [_entry(constant_name(pr), "constant", profiles.constant(pr), p_max)
+               for pr in (QUICK_PRESSURES_PA if quick else DEFAULT_PRESSURES_PA)]
+    for name in QUICK_SHIPPED if quick else DEFAULT_SHIPPED:
+        prof = profiles.load_profile(profiles.resolve_profile(name))
+        entries.append(_entry(name, KIND_NAMES.get(prof.kind, prof.kind), prof, p_max))
+    for o in optimal:
+        prof = profiles.load_profile(Path(o.profile_path))
+        entries.append(_entry(o.name, "optimal", prof, p_max, bool(o.verified)))
+    seen = set()
+    for e in entries:
+        if e.name in seen:
+            raise InputError(f"{e.source}: profile name {e.name!r} is used twice; give each profile its own name")
+        seen.add(e.name)
+    return Plan(p, tuple(entries), neighbours, options or Options(), model_toml=text)
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def _trim(res: Result) -> Result:
+    """``res`` with only :data:`TRACE_SIGNALS`: what the figures draw, a fraction of the pickle."""
+    return dc_replace(res, signals={n: res.signals[n] for n in TRACE_SIGNALS}, units={n: res.units[n] for n in TRACE_SIGNALS})
+
+
+def run_job(job: Job) -> dict:
+    """Run one engagement on a worker; never raises.
+
+    Returns
+    -------
+    dict
+        ``entry``, ``variant``, ``member``, ``status`` ("ok" or the one-line error),
+        ``wall_s`` [s], the measures of :func:`dctctrl.sweep.result_columns` when ok,
+        and for a job with ``traces`` the run with :data:`TRACE_SIGNALS` as ``result``.
+    """
+    t0 = time.perf_counter()
+    out = {"entry": job.entry, "variant": job.variant, "member": job.member}
+    try:
+        res = sweep.simulator_for(job.case).run(+1, profile=job.case.run_profile)
+        out.update(sweep.result_columns(res), status="ok")
+        if job.traces:
+            out["result"] = _trim(res)
+    except Exception as exc:  # noqa: BLE001 - a failing run is a failed row, the comparison goes on
+        out["status"] = sweep.failure_message(exc)
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+@dataclass
+class Comparison:
+    """The evaluated plan: one row per profile and variant, and the traces of the no-backlash runs.
+
+    Attributes
+    ----------
+    plan : Plan
+    rows : list of dict
+        In plan order (profiles, then variants); keys as in :func:`summary` but ``profile``.
+    results : dict
+        Profile name -> its no-backlash :class:`~dctctrl.simulate.Result` with :data:`TRACE_SIGNALS` only.
+    wall_s : float
+        Wall time of the runs [s].
+    workers : int
+        Worker processes used.
+    """
+
+    plan: Plan
+    rows: list
+    results: dict
+    wall_s: float
+    workers: int
+
+
+def _mean(values) -> float | None:
+    v = [x for x in values if x is not None]
+    return float(np.mean(v)) if v else None
+
+
+def aggregate(entry: Entry, variant: str, runs: list[dict]) -> dict:
+    """One row from the runs of an evaluation: their means, and for an ensemble the clonk's spread.
+
+    An ensemble's clonk is :func:`dctctrl.studies.spread` of its members'
+    ``clonk_max_rad_s``: mean, sample standard deviation and standard error of the
+    mean. A row with a failed run has that run's reason in ``status`` and the
+    numbers of the runs that succeeded (null if none).
+    """
+    runs = sorted(runs, key=lambda r: r["member"])
+    ok = [r for r in runs if r["status"] == "ok"]
+    failed = [r for r in runs if r["status"] != "ok"]
+    ensemble = variant != "no-backlash"
+    row = {"name": entry.name, "kind": entry.kind, "variant": variant, "pressure_pa": entry.pressure_pa,
+           "verified": entry.verified, "engagement_time_s": None, "clonk_max_rad_s": None, "clonk_sem_rad_s": None,
+           "clonk_std_rad_s": None, "clonk_members_rad_s": None, "second_bump_ratio": None,
+           "lockup_impulse_nms": None, "runs": len(ok), "source": entry.source}
+    if ok:
+        clonks = [r["clonk_max_rad_s"] for r in ok]
+        row.update(engagement_time_s=_mean(r["engagement_time_s"] for r in ok),
+                   second_bump_ratio=_mean(r["second_bump_ratio"] for r in ok),
+                   lockup_impulse_nms=_mean(r["lockup_impulse_nms"] for r in ok))
+        if ensemble:
+            st = studies.spread(clonks)
+            row.update(clonk_max_rad_s=st["mean"], clonk_members_rad_s=clonks)
+            if st["n"] > 1:
+                row.update(clonk_sem_rad_s=st["sem"], clonk_std_rad_s=st["std"])
+        else:
+            row["clonk_max_rad_s"] = float(clonks[0])
+    if not failed:
+        row["status"] = "ok"
+    elif len(runs) == 1:
+        row["status"] = failed[0]["status"]
+    else:
+        row["status"] = f"{len(failed)} of {len(runs)} runs failed: {failed[0]['status']}"
+    return row
+
+
+def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Comparison:
+    """Evaluate every job of ``plan`` on ``workers`` local processes, with a progress bar on stderr.
+
+    Parameters
+    ----------
+    plan : Plan
+    workers : int
+        Local worker processes (>= 1).
+    progress : bool, optional
+        Show the tqdm bar (default: when stderr is a terminal).
+
+    Raises
+    ------
+    KeyboardInterrupt
+        Ctrl-C: the workers are stopped, nothing is kept.
+    SolverError
+        A worker process died (killed or crashed).
+    """
+    from tqdm import tqdm
+
+    if workers < 1:
+        raise InputError(f"--workers must be a positive integer, got {workers}")
+    jobs = plan.jobs()
+    workers = min(workers, len(jobs))
+    t0 = time.perf_counter()
+    engine = sweep.LocalEngine(workers)
+    done: list[dict] = []
+    bar = tqdm(total=len(jobs), unit="run", desc="compare", file=sys.stderr, dynamic_ncols=True,
+               disable=None if progress is None else not progress)
+    try:
+        futures = [engine.submit(j, run_job) for j in jobs]
+        for fut in engine.as_completed(futures):
+            try:
+                r = engine.result(fut)
+            except sweep.WorkerDied as exc:
+                raise SolverError(f"compare stopped: {exc}; no results were kept") from None
+            done.append(r)
+            bar.update(1)
+            bar.set_postfix(failed=sum(d["status"] != "ok" for d in done), refresh=False)
+    except BaseException:
+        bar.close()
+        engine.abort()
+        raise
+    bar.close()
+    engine.close()
+    wall = time.perf_counter() - t0
+    by_key: dict = {}
+    for r in done:
+        by_key.setdefault((r["entry"], r["variant"]), []).append(r)
+    rows = [aggregate(e, v, by_key[(e.name, v)]) for e in plan.entries for v in plan.variants]
+    results = {r["entry"]: r["result"] for r in done if "result" in r}
+    return Comparison(plan, rows, results, wall, workers)
+
+
+# ----------------------------------------------------------------------------- report
+
+#: Marker and colour of each row kind in ``plane.png``.
+KIND_STYLE = {"constant": ("o", "C0"), "step": ("s", "C1"), "ramp": ("^", "C2"), "two-level": ("D", "C3"),
+              "table": ("v", "C4"), "optimal": ("*", "C5"), "piecewise-constant": ("P", "C6"),
+              "piecewise-linear": ("X", "C7")}
+
+#: ``compare.csv`` columns (SI units in the headers) and the row key of each.
+CSV_COLUMNS = [("name", "name"), ("kind", "kind"), ("variant", "variant"), ("pressure [Pa]", "pressure_pa"),
+               ("verified", "verified"), ("runs", "runs"), ("engagement_time [s]", "engagement_time_s"),
+               ("clonk_max [rad/s]", "clonk_max_rad_s"), ("clonk_sem [rad/s]", "clonk_sem_rad_s"),
+               ("clonk_std [rad/s]", "clonk_std_rad_s"), ("second_bump_ratio [-]", "second_bump_ratio"),
+               ("lockup_impulse [N m s]", "lockup_impulse_nms"), ("profile", "profile"), ("status", "status")]
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def _ok(rows, variant=None):
+    return [r for r in rows if r["status"] == "ok" and r["clonk_max_rad_s"] is not None
+            and (variant is None or r["variant"] == variant)]
+
+
+def plot_plane(cmp: Comparison, path: Path) -> None:
+    """Engagement time [ms] against clonk max [rad/s]: one panel per variant, one marker per kind.
+
+    Ensembles carry error bars of one standard error of the mean; the optimal
+    profiles are joined by a line (the front), and so are the constant pressures.
+    """
+    variants = list(cmp.plan.variants)
+    fig, axes = plt.subplots(1, len(variants), figsize=(5.2 * len(variants), 4.6), sharex=True, sharey=True,
+                             squeeze=False)
+    for ax, variant in zip(axes[0], variants):
+        rows = _ok(cmp.rows, variant)
+        for kind, (marker, color) in KIND_STYLE.items():
+            sel = sorted((r for r in rows if r["kind"] == kind), key=lambda r: r["engagement_time_s"])
+            if not sel:
+                continue
+            x = [1e3 * r["engagement_time_s"] for r in sel]
+            y = [r["clonk_max_rad_s"] for r in sel]
+            sem = [r["clonk_sem_rad_s"] or 0.0 for r in sel]
+            line = "-" if kind in ("optimal", "constant") else "none"
+            ax.errorbar(x, y, yerr=sem, marker=marker, color=color, ls=line, lw=0.9, ms=7 if kind == "optimal" else 5,
+                        capsize=2.5, label="optimal (front)" if kind == "optimal" else kind)
+            if kind == "constant":
+                for r, xi, yi in zip(sel, x, y):
+                    ax.annotate(f"{r['pressure_pa'] / 1e6:g} MPa", (xi, yi), textcoords="offset points",
+                                xytext=(4, 4), fontsize=7, color=color)
+        ax.set_yscale("log")
+        ax.set_title(variant + ("" if variant == "no-backlash" else
+                                f" (mean +- SEM of {cmp.plan.neighbours} neighbours)"), fontsize=10)
+        ax.set_xlabel("engagement time [ms]")
+        ax.grid(which="both", alpha=0.3)
+    axes[0, 0].set_ylabel("clonk max (RMS 300-5000 Hz, 100 ms) [rad/s]")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    if handles:
+        axes[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"Engagement time and post-lockup clonk: {cmp.plan.params.name}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_pressures(cmp: Comparison, path: Path, after_ms: float = 10.0, ncols: int = 4) -> None:
+    """Line pressure command and apply-chamber pressure of each profile's no-backlash run, side by side."""
+    names = [e.name for e in cmp.plan.entries if e.name in cmp.results]
+    n = max(len(names), 1)
+    ncols = min(ncols, n)
+    nrows = -(-n // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.6 * ncols, 2.7 * nrows), sharex=True, sharey=True,
+                             squeeze=False)
+    t_end = max([1e3 * cmp.results[m].lockup["t_s"] for m in names] or [1.0]) + after_ms
+    for ax, name in zip(axes.flat, names):
+        r = cmp.results[name]
+        t = 1e3 * r.t
+        ax.plot(t, 1e-6 * r.signals["p_L"], "k--", lw=0.9, label="line p_L (command)")
+        ax.plot(t, 1e-6 * r.signals["p_A"], color="C0", lw=1.0, label="apply chamber p_A")
+        ax.plot(t, 1e-6 * r.signals["p_B"], color="C1", lw=0.8, label="release chamber p_B")
+        ax.axvline(1e3 * r.lockup["t_s"], color="C3", lw=0.8, ls=":", label="lock-up")
+        ax.set_title(f"{name}: {1e3 * r.engagement_time_s:.1f} ms", fontsize=9)
+        ax.set_xlim(0, t_end)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(names):]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("time since command [ms]")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("pressure [MPa]")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
+    fig.suptitle(f"Line-pressure profiles (no backlash): {cmp.plan.params.name}")
+    fig.tight_layout(rect=(0, 0.05 if nrows > 1 else 0.09, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def speeds_pair(cmp: Comparison) -> tuple[str, str] | str:
+    """The names of constant 5 MPa and the optimal profile of closest no-backlash engagement time.
+
+    Returns a one-line reason instead when there is no such pair.
+    """
+    nb = {r["name"]: r for r in _ok(cmp.rows, "no-backlash")}
+    ref = constant_name(SPEEDS_REFERENCE_PA)
+    if ref not in nb or ref not in cmp.results:
+        return f"no speeds figure: constant {SPEEDS_REFERENCE_PA / 1e6:g} MPa is not in this comparison (or failed)"
+    opt = [r for r in nb.values() if r["kind"] == "optimal" and r["name"] in cmp.results]
+    if not opt:
+        return "no speeds figure: no optimal profile was evaluated (run `dctctrl optimize` first)"
+    t_ref = nb[ref]["engagement_time_s"]
+    best = min(opt, key=lambda r: abs(r["engagement_time_s"] - t_ref))
+    return ref, best["name"]
+
+
+def plot_speeds(cmp: Comparison, pair: tuple[str, str], path: Path) -> None:
+    """Sleeve/hub and gear speeds of the pair (the paper's Figs. 2/3), via :func:`dctctrl.studies.plot_speeds`."""
+    cases = [studies.Case(name, cmp.results[name].profile.max_pressure(), "no-backlash", +1, cmp.results[name], 0.0)
+             for name in pair]
+    studies.plot_speeds(cases, path, f"Sleeve and gear speeds (no backlash): {pair[0]} against {pair[1]}")
+
+
+def _fmt(v, spec) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def table_rows(rows: list[dict]) -> list[list[str]]:
+    """Markdown rows: engagement [ms], clonk mean +- SEM [rad/s], second bump, lock-up impulse [N m s]."""
+    out = []
+    for r in rows:
+        clonk = _fmt(r["clonk_max_rad_s"], ".4g")
+        if r["clonk_sem_rad_s"] is not None:
+            clonk += f" +- {r['clonk_sem_rad_s']:.2g}"
+        out.append([r["name"], r["kind"], r["variant"],
+                    "-" if r["engagement_time_s"] is None else f"{1e3 * r['engagement_time_s']:.2f}", clonk,
+                    _fmt(r["second_bump_ratio"], ".3f"), _fmt(r["lockup_impulse_nms"], ".4g"),
+                    "-" if r["verified"] is None else ("yes" if r["verified"] else "no"), r["runs"], r["status"]])
+    return out
+
+
+TABLE_HEADER = ["profile", "kind", "variant", "engagement [ms]", "clonk max [rad/s]", "second bump [-]",
+                "lock-up impulse [N m s]", "verified", "runs", "status"]
+
+
+def summary(cmp: Comparison, out: Path) -> dict:
+    """The JSON contract of ``dctctrl compare --json`` (``profile``: the row's TOML in ``out``)."""
+    rows = [{**r, "profile": str(Path(out) / PROFILES_DIR / f"{r['name']}.toml")} for r in cmp.rows]
+    counts = {"rows": len(rows), "ok": sum(r["status"] == "ok" for r in rows)}
+    counts["failed"] = counts["rows"] - counts["ok"]
+    return {"model": cmp.plan.params.name, "source": cmp.plan.params.source, "profiles": rows,
+            "neighbours": cmp.plan.neighbours, "pressure_step_rel": studies.ENSEMBLE_STEP,
+            "damped_contacts": dict(studies.DAMPED_CONTACTS), "options": studies.options_dict(cmp.plan.options),
+            "compiled": cmp.plan.options.compiled, "counts": counts, "wall_s": cmp.wall_s, "workers": cmp.workers,
+            "results_dir": str(out)}
+
+
+def write_report(cmp: Comparison, folder: Path, out: Path) -> dict:
+    """Write the results folder into ``folder`` (the temporary sibling of ``out``); returns :func:`summary`.
+
+    Files: ``profiles/<name>.toml`` (every evaluated profile, so each row reruns with
+    ``dctctrl simulate --profile``), ``compare.csv``, ``plane.png``, ``pressures.png``,
+    ``speeds.png`` (when :func:`speeds_pair` finds a pair), ``summary.json``, ``report.md``.
+    """
+    folder = Path(folder)
+    s = summary(cmp, out)
+    (folder / PROFILES_DIR).mkdir()
+    for e in cmp.plan.entries:
+        (folder / PROFILES_DIR / f"{e.name}.toml").write_text(
+            f"# {e.kind} profile {e.name!r} of dctctrl compare ({cmp.plan.params.name}), from {e.source}\n"
+            + e.profile.to_toml())
+    report.write_csv(folder / "compare.csv", [c for c, _ in CSV_COLUMNS],
+                     [[_cell(r[k]) for _, k in CSV_COLUMNS] for r in s["profiles"]])
+    plot_plane(cmp, folder / "plane.png")
+    plot_pressures(cmp, folder / "pressures.png")
+    pair = speeds_pair(cmp)
+    if isinstance(pair, tuple):
+        plot_speeds(cmp, pair, folder / "speeds.png")
+        speeds = (f"Sleeve/hub and gear speeds of {pair[0]} against {pair[1]}, the optimal profile of closest "
+                  "engagement time (no backlash):\n\n![speeds](speeds.png)\n")
+    else:
+        speeds = f"{pair[0].upper() + pair[1:]}.\n"
+    report.write_json(folder / "summary.json", s)
+    damped = ", ".join(f"{k} = {v:g}" for k, v in studies.DAMPED_CONTACTS.items())
+    failed = [r for r in s["profiles"] if r["status"] != "ok"]
+    (folder / "report.md").write_text(
+        f"# Line-pressure profiles compared: {cmp.plan.params.name}\n\n"
+        f"Parameters: `{cmp.plan.params.source}`; chamfer +; solver rtol {cmp.plan.options.rtol:g}, "
+        f"atol {cmp.plan.options.atol:g}. {len(cmp.plan.entries)} profiles x {len(cmp.plan.variants)} evaluations "
+        f"in {cmp.wall_s:.0f} s on {cmp.workers} worker processes"
+        + (f"; **{len(failed)} row(s) failed** (see status)" if failed else "") + ".\n\n"
+        "* **no-backlash**: one run (after lock-up the model is linear and the clonk deterministic);\n"
+        f"* **backlash**: mean and standard error of the mean (SEM) over {cmp.plan.neighbours} runs with the line "
+        f"pressure scaled by 1 + k {studies.ENSEMBLE_STEP:g} (the post-lockup rattle is chaotic);\n"
+        f"* **backlash-damped**: the same ensemble with damped contacts ({damped}).\n\n"
+        "![engagement time against clonk](plane.png)\n\n"
+        + report.markdown_table(TABLE_HEADER, table_rows(s["profiles"]))
+        + "\nClonk: RMS of the band-passed (300-5000 Hz) propshaft element speeds over 100 ms after lock-up, the "
+        "largest element. Second bump: peak sleeve force in dog indexing over that in blocking (target <= 1/3).\n\n"
+        "![pressure traces](pressures.png)\n\n" + speeds
+        + f"\nEvery profile is in [{PROFILES_DIR}/]({PROFILES_DIR}/): `dctctrl simulate --profile "
+        f"{PROFILES_DIR}/NAME.toml [--backlash --neighbours {cmp.plan.neighbours}]` reruns a row (the damped rows "
+        "need a copy of the model with the contact dampings above).\n\n"
+        "Data: [compare.csv](compare.csv), [summary.json](summary.json)\n")
+    return s
+
+
+__all__ = ["DEFAULT_NEIGHBOURS", "DEFAULT_PRESSURES_PA", "DEFAULT_SHIPPED", "VARIANTS", "Comparison", "Entry", "Job",
+           "OptimalProfile", "Plan", "aggregate", "make_plan", "run", "run_job", "summary", "write_report"]
