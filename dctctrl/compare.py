@@ -65,6 +65,7 @@ DEFAULT_NEIGHBOURS = 16
 QUICK_PRESSURES_PA = (2e6, 5e6)
 QUICK_SHIPPED = ("two_level",)
 QUICK_NEIGHBOURS = 4
+QUICK_VARIANTS = ("no-backlash", "backlash")
 #: The constant pressure whose speeds ``speeds.png`` draws against the optimum of closest engagement time [Pa].
 SPEEDS_REFERENCE_PA = 5e6
 #: Kind of a row by :attr:`Profile.kind` (the optimal profiles are kind ``optimal`` whatever their file's kind).
@@ -199,8 +200,8 @@ def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, n
     optimal : iterable of OptimalProfile
         Optimal profiles to add (kind ``optimal``).
     quick : bool
-        :data:`QUICK_PRESSURES_PA`, :data:`QUICK_SHIPPED` and :data:`QUICK_NEIGHBOURS`
-        instead of the defaults.
+        :data:`QUICK_PRESSURES_PA`, :data:`QUICK_SHIPPED`, :data:`QUICK_NEIGHBOURS` and
+        :data:`QUICK_VARIANTS` (no damped contacts) instead of the defaults.
     neighbours : int, optional
         Ensemble size of the backlash evaluations (>= 2; default :data:`DEFAULT_NEIGHBOURS`,
         or :data:`QUICK_NEIGHBOURS` with ``quick``).
@@ -234,7 +235,8 @@ def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, n
         if e.name in seen:
             raise InputError(f"{e.source}: profile name {e.name!r} is used twice; give each profile its own name")
         seen.add(e.name)
-    return Plan(p, tuple(entries), neighbours, options or Options(), model_toml=text)
+    return Plan(p, tuple(entries), neighbours, options or Options(), QUICK_VARIANTS if quick else VARIANTS,
+                model_toml=text)
 
 
 # ----------------------------------------------------------------------------- running
@@ -252,10 +254,10 @@ def run_job(job: Job) -> dict:
     -------
     dict
         ``entry``, ``variant``, ``member``, ``status`` ("ok" or the one-line error),
-        ``wall_s`` [s], the measures of :func:`dctctrl.sweep.result_columns` when ok,
+        ``wall_s`` and ``cpu_s`` (this process's CPU time) [s], the measures of :func:`dctctrl.sweep.result_columns` when ok,
         and for a job with ``traces`` the run with :data:`TRACE_SIGNALS` as ``result``.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = {"entry": job.entry, "variant": job.variant, "member": job.member}
     try:
         res = sweep.simulator_for(job.case).run(+1, profile=job.case.run_profile)
@@ -264,7 +266,7 @@ def run_job(job: Job) -> dict:
             out["result"] = _trim(res)
     except Exception as exc:  # noqa: BLE001 - a failing run is a failed row, the comparison goes on
         out["status"] = sweep.failure_message(exc)
-    out["wall_s"] = time.perf_counter() - t0
+    out.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
     return out
 
 
@@ -283,6 +285,9 @@ class Comparison:
         Wall time of the runs [s].
     workers : int
         Worker processes used.
+    cpu_s : float
+        CPU time of the runs summed over the workers, simulator builds included [s]; on an
+        otherwise idle machine ``wall_s`` is about ``cpu_s / workers``.
     """
 
     plan: Plan
@@ -290,6 +295,7 @@ class Comparison:
     results: dict
     wall_s: float
     workers: int
+    cpu_s: float = 0.0
 
 
 def _mean(values) -> float | None:
@@ -385,7 +391,7 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
         by_key.setdefault((r["entry"], r["variant"]), []).append(r)
     rows = [aggregate(e, v, by_key[(e.name, v)]) for e in plan.entries for v in plan.variants]
     results = {r["entry"]: r["result"] for r in done if "result" in r}
-    return Comparison(plan, rows, results, wall, workers)
+    return Comparison(plan, rows, results, wall, workers, float(sum(r["cpu_s"] for r in done)))
 
 
 # ----------------------------------------------------------------------------- report
@@ -543,7 +549,8 @@ def summary(cmp: Comparison, out: Path) -> dict:
     return {"model": cmp.plan.params.name, "source": cmp.plan.params.source, "profiles": rows,
             "neighbours": cmp.plan.neighbours, "pressure_step_rel": studies.ENSEMBLE_STEP,
             "damped_contacts": dict(studies.DAMPED_CONTACTS), "options": studies.options_dict(cmp.plan.options),
-            "compiled": cmp.plan.options.compiled, "counts": counts, "wall_s": cmp.wall_s, "workers": cmp.workers,
+            "compiled": cmp.plan.options.compiled, "counts": counts, "wall_s": cmp.wall_s, "cpu_s": cmp.cpu_s,
+            "workers": cmp.workers,
             "results_dir": str(out)}
 
 
@@ -574,17 +581,18 @@ def write_report(cmp: Comparison, folder: Path, out: Path) -> dict:
         speeds = f"{pair[0].upper() + pair[1:]}.\n"
     report.write_json(folder / "summary.json", s)
     damped = ", ".join(f"{k} = {v:g}" for k, v in studies.DAMPED_CONTACTS.items())
+    explain = {"no-backlash": "one run (after lock-up the model is linear and the clonk deterministic);",
+               "backlash": f"mean and standard error of the mean (SEM) over {cmp.plan.neighbours} runs with the line "
+                           f"pressure scaled by 1 + k {studies.ENSEMBLE_STEP:g} (the post-lockup rattle is chaotic);",
+               "backlash-damped": f"the same ensemble with damped contacts ({damped})."}
     failed = [r for r in s["profiles"] if r["status"] != "ok"]
     (folder / "report.md").write_text(
         f"# Line-pressure profiles compared: {cmp.plan.params.name}\n\n"
         f"Parameters: `{cmp.plan.params.source}`; chamfer +; solver rtol {cmp.plan.options.rtol:g}, "
         f"atol {cmp.plan.options.atol:g}. {len(cmp.plan.entries)} profiles x {len(cmp.plan.variants)} evaluations "
-        f"in {cmp.wall_s:.0f} s on {cmp.workers} worker processes"
+        f"in {cmp.wall_s:.0f} s on {cmp.workers} worker processes ({cmp.cpu_s:.0f} s of CPU)"
         + (f"; **{len(failed)} row(s) failed** (see status)" if failed else "") + ".\n\n"
-        "* **no-backlash**: one run (after lock-up the model is linear and the clonk deterministic);\n"
-        f"* **backlash**: mean and standard error of the mean (SEM) over {cmp.plan.neighbours} runs with the line "
-        f"pressure scaled by 1 + k {studies.ENSEMBLE_STEP:g} (the post-lockup rattle is chaotic);\n"
-        f"* **backlash-damped**: the same ensemble with damped contacts ({damped}).\n\n"
+        + "".join(f"* **{v}**: {explain[v]}\n" for v in cmp.plan.variants) + "\n"
         "![engagement time against clonk](plane.png)\n\n"
         + report.markdown_table(TABLE_HEADER, table_rows(s["profiles"]))
         + "\nClonk: RMS of the band-passed (300-5000 Hz) propshaft element speeds over 100 ms after lock-up, the "

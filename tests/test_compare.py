@@ -1,0 +1,199 @@
+"""``dctctrl compare``: the JSON contract, the report files, numbers against direct runs, bad input."""
+
+import csv
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from dctctrl import compare, params, profiles, studies
+from dctctrl.cli import main
+from dctctrl.outdir import MARKER
+from dctctrl.simulate import Simulator
+
+PWL = profiles.CONTROLLERS_DIR / "piecewise_linear.toml"
+
+
+def _front(cwd, entries, model="reference"):
+    """A saved front where ``dctctrl optimize`` writes it, as ``_optimal_profiles`` reads it."""
+    folder = cwd / "results" / "optimize" / f"{model}-no-backlash"
+    folder.mkdir(parents=True)
+    (folder / "front.json").write_text(json.dumps({"model": model, "variant": "no-backlash", "front": entries}))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """One ``dctctrl compare --quick --json`` with a hand-written piecewise-linear profile posing as an optimum."""
+    cwd = tmp_path_factory.mktemp("compare")
+    folder = _front(cwd, [])
+    shutil.copy(PWL, folder / "T40ms.toml")
+    (folder / "front.json").write_text(json.dumps({"model": "reference", "variant": "no-backlash", "front": [
+        {"max_time_s": 0.04, "engagement_time_s": 0.035, "clonk_max_rad_s": 0.3,
+         "predicted": {"engagement_time_s": 0.035, "clonk_max_rad_s": 0.3}, "verified": False,
+         "profile": "T40ms.toml"}]}))
+    mp = pytest.MonkeyPatch()
+    mp.chdir(cwd)
+    try:
+        import io
+        from contextlib import redirect_stdout
+
+        buf = io.StringIO()
+        with redirect_stdout(buf):
+            code = main(["compare", "--quick", "--json"])
+    finally:
+        mp.undo()
+    assert code == 0
+    data = json.loads(buf.getvalue())  # the whole stdout is one JSON object
+    return cwd, cwd / "results" / "compare" / "reference", data
+
+
+def _row(data, name, variant):
+    (row,) = [r for r in data["profiles"] if r["name"] == name and r["variant"] == variant]
+    return row
+
+
+def test_json_contract(quick):
+    cwd, out, data = quick
+    assert data["model"] == "reference"
+    names = ["constant_2MPa", "constant_5MPa", "two_level", "optimal_T40ms"]
+    assert [r["name"] for r in data["profiles"]] == [n for n in names for _ in compare.QUICK_VARIANTS]
+    keys = {"name", "kind", "variant", "pressure_pa", "verified", "engagement_time_s", "clonk_max_rad_s",
+            "clonk_sem_rad_s", "second_bump_ratio", "profile"}
+    for r in data["profiles"]:
+        assert keys <= set(r) and r["status"] == "ok"
+        assert r["kind"] in ("constant", "step", "ramp", "two-level", "table", "optimal")
+        assert r["variant"] in compare.VARIANTS
+        assert (r["pressure_pa"] is not None) == (r["kind"] == "constant")
+        assert (r["verified"] is not None) == (r["kind"] == "optimal")
+        assert (r["clonk_sem_rad_s"] is not None) == (r["variant"] != "no-backlash")
+        assert 0 < r["engagement_time_s"] < 0.2 and r["clonk_max_rad_s"] > 0
+        # every row reruns from its own file in the results folder
+        assert profiles.load_profile(cwd / r["profile"]).max_pressure() > 0
+    assert _row(data, "two_level", "backlash")["kind"] == "two-level"
+    assert _row(data, "constant_5MPa", "no-backlash")["pressure_pa"] == 5e6
+    assert (out / MARKER).is_file() and json.loads((out / "summary.json").read_text()) == data
+
+
+def test_report_files(quick):
+    _, out, data = quick
+    for name in ("report.md", "plane.png", "pressures.png", "speeds.png", "compare.csv"):
+        assert (out / name).stat().st_size > 0, name
+    with open(out / "compare.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == len(data["profiles"])
+    assert {"engagement_time [s]", "clonk_max [rad/s]", "clonk_sem [rad/s]", "lockup_impulse [N m s]",
+            "second_bump_ratio [-]"} <= set(rows[0])
+    r = next(r for r in rows if r["name"] == "constant_2MPa" and r["variant"] == "no-backlash")
+    assert float(r["clonk_max [rad/s]"]) == _row(data, "constant_2MPa", "no-backlash")["clonk_max_rad_s"]
+    text = (out / "report.md").read_text()
+    assert "lock-up impulse" in text and "second bump" in text and "optimal_T40ms" in text
+
+
+def test_constant_no_backlash_equals_a_direct_run(quick, simulator):
+    _, _, data = quick
+    for p_pa in compare.QUICK_PRESSURES_PA:
+        row = _row(data, compare.constant_name(p_pa), "no-backlash")
+        m = simulator("no-backlash").run(+1, profile=profiles.constant(p_pa)).measures()
+        assert row["engagement_time_s"] == pytest.approx(m.engagement_time_s, rel=1e-12, abs=0)
+        assert row["clonk_max_rad_s"] == pytest.approx(m.clonk_max_rad_s, rel=1e-12, abs=0)
+        assert row["second_bump_ratio"] == pytest.approx(m.second_bump_ratio, rel=1e-12, abs=0)
+        assert row["lockup_impulse_nms"] == pytest.approx(m.lockup_impulse_nms, rel=1e-12, abs=0)
+
+
+def test_ensemble_mean_and_sem(quick, simulator):
+    _, _, data = quick
+    row = _row(data, "constant_5MPa", "backlash")
+    members = np.array(row["clonk_members_rad_s"])
+    assert members.size == compare.QUICK_NEIGHBOURS == row["runs"]
+    assert row["clonk_max_rad_s"] == pytest.approx(members.mean(), rel=1e-14)
+    assert row["clonk_sem_rad_s"] == pytest.approx(members.std(ddof=1) / np.sqrt(members.size), rel=1e-12)
+    # the members are the neighbours of dctctrl simulate --neighbours: the pressure scaled by 1 + k * 1e-5
+    sim = simulator("backlash")
+    for k in (0, 1):
+        res = sim.run(+1, profile=profiles.constant(5e6).scaled(1 + k * studies.ENSEMBLE_STEP))
+        assert members[k] == pytest.approx(res.clonk().max_rad_s, rel=1e-12)
+
+
+def test_optimal_profile_is_evaluated_as_optimal(quick):
+    cwd, _, data = quick
+    rows = [r for r in data["profiles"] if r["name"] == "optimal_T40ms"]
+    assert [r["kind"] for r in rows] == ["optimal"] * len(compare.QUICK_VARIANTS)
+    assert all(r["verified"] is False for r in rows)
+    nb = _row(data, "optimal_T40ms", "no-backlash")
+    assert profiles.load_profile(cwd / nb["profile"]) == profiles.load_profile(PWL)
+    res = Simulator(params.reference(), profiles.load_profile(PWL), "no-backlash").run(+1)
+    assert nb["clonk_max_rad_s"] == pytest.approx(res.clonk().max_rad_s, rel=1e-12)
+
+
+def test_damped_evaluation_runs_the_damped_contacts(ref):
+    plan = compare.make_plan(ref)
+    jobs = [j for j in plan.jobs() if j.variant == "backlash-damped"]
+    assert len(jobs) == len(plan.entries) * compare.DEFAULT_NEIGHBOURS
+    assert all(j.case.variant == "backlash" and dict(j.case.overrides) == studies.DAMPED_CONTACTS for j in jobs)
+    job = next(j for j in jobs if j.entry == "constant_10MPa" and j.member == 0)
+    row = compare.run_job(job)
+    res = Simulator(params.replace(ref, studies.DAMPED_CONTACTS), profiles.constant(10e6), "backlash").run(+1)
+    assert row["status"] == "ok"
+    assert row["clonk_max_rad_s"] == pytest.approx(res.clonk().max_rad_s, rel=1e-12)
+
+
+def test_a_failed_run_is_a_failed_row(ref, tmp_path):
+    base = compare.make_plan(ref, quick=True)
+    entries = (base.entries[0],
+               compare.Entry("too_low", "optimal", profiles.piecewise_linear([0.0, 0.01], [2e4, 2e4]), "test", True))
+    plan = compare.Plan(ref, entries, 2, base.options, ("no-backlash",), model_toml=base.model_toml)
+    cmp = compare.run(plan, workers=2, progress=False)
+    ok, bad = cmp.rows
+    assert ok["status"] == "ok" and ok["clonk_max_rad_s"] > 0
+    assert bad["status"].startswith("solver error: no full engagement") and bad["clonk_max_rad_s"] is None
+    s = compare.write_report(cmp, tmp_path, tmp_path)
+    assert s["counts"] == {"rows": 2, "ok": 1, "failed": 1}
+    assert "1 row(s) failed" in (tmp_path / "report.md").read_text()
+    assert "no speeds figure" in (tmp_path / "report.md").read_text().lower()
+
+
+def test_aggregate_keeps_the_members_that_ran():
+    entry = compare.Entry("x", "constant", profiles.constant(2e6), "<memory>")
+    runs = [{"member": k, "status": "ok", "engagement_time_s": 0.03, "clonk_max_rad_s": c, "second_bump_ratio": None,
+             "lockup_impulse_nms": 1.0} for k, c in enumerate([1.0, 2.0, 4.0])]
+    runs.append({"member": 3, "status": "solver error: boom"})
+    row = compare.aggregate(entry, "backlash", runs)
+    assert row["status"] == "1 of 4 runs failed: solver error: boom" and row["runs"] == 3
+    assert row["clonk_max_rad_s"] == pytest.approx(7 / 3)
+    assert row["clonk_sem_rad_s"] == pytest.approx(np.std([1, 2, 4], ddof=1) / np.sqrt(3))
+    assert row["second_bump_ratio"] is None and row["pressure_pa"] == 2e6
+
+
+@pytest.mark.parametrize("front, field", [
+    ([{"verified": True, "profile": "bad.toml"}], "profile.kind"),
+    ([{"verified": True}], "front[0].profile"),
+    ([{"profile": "T.toml"}], "front[0].verified"),
+    ("not a list", "'front'"),
+])
+def test_bad_optimal_input_is_exit_2_and_one_line(tmp_path, monkeypatch, capsys, front, field):
+    folder = _front(tmp_path, [])
+    (folder / "bad.toml").write_text('[profile]\nkind = "spline"\n')
+    shutil.copy(PWL, folder / "T.toml")
+    (folder / "front.json").write_text(json.dumps({"model": "reference", "front": front}))
+    monkeypatch.chdir(tmp_path)
+    assert main(["compare", "--quick", "--json"]) == 2
+    err = capsys.readouterr()
+    assert err.out == "" and len(err.err.strip().splitlines()) == 1 and field in err.err
+    assert "Traceback" not in err.err
+    assert not (tmp_path / "results" / "compare").exists()  # nothing half-written
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["compare", "no_such_model"], "no_such_model"),
+    (["compare", "--neighbours", "1"], "--neighbours"),
+    (["compare", "--workers", "0"], "--workers"),
+    (["compare", "--bogus"], "--bogus"),
+])
+def test_bad_options_are_exit_2(tmp_path, monkeypatch, capsys, argv, needle):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and needle in err
+    assert not (tmp_path / "results").exists()
