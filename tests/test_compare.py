@@ -25,7 +25,11 @@ def _front(cwd, entries, model="reference"):
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
-    """One ``dctctrl compare --quick --json`` with a hand-written piecewise-linear profile posing as an optimum."""
+    """One ``dctctrl compare --quick --json`` with a hand-written piecewise-linear profile posing as an optimum.
+
+    About 30 s on two idle cores (36 engagements), so the tests that use it are ``slow``;
+    :func:`test_small_plan_end_to_end` covers the same path in the quick subset.
+    """
     cwd = tmp_path_factory.mktemp("compare")
     folder = _front(cwd, [])
     shutil.copy(PWL, folder / "T40ms.toml")
@@ -54,6 +58,7 @@ def _row(data, name, variant):
     return row
 
 
+@pytest.mark.slow
 def test_json_contract(quick):
     cwd, out, data = quick
     assert data["model"] == "reference"
@@ -76,6 +81,7 @@ def test_json_contract(quick):
     assert (out / MARKER).is_file() and json.loads((out / "summary.json").read_text()) == data
 
 
+@pytest.mark.slow
 def test_report_files(quick):
     _, out, data = quick
     for name in ("report.md", "plane.png", "pressures.png", "speeds.png", "compare.csv"):
@@ -91,6 +97,7 @@ def test_report_files(quick):
     assert "lock-up impulse" in text and "second bump" in text and "optimal_T40ms" in text
 
 
+@pytest.mark.slow
 def test_constant_no_backlash_equals_a_direct_run(quick, simulator):
     _, _, data = quick
     for p_pa in compare.QUICK_PRESSURES_PA:
@@ -102,6 +109,7 @@ def test_constant_no_backlash_equals_a_direct_run(quick, simulator):
         assert row["lockup_impulse_nms"] == pytest.approx(m.lockup_impulse_nms, rel=1e-12, abs=0)
 
 
+@pytest.mark.slow
 def test_ensemble_mean_and_sem(quick, simulator):
     _, _, data = quick
     row = _row(data, "constant_5MPa", "backlash")
@@ -116,6 +124,7 @@ def test_ensemble_mean_and_sem(quick, simulator):
         assert members[k] == pytest.approx(res.clonk().max_rad_s, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_optimal_profile_is_evaluated_as_optimal(quick):
     cwd, _, data = quick
     rows = [r for r in data["profiles"] if r["name"] == "optimal_T40ms"]
@@ -125,6 +134,33 @@ def test_optimal_profile_is_evaluated_as_optimal(quick):
     assert profiles.load_profile(cwd / nb["profile"]) == profiles.load_profile(PWL)
     res = Simulator(params.reference(), profiles.load_profile(PWL), "no-backlash").run(+1)
     assert nb["clonk_max_rad_s"] == pytest.approx(res.clonk().max_rad_s, rel=1e-12)
+
+
+def test_small_plan_end_to_end(ref, tmp_path, simulator):
+    """Two profiles, no backlash and a 2-member backlash ensemble: rows, files, numbers against direct runs."""
+    base = compare.make_plan(ref, [compare.OptimalProfile("opt", PWL, True)], quick=True, neighbours=2)
+    keep = ("constant_5MPa", "opt")
+    plan = compare.Plan(ref, tuple(e for e in base.entries if e.name in keep), 2, base.options, base.variants,
+                        model_toml=base.model_toml)
+    cmp = compare.run(plan, workers=2, progress=False)
+    out = tmp_path / "out"
+    s = compare.write_report(cmp, tmp_path, out)
+    assert [(r["name"], r["variant"]) for r in s["profiles"]] == [(n, v) for n in keep for v in compare.QUICK_VARIANTS]
+    assert all(r["status"] == "ok" for r in s["profiles"])
+    c5, c5b, opt, _ = s["profiles"]
+    assert c5["kind"] == "constant" and c5["pressure_pa"] == 5e6 and c5["verified"] is None
+    assert opt["kind"] == "optimal" and opt["verified"] is True and opt["pressure_pa"] is None
+    assert c5["clonk_sem_rad_s"] is None and c5b["clonk_sem_rad_s"] > 0
+    assert opt["profile"] == str(out / "profiles" / "opt.toml")
+    assert profiles.load_profile(tmp_path / "profiles" / "opt.toml") == profiles.load_profile(PWL)
+    m = simulator("no-backlash").run(+1, profile=profiles.constant(5e6)).measures()
+    assert c5["engagement_time_s"] == pytest.approx(m.engagement_time_s, rel=1e-12, abs=0)
+    assert c5["clonk_max_rad_s"] == pytest.approx(m.clonk_max_rad_s, rel=1e-12, abs=0)
+    members = np.array(c5b["clonk_members_rad_s"])
+    assert c5b["clonk_sem_rad_s"] == pytest.approx(members.std(ddof=1) / np.sqrt(2), rel=1e-12)
+    for name in ("report.md", "plane.png", "pressures.png", "speeds.png", "compare.csv", "summary.json"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert "constant_5MPa against opt" in (tmp_path / "report.md").read_text()
 
 
 def test_damped_evaluation_runs_the_damped_contacts(ref):
