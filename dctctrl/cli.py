@@ -488,7 +488,8 @@ def make_parser() -> argparse.ArgumentParser:
                         "with and without backlash")
     common(sp, variant=False)
     sp.add_argument("--quick", action="store_true",
-                    help="small set: 2 and 5 MPa, two_level and the first saved optimum; no damped contacts, 4 neighbours")
+                    help="small set: 2 and 5 MPa, two_level and the first saved optimum; no damped contacts, "
+                    "4 neighbours")
     sp.add_argument("--neighbours", type=_neighbour_count, default=None, metavar="N",
                     help="runs per backlash ensemble (default 16, with --quick 4)")
     sp.add_argument("--workers", type=_positive_int, default=2, help="local worker processes (default 2)")

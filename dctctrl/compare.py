@@ -179,11 +179,11 @@ def constant_name(p_pa: float) -> str:
     return f"constant_{p_pa / 1e6:g}MPa"
 
 
-def _entry(name: str, kind: str, prof: Profile, p_max: float, verified=None) -> Entry:
+def _entry(name: str, kind: str, prof: Profile, p: params_mod.PowertrainParams, verified=None) -> Entry:
     if not NAME_RE.match(name):
         raise InputError(f"{prof.source}: profile name {name!r} must be letters, digits, '_', '.' or '-' "
                          "(it names a file in the results folder)")
-    profiles.check_limit(prof, p_max)
+    profiles.check_limit(prof, p.actuator.p_max, f"{prof.source} (actuator.p_max of {p.source})")
     if prof.max_pressure() <= 0:
         raise InputError(f"{prof.source}: the profile never rises above 0 Pa; an engagement needs a pressure")
     return Entry(name, kind, prof, prof.source, verified)
@@ -221,15 +221,15 @@ def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, n
     # the workers rebuild the parameters from this text: it must be the set the caller holds
     if params_mod.from_dict(tomllib.loads(text), name=p.name, source=p.source) != p:
         raise ValueError(f"{p.source}: the parameters differ from their file; compare runs a parameter file")
-    p_max = p.actuator.p_max
-    entries = [_entry(constant_name(pr), "constant", profiles.constant(pr), p_max)
+    entries = [_entry(constant_name(pr), "constant",
+                      profiles.constant(pr, source=f"dctctrl compare's constant {pr / 1e6:g} MPa"), p)
                for pr in (QUICK_PRESSURES_PA if quick else DEFAULT_PRESSURES_PA)]
     for name in QUICK_SHIPPED if quick else DEFAULT_SHIPPED:
         prof = profiles.load_profile(profiles.resolve_profile(name))
-        entries.append(_entry(name, KIND_NAMES.get(prof.kind, prof.kind), prof, p_max))
+        entries.append(_entry(name, KIND_NAMES.get(prof.kind, prof.kind), prof, p))
     for o in optimal:
         prof = profiles.load_profile(Path(o.profile_path))
-        entries.append(_entry(o.name, "optimal", prof, p_max, bool(o.verified)))
+        entries.append(_entry(o.name, "optimal", prof, p, bool(o.verified)))
     seen = set()
     for e in entries:
         if e.name in seen:
@@ -244,7 +244,8 @@ def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, n
 
 def _trim(res: Result) -> Result:
     """``res`` with only :data:`TRACE_SIGNALS`: what the figures draw, a fraction of the pickle."""
-    return dc_replace(res, signals={n: res.signals[n] for n in TRACE_SIGNALS}, units={n: res.units[n] for n in TRACE_SIGNALS})
+    return dc_replace(res, signals={n: res.signals[n] for n in TRACE_SIGNALS},
+                      units={n: res.units[n] for n in TRACE_SIGNALS})
 
 
 def run_job(job: Job) -> dict:
@@ -254,8 +255,9 @@ def run_job(job: Job) -> dict:
     -------
     dict
         ``entry``, ``variant``, ``member``, ``status`` ("ok" or the one-line error),
-        ``wall_s`` and ``cpu_s`` (this process's CPU time) [s], the measures of :func:`dctctrl.sweep.result_columns` when ok,
-        and for a job with ``traces`` the run with :data:`TRACE_SIGNALS` as ``result``.
+        ``wall_s`` and ``cpu_s`` (this process's CPU time) [s], the measures of
+        :func:`dctctrl.sweep.result_columns` when ok, and for a job with ``traces`` the run
+        with :data:`TRACE_SIGNALS` as ``result``.
     """
     t0, c0 = time.perf_counter(), time.process_time()
     out = {"entry": job.entry, "variant": job.variant, "member": job.member}

@@ -1,8 +1,10 @@
 """``dctctrl compare``: the JSON contract, the report files, numbers against direct runs, bad input."""
 
 import csv
+import io
 import json
 import shutil
+from contextlib import redirect_stdout
 
 import numpy as np
 import pytest
@@ -40,9 +42,6 @@ def quick(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.chdir(cwd)
     try:
-        import io
-        from contextlib import redirect_stdout
-
         buf = io.StringIO()
         with redirect_stdout(buf):
             code = main(["compare", "--quick", "--json"])
@@ -232,4 +231,16 @@ def test_bad_options_are_exit_2(tmp_path, monkeypatch, capsys, argv, needle):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and needle in err
+    assert not (tmp_path / "results").exists()
+
+
+def test_a_model_whose_p_max_is_below_a_default_pressure_is_exit_2(tmp_path, monkeypatch, capsys):
+    model = tmp_path / "weak.toml"
+    text = params.REFERENCE_MODEL.read_text()
+    assert text.count("p_max = 1.2e7") == 1
+    model.write_text(text.replace("p_max = 1.2e7", "p_max = 8e6"))
+    monkeypatch.chdir(tmp_path)
+    assert main(["compare", str(model)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "10 MPa" in err and "p_max" in err and str(model) in err
     assert not (tmp_path / "results").exists()
