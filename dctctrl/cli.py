@@ -1,4 +1,4 @@
-"""Command line: ``dctctrl simulate | modes | bode | calibrate | sweep | compare | bench | run EXPERIMENT``.
+"""Command line: ``dctctrl simulate | modes | bode | calibrate | sweep | optimize | compare | bench | run EXPERIMENT``.
 
 The only module that parses arguments, prints and sets exit codes:
 
@@ -381,6 +381,42 @@ def _optimal_profiles(p: params.PowertrainParams, quick: bool) -> list:
     return out
 
 
+def cmd_optimize(args) -> None:
+    from tqdm import tqdm
+
+    from dctctrl import ocp, optimize
+
+    p = _load(args.model)
+    out = _out_dir(args, "optimize", p, "no-backlash")
+    if args.max_time is not None and args.front is not None:
+        raise InputError("give either --max-time or --front, not both")
+    if args.max_time is not None:
+        bounds = [args.max_time]
+    else:
+        bases = optimize.baselines(p)
+        times = sorted(b["engagement_time_s"] for b in bases)
+        bounds = times if args.front is None else list(np.geomspace(times[0], times[-1], args.front))
+    tc = ocp.HybridShooting(knots=args.knots)
+    with tqdm(total=len(bounds), unit="point", desc="optimize", file=sys.stderr, dynamic_ncols=True,
+              disable=None if args.progress is None else not args.progress) as bar:
+
+        def progress(i, n, bound, phase):
+            bar.n = i
+            bar.set_postfix_str(f"bound {bound * 1e3:.1f} ms: {phase}")
+
+        points = ocp.front(p, bounds, tc, progress=progress, verbose=args.verbose, max_iter=args.max_iter)
+        bar.n = bar.total
+        bar.refresh()
+    bases = optimize.baselines(p) if args.max_time is not None else bases
+    with report.results_folder(out) as tmp:
+        summary = optimize.write(p, points, bases, tmp, out)
+    rows = [[f"{r['max_time_s'] * 1e3:.2f}", f"{r['engagement_time_s'] * 1e3:.2f}", f"{r['clonk_max_rad_s']:.4f}",
+             f"{r['predicted']['clonk_max_rad_s']:.4f}", "yes" if r["verified"] else "NO",
+             f"{t:.0f}"] for r, t in zip(summary["front"], summary["solve_time_s"])]
+    _emit(args, summary, report.markdown_table(["bound [ms]", "time [ms]", "clonk [rad/s]", "predicted clonk",
+                                                "verified", "solve [s]"], rows) + f"results: {out}")
+
+
 def cmd_compare(args) -> None:
     from dctctrl import compare
 
@@ -394,6 +430,20 @@ def cmd_compare(args) -> None:
     c = summary["counts"]
     _emit(args, summary, report.markdown_table(compare.TABLE_HEADER, compare.table_rows(summary["profiles"]))
           + f"{c['ok']} of {c['rows']} rows ok in {cmp.wall_s:.1f} s on {cmp.workers} workers; results: {out}")
+
+
+def _time_option(text: str) -> float:
+    """A time [s] from ``40ms``, ``0.04s`` or ``0.04``."""
+    t = text.strip().lower()
+    scale = 1e-3 if t.endswith("ms") else 1.0
+    t = t[:-2] if t.endswith("ms") else t[:-1] if t.endswith("s") else t
+    try:
+        v = float(t) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a time (e.g. 40ms or 0.04)") from None
+    if not np.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite time")
+    return v
 
 
 def _positive_float(text: str) -> float:
@@ -483,6 +533,21 @@ def make_parser() -> argparse.ArgumentParser:
                     help="also run N-1 neighbours, the line pressure scaled by 1 + k*1e-5, and report the clonk's "
                     "spread and the runs' separation (the backlash rattle after lock-up is chaotic)")
     sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("optimize", help="optimal line-pressure profiles: the verified front of engagement time "
+                        "against post-lockup clonk (no backlash)")
+    common(sp, variant=False)
+    sp.add_argument("--max-time", type=_time_option, default=None, metavar="T",
+                    help="one optimum: minimum clonk with engagement time <= T (e.g. 40ms)")
+    sp.add_argument("--front", type=_positive_int, default=None, metavar="N",
+                    help="N bounds spaced between constant 10 MPa's and 1 MPa's engagement times (default: the "
+                    "engagement times of constant 1, 2, 3, 4, 5 and 10 MPa)")
+    sp.add_argument("--knots", type=_positive_int, default=20, help="knots of the piecewise-linear command (default 20)")
+    sp.add_argument("--max-iter", type=_positive_int, default=40, help="IPOPT iterations per point (default 40)")
+    sp.add_argument("--verbose", action="store_true", help="show IPOPT's own output")
+    sp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="progress bar on stderr (default: when stderr is a terminal)")
+    sp.set_defaults(func=cmd_optimize)
 
     sp = sub.add_parser("compare", help="constant, open-loop, shaped and optimal pressure profiles on one model, "
                         "with and without backlash")

@@ -99,13 +99,15 @@ class HybridShooting:
     span : float
         The knots cover ``span x`` the time bound; the last value is held after them.
     rtol, atol : float
-        CVODES tolerances of the shooting and of its sensitivities.
+        CVODES tolerances of the sensitivities (the events and states themselves come from
+        the simulator at its own tolerances). At 1e-6 the gradient is within 6e-5 of its
+        value at 1e-8 and takes 0.6x the time.
     """
 
-    knots: int = 25
+    knots: int = 20
     span: float = 1.15
-    rtol: float = 1e-8
-    atol: float = 1e-10
+    rtol: float = 1e-6
+    atol: float = 1e-8
 
     def times(self, horizon_s: float) -> np.ndarray:
         """Knot times [s] for a time bound ``horizon_s``."""
@@ -358,8 +360,9 @@ class EngagementOCP:
               else np.asarray(warm, float))
         P0 = np.clip(P0, 0.0, self.p_max / P_SCALE)
         warm_shot = self.shoot(P0)
-        self._warm_sequence = warm_shot.sequence
-        cb = _ShootingCallback(self, progress)
+        self.warm_sequence = warm_shot.sequence
+        cb = _ShootingCallback(self, progress, _feasibility(objective))
+        cb.offer(P0, warm_shot)
         Pv = ca.MX.sym("P", self.n)
         y = cb(Pv)  # [t_lock, clonk^2 per element]
         k = warm_shot.clonk_sq.size
@@ -395,10 +398,26 @@ class EngagementOCP:
         stats = solver.stats()
         Popt = np.clip(np.asarray(sol["x"]).ravel()[: self.n], 0.0, self.p_max / P_SCALE)
         shot = self.shoot(Popt, derivatives=False)
+        cb.offer(Popt, shot)
+        if cb.best is not None:  # the best iterate within the bound, which is IPOPT's own when it converged
+            Popt = cb.best[1]
+            shot = self.shoot(Popt, derivatives=False)
         el = np.sqrt(np.maximum(shot.clonk_sq, 0.0))
         return Solution(self.profile(Popt), shot.t_lock, float(el.max()), el.tolist(), shot.sequence,
                         bool(stats["success"]), str(stats["return_status"]), int(stats.get("iter_count", 0)), wall,
                         objective)
+
+
+def _feasibility(objective: Objective):
+    """``shot -> cost`` of an iterate that meets the objective's bound (1e-4 relative slack), else None."""
+    def cost(shot: _Shot):
+        clonk = float(np.sqrt(max(shot.clonk_sq.max(), 0.0)))
+        if objective.kind == "clonk":
+            return clonk if shot.t_lock <= objective.max_time_s * (1 + 1e-4) else None
+        if objective.kind == "time":
+            return shot.t_lock if clonk <= objective.max_clonk_rad_s * (1 + 1e-4) else None
+        return clonk + objective.weight * shot.t_lock
+    return cost
 
 
 def _hat_weights(times: np.ndarray, t: float) -> np.ndarray:
@@ -425,9 +444,11 @@ def _slope(prof: profiles.Profile, t: float) -> float:
 class _ShootingCallback(ca.Callback):
     """``P -> [lock-up time, clonk^2 per element]`` for IPOPT, with the shooting's exact Jacobian."""
 
-    def __init__(self, ocp: EngagementOCP, progress=None):
+    def __init__(self, ocp: EngagementOCP, progress=None, feasible=None):
         ca.Callback.__init__(self)
         self.ocp, self.progress, self.count = ocp, progress, 0
+        # the best iterate that meets the bound: (cost, P), with ``feasible(shot) -> cost or None``
+        self.feasible, self.best = feasible, None
         self.k = len(ocp.gramian.elements)  # the warm start's shooting built it
         self.construct("shoot", {"enable_fd": False})
 
@@ -444,8 +465,16 @@ class _ShootingCallback(ca.Callback):
         return ca.Sparsity.dense(1 + self.k, 1)
 
     def eval(self, arg):
-        shot = self.ocp.shoot(np.asarray(arg[0]).ravel(), derivatives=False)
+        P = np.asarray(arg[0]).ravel()
+        shot = self.ocp.shoot(P, derivatives=False)
+        self.offer(P, shot)
         return [ca.DM(np.concatenate([[shot.t_lock], shot.clonk_sq]))]
+
+    def offer(self, P, shot) -> None:
+        """Keep ``P`` if it is the best iterate so far that meets the bound (IPOPT may end on a worse one)."""
+        cost = self.feasible(shot) if self.feasible else None
+        if cost is not None and (self.best is None or cost < self.best[0]):
+            self.best = (cost, P.copy())
 
     def has_jacobian(self):
         return True
@@ -512,3 +541,114 @@ def verify(params: PowertrainParams, sol: Solution, profile: profiles.Profile | 
     changed = warm_sequence is not None and seq != list(warm_sequence)
     return Verification(m.engagement_time_s, float(m.clonk.max_rad_s), m.second_bump_ratio, m.lockup_impulse_nms,
                         te, ce, changed, bool(te <= TIME_TOL and ce <= CLONK_TOL), res)
+
+
+# ------------------------------------------------------------------------- front
+#: The constant line pressures [Pa] the front is laid out against and must dominate.
+BASELINE_PRESSURES = (1e6, 2e6, 3e6, 4e6, 5e6, 10e6)
+
+
+def constant_run(params: PowertrainParams, pressure_pa: float, options: Options | None = None) -> Result:
+    """The no-backlash engagement at constant line pressure ``pressure_pa`` [Pa]."""
+    return Simulator(params, profiles.constant(pressure_pa), "no-backlash", options).run(+1)
+
+
+def minimum_time(params: PowertrainParams, options: Options | None = None) -> float:
+    """The fastest engagement the actuator allows [s]: constant ``p_max`` from the command on.
+
+    A higher pressure shortens every stage, and a constant needs no slope, so no
+    profile within ``[0, p_max]`` engages sooner (the OCP's minimum-time test checks it).
+    """
+    return constant_run(params, params.actuator.p_max, options).engagement_time_s
+
+
+def constant_of_time(params: PowertrainParams, time_s: float, rtol: float = 1e-3,
+                     options: Options | None = None) -> float:
+    """The constant line pressure [Pa] whose engagement time is ``time_s`` [s] (bisection in log p).
+
+    The engagement time falls with the pressure (1 MPa 124 ms, 10 MPa 17.6 ms on the
+    reference model). Raises :class:`InputError` when ``time_s`` is below the time at ``p_max``.
+    """
+    lo, hi = 2e5, params.actuator.p_max
+    t_hi = constant_run(params, hi, options).engagement_time_s
+    if time_s < t_hi:
+        raise InputError(f"an engagement time of {time_s * 1e3:.4g} ms is below the fastest the actuator allows, "
+                         f"{t_hi * 1e3:.4g} ms (constant p_max = {hi / 1e6:g} MPa)")
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        try:
+            t = constant_run(params, mid, options).engagement_time_s
+        except SolverError:  # too low to engage within t_max
+            lo = mid
+            continue
+        if abs(t / time_s - 1.0) <= rtol:
+            return mid
+        lo, hi = (mid, hi) if t > time_s else (lo, mid)
+    return math.sqrt(lo * hi)
+
+
+@dataclass
+class FrontPoint:
+    """One point of the epsilon-constraint front: the bound, the optimum and its verification."""
+
+    max_time_s: float
+    solution: Solution
+    verification: Verification
+    warm: str  # which warm start it came from
+
+
+def _stretched(prof: profiles.Profile, factor: float) -> profiles.PiecewiseLinear:
+    """``prof`` slowed down in time by ``factor`` (its knots' times scaled), a warm start for a longer bound."""
+    return _profile(np.asarray(prof.times) * factor, np.asarray(prof.pressures), source="<stretched optimum>")
+
+
+def front(params: PowertrainParams, max_times, transcription: HybridShooting | None = None, progress=None,
+          verbose: bool = False, max_iter: int = 40, options: Options | None = None) -> list[FrontPoint]:
+    """The epsilon-constraint sweep: minimum clonk for every engagement-time bound in ``max_times`` [s].
+
+    Bounds are solved shortest first. Each warm start is the better (lower predicted
+    clonk within the bound) of the constant pressure of that engagement time and the
+    previous optimum stretched to the new bound. Every optimum is verified on the
+    full simulator (:func:`verify`). ``progress(i, n, bound, phase)`` reports.
+
+    Raises
+    ------
+    InputError
+        A bound below the fastest engagement the actuator allows (one line with that time).
+    """
+    bounds = sorted(float(t) for t in max_times)
+    t_min = minimum_time(params, options)
+    if bounds[0] < t_min:
+        raise InputError(f"--max-time {bounds[0] * 1e3:.4g} ms is below the fastest engagement the actuator "
+                         f"allows, {t_min * 1e3:.4g} ms (constant p_max = {params.actuator.p_max / 1e6:g} MPa)")
+    points, previous = [], None
+    for i, T in enumerate(bounds):
+        if progress:
+            progress(i, len(bounds), T, "warm start")
+        ocp = EngagementOCP(params, T, transcription, options=options)
+        candidates = {"constant": profiles.constant(constant_of_time(params, T, options=options))}
+        if previous is not None:
+            candidates["previous optimum"] = _stretched(previous.solution.profile, T / previous.max_time_s)
+        cost = _feasibility(Objective("clonk", max_time_s=T))
+        scored = []
+        for name, prof in candidates.items():
+            P0 = np.clip([prof.value(t) / P_SCALE for t in ocp.times], 0.0, ocp.p_max / P_SCALE)
+            try:
+                c = cost(ocp.shoot(np.asarray(P0), derivatives=False))
+            except SolverError:
+                c = None
+            if c is not None:
+                scored.append((c, name, P0))
+        if not scored:  # only the constant of equal time, to its bisection's tolerance
+            P0 = np.array([candidates["constant"].value(t) / P_SCALE for t in ocp.times])
+            scored = [(math.inf, "constant", P0)]
+        _, warm_name, P0 = min(scored, key=lambda s: s[0])
+        if progress:
+            progress(i, len(bounds), T, f"solving from the {warm_name}")
+        sol = ocp.solve(Objective("clonk", max_time_s=T), np.asarray(P0), verbose=verbose, max_iter=max_iter)
+        if progress:
+            progress(i, len(bounds), T, "verifying")
+        ver = verify(params, sol, warm_sequence=ocp.warm_sequence)
+        points.append(FrontPoint(T, sol, ver, warm_name))
+        previous = points[-1]
+    return points

@@ -71,3 +71,24 @@ def test_gramian_expression_is_the_same_quadratic_form(lockup):
     f = ca.Function("c2", [x], [ca.vertcat(*G.expr(x))])
     x0 = seen["x"] + 1e-3
     assert np.allclose(np.sqrt(np.asarray(f(x0)).ravel() / G.window), G.clonk_elements(x0), rtol=1e-10)
+
+
+def _lockup_of(pressure):
+    sim = Simulator(params.reference(), profiles.constant(pressure), "no-backlash", OPTS)
+    res = sim.run(+1)
+    return sim, res, res.transitions[-1]
+
+
+def test_gramian_with_stage_offsets_predicts_another_lockup():
+    """Built at the 2 MPa lock-up, it predicts the 10 MPa run's clonk: the offsets that the lock-up transfer sets
+    (where the cone locked, where the gear was trapped) are part of its quadratic form. Without them the
+    prediction is off by a factor (measured 4x on a shaped profile)."""
+    sim, res2, lock2 = _lockup_of(2e6)
+    _, res10, lock10 = _lockup_of(10e6)
+    idx = [i for i, n in enumerate(sim.table.p_names) if n.startswith("stage.")]
+    m = sim.stages["engaged"].model
+    G = gramian.clonk_gramian(m, lock2["p_next"], lock2["x_next"], lock2["u"], res2.propshaft, res2.rigid_ratios,
+                              p_index=idx)
+    predicted = G.clonk_elements(lock10["x_next"], lock10["p_next"])
+    assert np.all(np.abs(predicted / np.asarray(res10.clonk().elements_rad_s) - 1) < 0.10)
+    assert G.clonk_max(lock2["x_next"], lock2["p_next"]) == pytest.approx(res2.clonk().max_rad_s, rel=0.10)

@@ -1,0 +1,208 @@
+"""The outputs of ``dctctrl optimize``: the verified front, its profiles, figures and report.
+
+:func:`dctctrl.ocp.front` computes the points; this module writes them:
+
+* ``front.csv`` -- one row per bound: simulated and predicted engagement time and
+  clonk, verification, second-bump ratio, lock-up impulse, solve time;
+* ``front.json`` -- the JSON contract of issue 9 (``{"model", "variant", "front":
+  [...], "solve_time_s": [...]}``), with the model's digest so that ``dctctrl
+  compare`` reuses a front only for the model it was computed on;
+* ``profiles/T<bound>ms.toml`` -- every optimum, loadable by ``dctctrl simulate --profile``;
+* ``front.png`` (the front beside the constant-pressure points), ``profiles.png``
+  (the optimal commands with their stage timing), ``speeds.png`` and
+  ``spectra.png`` (sleeve/hub speeds and propshaft spectra of the point nearest
+  constant 5 MPa's engagement time), ``report.md``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from dctctrl import ocp, params, report
+from dctctrl.simulate import Result
+
+FRONT_HEADER = ["max_time_ms", "engagement_time_ms", "clonk_max_rad_s", "predicted_engagement_time_ms",
+                "predicted_clonk_max_rad_s", "verified", "time_error_pct", "clonk_error_pct", "sequence_changed",
+                "second_bump_ratio", "lockup_impulse_nms", "solve_time_s", "iterations", "ipopt_status", "warm_start",
+                "profile"]
+
+
+def model_digest(p: params.PowertrainParams) -> str:
+    """SHA-256 of the model's parameter values (not its comments or file name)."""
+    return hashlib.sha256(json.dumps(params.flat(p), sort_keys=True).encode()).hexdigest()
+
+
+def profile_name(point: ocp.FrontPoint) -> str:
+    return f"T{point.max_time_s * 1e3:.2f}ms"
+
+
+def baselines(p: params.PowertrainParams) -> list[dict]:
+    """Engagement time and clonk of the constant-pressure baselines (no backlash)."""
+    out = []
+    for pa in ocp.BASELINE_PRESSURES:
+        res = ocp.constant_run(p, pa)
+        out.append({"pressure_pa": pa, "engagement_time_s": res.engagement_time_s,
+                    "clonk_max_rad_s": float(res.clonk().max_rad_s), "result": res})
+    return out
+
+
+def dominated_by(base: dict, points: list[ocp.FrontPoint]) -> list[str]:
+    """Names of the verified points that dominate ``base``: no slower and strictly quieter, or no louder and
+    strictly faster (simulated numbers)."""
+    out = []
+    for pt in points:
+        v = pt.verification
+        if not v.verified:
+            continue
+        t, c = v.engagement_time_s, v.clonk_max_rad_s
+        if (t <= base["engagement_time_s"] and c < base["clonk_max_rad_s"]) or (
+                c <= base["clonk_max_rad_s"] and t < base["engagement_time_s"]):
+            out.append(profile_name(pt))
+    return out
+
+
+def summary(p: params.PowertrainParams, points: list[ocp.FrontPoint], folder: Path, bases: list[dict]) -> dict:
+    """The ``--json`` object; profile paths under ``folder``."""
+    front = []
+    for pt in points:
+        s, v = pt.solution, pt.verification
+        front.append({
+            "max_time_s": pt.max_time_s, "engagement_time_s": v.engagement_time_s, "clonk_max_rad_s": v.clonk_max_rad_s,
+            "predicted": {"engagement_time_s": s.engagement_time_s, "clonk_max_rad_s": s.clonk_max_rad_s},
+            "verified": v.verified, "time_error": v.time_error, "clonk_error": v.clonk_error,
+            "sequence_changed": v.sequence_changed, "second_bump_ratio": v.second_bump_ratio,
+            "lockup_impulse_nms": v.lockup_impulse_nms, "ipopt_status": s.status, "iterations": s.iterations,
+            "warm_start": pt.warm, "profile": str(folder / "profiles" / f"{profile_name(pt)}.toml"),
+        })
+    return {
+        "model": p.name, "variant": "no-backlash", "model_sha256": model_digest(p), "front": front,
+        "solve_time_s": [pt.solution.solve_time_s for pt in points],
+        "baselines": [{k: v for k, v in b.items() if k != "result"} | {"dominated_by": dominated_by(b, points)}
+                      for b in bases],
+        "p_rate_max_pa_s": p.actuator.p_rate_max, "p_max_pa": p.actuator.p_max,
+    }
+
+
+def write(p: params.PowertrainParams, points: list[ocp.FrontPoint], bases: list[dict], tmp: Path, out: Path) -> dict:
+    """Write every output into ``tmp`` (renamed to ``out`` by the caller); return the summary."""
+    (tmp / "profiles").mkdir()
+    data = summary(p, points, out, bases)
+    for pt, row in zip(points, data["front"]):
+        v, s = pt.verification, pt.solution
+        head = (f"# Optimal line-pressure command of {p.name} (no backlash), written by dctctrl optimize.\n"
+                f"# Minimum post-lockup clonk for engagement time <= {pt.max_time_s * 1e3:.3f} ms.\n"
+                f"# Simulated: {v.engagement_time_s * 1e3:.3f} ms, clonk {v.clonk_max_rad_s:.4f} rad/s; "
+                f"predicted {s.engagement_time_s * 1e3:.3f} ms, {s.clonk_max_rad_s:.4f} rad/s; "
+                f"verified: {str(v.verified).lower()}.\n# model sha256 {data['model_sha256']}\n")
+        (tmp / "profiles" / f"{profile_name(pt)}.toml").write_text(head + s.profile.to_toml())
+    rows = [[f"{r['max_time_s'] * 1e3:.3f}", f"{r['engagement_time_s'] * 1e3:.3f}", f"{r['clonk_max_rad_s']:.5g}",
+             f"{r['predicted']['engagement_time_s'] * 1e3:.3f}", f"{r['predicted']['clonk_max_rad_s']:.5g}",
+             r["verified"], f"{100 * r['time_error']:.2f}", f"{100 * r['clonk_error']:.2f}", r["sequence_changed"],
+             "" if r["second_bump_ratio"] is None else f"{r['second_bump_ratio']:.3f}",
+             f"{r['lockup_impulse_nms']:.4g}", f"{pt.solution.solve_time_s:.1f}", r["iterations"], r["ipopt_status"],
+             r["warm_start"], f"profiles/{profile_name(pt)}.toml"] for pt, r in zip(points, data["front"])]
+    report.write_csv(tmp / "front.csv", FRONT_HEADER, rows)
+    on_disk = json.loads(json.dumps(data))
+    for r, pt in zip(on_disk["front"], points):
+        r["profile"] = f"profiles/{profile_name(pt)}.toml"  # relative: the folder may move
+    report.write_json(tmp / "front.json", on_disk)
+    _plot_front(points, bases, tmp / "front.png", p.name)
+    _plot_profiles(points, tmp / "profiles.png")
+    chosen = _nearest(points, bases)
+    if chosen is not None:
+        report.plot_engagement(chosen.verification.result, tmp / "speeds.png")
+        report.plot_spectra(chosen.verification.result, tmp / "spectra.png")
+    (tmp / "report.md").write_text(_markdown(p, points, bases, data, chosen))
+    return data
+
+
+def _nearest(points, bases):
+    """The verified point whose engagement time is nearest constant 5 MPa's."""
+    five = next((b for b in bases if b["pressure_pa"] == 5e6), None)
+    ok = [pt for pt in points if pt.verification.verified]
+    if five is None or not ok:
+        return None
+    return min(ok, key=lambda pt: abs(pt.verification.engagement_time_s - five["engagement_time_s"]))
+
+
+def _plot_front(points, bases, path: Path, model: str) -> None:
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    bt = [1e3 * b["engagement_time_s"] for b in bases]
+    ax.plot(bt, [b["clonk_max_rad_s"] for b in bases], "s--", color="grey", label="constant pressure")
+    for b, t in zip(bases, bt):
+        ax.annotate(f"{b['pressure_pa'] / 1e6:g} MPa", (t, b["clonk_max_rad_s"]), fontsize=8,
+                    textcoords="offset points", xytext=(4, 4))
+    ver = [pt for pt in points if pt.verification.verified]
+    unv = [pt for pt in points if not pt.verification.verified]
+    ax.plot([1e3 * pt.verification.engagement_time_s for pt in ver], [pt.verification.clonk_max_rad_s for pt in ver],
+            "o-", color="C0", label="optimal, verified (simulated)")
+    if unv:
+        ax.plot([1e3 * pt.verification.engagement_time_s for pt in unv],
+                [pt.verification.clonk_max_rad_s for pt in unv], "x", color="C3", ms=9, label="optimal, NOT verified")
+    ax.plot([1e3 * pt.solution.engagement_time_s for pt in points], [pt.solution.clonk_max_rad_s for pt in points],
+            ".", color="C1", label="optimal, predicted by the OCP")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("engagement time [ms]")
+    ax.set_ylabel("clonk, max over propshaft elements [rad/s]")
+    ax.set_title(f"{model}, no backlash: minimum clonk for an engagement-time bound")
+    ax.grid(which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_profiles(points, path: Path) -> None:
+    fig, axes = plt.subplots(len(points), 1, figsize=(9, 1.9 * len(points) + 0.6), sharex=False, squeeze=False)
+    for ax, pt in zip(axes[:, 0], points):
+        res: Result = pt.verification.result
+        t = 1e3 * res.t
+        sel = res.t <= res.lockup["t_s"] * 1.05
+        report._shade_stages(ax, res.stages, label=pt is points[0])
+        ax.plot(t[sel], 1e-6 * res.signals["p_L"][sel], "k", label="p_L command")
+        ax.plot(t[sel], 1e-6 * res.signals["p_A"][sel], "C0", lw=0.9, label="apply chamber p_A")
+        ax.set_ylabel("MPa")
+        ax.set_title(f"bound {pt.max_time_s * 1e3:.1f} ms: engages in {res.engagement_time_s * 1e3:.2f} ms, "
+                     f"clonk {pt.verification.clonk_max_rad_s:.3f} rad/s", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7, ncol=3, loc="upper right")
+    axes[-1, 0].set_xlabel("time since pressure command [ms]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _markdown(p, points, bases, data, chosen) -> str:
+    rows = [[f"{r['max_time_s'] * 1e3:.2f}", f"{r['engagement_time_s'] * 1e3:.2f}", f"{r['clonk_max_rad_s']:.4f}",
+             f"{r['predicted']['engagement_time_s'] * 1e3:.2f}", f"{r['predicted']['clonk_max_rad_s']:.4f}",
+             "yes" if r["verified"] else "**no**", f"{pt.solution.solve_time_s:.0f}", r["ipopt_status"],
+             f"[{profile_name(pt)}](profiles/{profile_name(pt)}.toml)"] for pt, r in zip(points, data["front"])]
+    brows = [[f"{b['pressure_pa'] / 1e6:g}", f"{b['engagement_time_s'] * 1e3:.2f}", f"{b['clonk_max_rad_s']:.4f}",
+              ", ".join(b["dominated_by"]) or "**none**"] for b in data["baselines"]]
+    text = (f"# Optimal line-pressure profiles: {p.name}, no backlash\n\n"
+            "Minimum post-lockup propshaft clonk subject to an engagement-time bound (epsilon constraint), "
+            f"line pressure within [0, {p.actuator.p_max / 1e6:g}] MPa and slopes within "
+            f"{p.actuator.p_rate_max / 1e6:g} MPa/s. Engagement time and clonk are the full simulator's "
+            "(the optimum re-run from its TOML); a point is verified when they agree with the OCP's prediction "
+            f"within {100 * ocp.TIME_TOL:g}% and {100 * ocp.CLONK_TOL:g}%.\n\n"
+            "![front](front.png)\n\n"
+            + report.markdown_table(["bound [ms]", "time [ms]", "clonk [rad/s]", "predicted time [ms]",
+                                     "predicted clonk [rad/s]", "verified", "solve [s]", "IPOPT", "profile"], rows)
+            + "\n## Constant-pressure baselines\n\n"
+            + report.markdown_table(["p [MPa]", "time [ms]", "clonk [rad/s]", "dominated by"], brows)
+            + "\n![profiles](profiles.png)\n")
+    if chosen is not None:
+        five = next(b for b in bases if b["pressure_pa"] == 5e6)
+        ratio = chosen.verification.clonk_max_rad_s / five["clonk_max_rad_s"]
+        text += (f"\n## Against constant 5 MPa\n\nThe verified optimum nearest 5 MPa's engagement time "
+                 f"({five['engagement_time_s'] * 1e3:.2f} ms) engages in "
+                 f"{chosen.verification.engagement_time_s * 1e3:.2f} ms with clonk "
+                 f"{chosen.verification.clonk_max_rad_s:.4f} rad/s: {ratio:.3f} of 5 MPa's "
+                 f"{five['clonk_max_rad_s']:.4f} rad/s.\n\n![speeds](speeds.png)\n\n![spectra](spectra.png)\n")
+    return text

@@ -1,0 +1,100 @@
+"""The line-pressure OCP: exact event sensitivities, a known optimum, bounds, and verification from the TOML."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dctctrl import cli, ocp, params, profiles
+from dctctrl.errors import InputError
+from dctctrl.simulate import Simulator
+
+REF = params.reference()
+
+
+@pytest.fixture(scope="module")
+def small():
+    """A coarse OCP (6 knots over 1.15 x 32 ms)."""
+    return ocp.EngagementOCP(REF, 0.032, ocp.HybridShooting(knots=6))
+
+
+def test_shooting_sensitivities_match_central_differences(small):
+    """d(lock-up time)/dP and d(clonk^2)/dP through every event against central differences (same sequence)."""
+    P0 = np.array([0.8, 0.8, 0.7, 0.5, 0.4, 0.4])
+    shot = small.shoot(P0, derivatives=True)
+    assert len(shot.sequence) >= 7  # several stages and events are crossed
+    for j in (0, 2, 3):
+        h = 1e-3
+        d = np.zeros(small.n)
+        d[j] = h
+        up, down = small.shoot(P0 + d, False), small.shoot(P0 - d, False)
+        assert up.sequence == down.sequence == shot.sequence
+        fd_t = (up.t_lock - down.t_lock) / (2 * h)
+        fd_c = (up.clonk_sq - down.clonk_sq) / (2 * h)
+        assert shot.d_t_lock[j] == pytest.approx(fd_t, rel=0.02, abs=1e-6)
+        scale = np.max(np.abs(fd_c))
+        assert np.max(np.abs(shot.d_clonk_sq[:, j] - fd_c)) < 0.03 * scale, (shot.d_clonk_sq[:, j], fd_c)
+
+
+def test_shooting_reproduces_the_simulator_and_the_gramian_the_runs_clonk(small):
+    P0 = np.full(small.n, 0.5)
+    shot = small.shoot(P0, derivatives=False)
+    res = Simulator(REF, small.profile(P0)).run(+1)
+    assert shot.t_lock == res.engagement_time_s
+    assert np.sqrt(shot.clonk_sq.max()) == pytest.approx(res.clonk().max_rad_s, rel=0.10)
+
+
+@pytest.mark.slow
+def test_minimum_time_is_p_max_throughout():
+    """Known answer: the fastest engagement holds p_max from the command on (the rate limit is then idle)."""
+    prob = ocp.EngagementOCP(REF, 0.02, ocp.HybridShooting(knots=5))
+    sol = prob.solve(ocp.Objective("time", max_clonk_rad_s=100.0), np.full(5, 0.6), max_iter=30)
+    assert np.min(sol.profile.pressures) > 0.99 * REF.actuator.p_max
+    assert sol.engagement_time_s == pytest.approx(ocp.minimum_time(REF), rel=2e-3)
+
+
+def test_objective_needs_its_bound():
+    with pytest.raises(InputError, match="max_time_s"):
+        ocp.Objective("clonk")
+    with pytest.raises(InputError, match="kind"):
+        ocp.Objective("fast")
+
+
+def test_bound_below_the_fastest_engagement_is_exit_2_and_one_line(capsys, tmp_path):
+    code = cli.main(["optimize", "--max-time", "10ms", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "fastest engagement" in err[0] and "15.29 ms" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_constant_of_time_inverts_the_engagement_time():
+    p = ocp.constant_of_time(REF, 0.040, rtol=1e-3)
+    t = ocp.constant_run(REF, p).engagement_time_s
+    assert t == pytest.approx(0.040, rel=1e-3)
+
+
+@pytest.mark.slow
+def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
+    """``dctctrl optimize --json``: the saved TOML re-simulates to the reported numbers, within the rate limit,
+    and quieter than constant 5 MPa at its engagement time."""
+    out = tmp_path / "opt"
+    code = cli.main(["optimize", "--max-time", "31.64ms", "--knots", "10", "--max-iter", "12", "--out", str(out),
+                     "--json", "--no-progress"])
+    assert code == 0
+    data = json.loads(capsys.readouterr().out)
+    pt = data["front"][0]
+    assert set(pt) >= {"max_time_s", "engagement_time_s", "clonk_max_rad_s", "predicted", "verified", "profile"}
+    prof = profiles.load_profile(pt["profile"])
+    res = Simulator(REF, prof).run(+1)
+    assert res.engagement_time_s == pt["engagement_time_s"]
+    assert res.clonk().max_rad_s == pytest.approx(pt["clonk_max_rad_s"], rel=1e-12)
+    assert res.engagement_time_s <= 0.03164 * (1 + 1e-4)
+    slopes = np.diff(prof.pressures) / np.diff(prof.times)
+    assert np.max(np.abs(slopes)) <= REF.actuator.p_rate_max * (1 + 1e-6)
+    assert pt["verified"] == (abs(pt["engagement_time_s"] / pt["predicted"]["engagement_time_s"] - 1) <= 0.02
+                              and abs(pt["clonk_max_rad_s"] / pt["predicted"]["clonk_max_rad_s"] - 1) <= 0.10)
+    five = next(b for b in data["baselines"] if b["pressure_pa"] == 5e6)
+    assert pt["clonk_max_rad_s"] < 0.5 * five["clonk_max_rad_s"]
+    for name in ("front.csv", "front.json", "front.png", "profiles.png", "report.md"):
+        assert (out / name).is_file()
