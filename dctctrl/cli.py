@@ -335,28 +335,53 @@ def cmd_sweep(args) -> None:
 
 
 def _optimal_profiles(p: params.PowertrainParams, quick: bool) -> list:
-    """The optimal profiles ``dctctrl compare`` adds: those of a saved front of the same model, or none.
+    """The optimal profiles ``dctctrl compare`` adds, computed or reused when saved for the same model.
 
-    Reads ``results/optimize/<model>-no-backlash/front.json`` (``dctctrl optimize``'s
-    JSON: ``{"model", "variant", "front": [{..., "verified", "profile": <its TOML>}]}``);
-    a relative ``profile`` path is taken from the front's folder, else from the
-    working folder. With ``quick``, only the first point of the front.
+    In this order, the first front whose ``model_sha256`` is this model's digest (the
+    parameter values, :func:`dctctrl.optimize.model_digest`):
+
+    1. ``results/optimize/<model>-no-backlash/front.json``, written by ``dctctrl optimize``;
+    2. the front shipped in ``controllers/optimal/<model>/front.json``;
+    3. none saved: one optimum is computed at constant 5 MPa's engagement time (a minute
+       or two) and saved as in 1.
+
+    With ``quick``, only the first point of the front.
 
     Returns
     -------
     list of dctctrl.compare.OptimalProfile
-        Empty when no front is saved.
 
     Raises
     ------
     InputError
-        The front file is not the optimiser's JSON (one line naming the file and the field).
+        A front file is not the optimiser's JSON (one line naming the file and the field).
     """
+    from dctctrl import ocp, optimize
+    from dctctrl.resources import package_dir
+
+    digest = optimize.model_digest(p)
+    saved = RESULTS_DIR / "optimize" / f"{p.name}-no-backlash" / "front.json"
+    for path in (saved, package_dir("dctctrl.controllers") / "optimal" / p.name / "front.json"):
+        found = _read_front(path, p, digest, quick)
+        if found is not None:
+            return found
+    print(f"no saved optimal front for {p.name}: computing one optimum at constant 5 MPa's engagement time "
+          f"(saved to {saved.parent})", file=sys.stderr, flush=True)
+    check_target(saved.parent)
+    bases = optimize.baselines(p)
+    five = next(b for b in bases if b["pressure_pa"] == 5e6)
+    points = ocp.front(p, [five["engagement_time_s"]])
+    with report.results_folder(saved.parent) as tmp:
+        optimize.write(p, points, bases, tmp, saved.parent)
+    return _read_front(saved, p, digest, quick) or []
+
+
+def _read_front(path: Path, p: params.PowertrainParams, digest: str, quick: bool) -> list | None:
+    """The optimal profiles of the front file ``path``, or None if it is absent or of other parameter values."""
     from dctctrl.compare import OptimalProfile
 
-    path = RESULTS_DIR / "optimize" / f"{p.name}-no-backlash" / "front.json"
     if not path.is_file():
-        return []
+        return None
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -365,6 +390,8 @@ def _optimal_profiles(p: params.PowertrainParams, quick: bool) -> list:
         raise InputError(f"{path}: missing 'front' (a list of optimal points)")
     if data.get("model") != p.name:
         raise InputError(f"{path}: model = {data.get('model')!r}, expected {p.name!r}")
+    if data.get("model_sha256", digest) != digest:
+        return None  # computed for other parameter values of this model name: stale
     out = []
     for i, point in enumerate(data["front"][:1] if quick else data["front"]):
         where = f"{path}: front[{i}]"
@@ -543,7 +570,7 @@ def make_parser() -> argparse.ArgumentParser:
                     help="N bounds spaced between constant 10 MPa's and 1 MPa's engagement times (default: the "
                     "engagement times of constant 1, 2, 3, 4, 5 and 10 MPa)")
     sp.add_argument("--knots", type=_positive_int, default=20, help="knots of the piecewise-linear command (default 20)")
-    sp.add_argument("--max-iter", type=_positive_int, default=40, help="IPOPT iterations per point (default 40)")
+    sp.add_argument("--max-iter", type=_positive_int, default=60, help="IPOPT iterations per point (default 60)")
     sp.add_argument("--verbose", action="store_true", help="show IPOPT's own output")
     sp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="progress bar on stderr (default: when stderr is a terminal)")

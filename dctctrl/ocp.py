@@ -351,7 +351,7 @@ class EngagementOCP:
 
     # ------------------------------------------------------------------ solve
     def solve(self, objective: Objective, warm: np.ndarray | profiles.Profile, verbose: bool = False,
-              max_iter: int = 80, progress=None) -> Solution:
+              max_iter: int = 60, progress=None) -> Solution:
         """Solve the OCP for ``objective`` from the warm start ``warm`` (scaled knots or a profile).
 
         ``progress(iteration, shot)`` is called after every evaluation with derivatives.
@@ -385,6 +385,7 @@ class EngagementOCP:
             f = ca.sqrt(c + 1e-12) + objective.weight * y[0]
         opts = {"ipopt.max_iter": max_iter, "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4,
                 "ipopt.acceptable_iter": 5, "ipopt.hessian_approximation": "limited-memory",
+                "ipopt.limited_memory_max_history": 20,
                 "ipopt.print_level": 5 if verbose else 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.mu_strategy": "adaptive"}
         solver = ca.nlpsol("ocp", "ipopt", {"x": ca.vertcat(Pv, c), "f": f, "g": ca.vertcat(*g)}, opts)
@@ -603,7 +604,7 @@ def _stretched(prof: profiles.Profile, factor: float) -> profiles.PiecewiseLinea
 
 
 def front(params: PowertrainParams, max_times, transcription: HybridShooting | None = None, progress=None,
-          verbose: bool = False, max_iter: int = 40, options: Options | None = None) -> list[FrontPoint]:
+          verbose: bool = False, max_iter: int = 60, options: Options | None = None) -> list[FrontPoint]:
     """The epsilon-constraint sweep: minimum clonk for every engagement-time bound in ``max_times`` [s].
 
     Bounds are solved shortest first. Each warm start is the better (lower predicted
