@@ -23,7 +23,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dctctrl import ocp, params, report
+from dctctrl import linear, metrics, ocp, params, pressure_linear, report
+from dctctrl.powertrain import propshaft_bodies
 from dctctrl.simulate import Result
 
 FRONT_HEADER = ["max_time_ms", "engagement_time_ms", "clonk_max_rad_s", "predicted_engagement_time_ms",
@@ -114,11 +115,57 @@ def write(p: params.PowertrainParams, points: list[ocp.FrontPoint], bases: list[
     _plot_front(points, bases, tmp / "front.png", p.name)
     _plot_profiles(points, tmp / "profiles.png")
     chosen = _nearest(points, bases)
+    excitation = None
     if chosen is not None:
         report.plot_engagement(chosen.verification.result, tmp / "speeds.png")
         report.plot_spectra(chosen.verification.result, tmp / "spectra.png")
+        five = next(b for b in bases if b["pressure_pa"] == 5e6)
+        excitation = pressure_excitation(p, {"optimal": chosen.verification.result, "constant 5 MPa": five["result"]},
+                                         tmp / "excitation.png")
+        data["excitation"] = excitation
     (tmp / "report.md").write_text(_markdown(p, points, bases, data, chosen))
     return data
+
+
+def pressure_excitation(p: params.PowertrainParams, runs: dict, path: Path) -> dict:
+    """How much of each command reaches the propshaft in the clonk band, through ``bode --input p_L``.
+
+    The response ``H(f)`` from the line-pressure command to each propshaft element speed
+    is the blocking stage linearised at 2 MPa (:mod:`dctctrl.pressure_linear`). For each
+    run the command's Fourier transform ``P(f)`` over ``[0, lock-up]`` [Pa s] weighted by
+    ``max_k |H_k(f)|`` gives a band excitation ``sqrt(integral over 300-5000 Hz of |P H|^2 df)``
+    [rad/s s^0.5]; the figure shows ``|P|``, ``|H|`` and their product.
+    """
+    sys = pressure_linear.linearize_blocking(p, "no-backlash", 2e6)
+    f = np.linspace(1.0, 6000.0, 3000)
+    outputs = [f"omega_{b}" for b in propshaft_bodies(p)]
+    resp = linear.frequency_response(sys, ["p_L"], outputs, f)
+    H = np.max(np.abs(np.array([resp[(o, "p_L")] for o in outputs])), axis=0)
+    band = (f >= metrics.CLONK_BAND_HZ[0]) & (f <= metrics.CLONK_BAND_HZ[1])
+    out = {"response_peak_hz": float(f[band][np.argmax(H[band])]), "response_peak_rad_s_per_pa": float(H[band].max())}
+    fig, axes = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    axes[0].semilogy(f, H, "k")
+    axes[0].set_ylabel("max |SH speed / p_L| [(rad/s)/Pa]")
+    for name, res in runs.items():
+        sel = res.t <= res.lockup["t_s"]
+        t, pl = res.t[sel], res.signals["p_L"][sel]
+        dt = float(np.median(np.diff(t)))
+        # the command's transform over the engagement, evaluated on f (pressure before t = 0 is zero)
+        P = np.abs(np.exp(-2j * np.pi * np.outer(f, t)) @ (pl * dt))
+        E = float(np.sqrt(np.trapezoid((P[band] * H[band]) ** 2, f[band])))
+        out[name] = {"band_excitation": E}
+        axes[1].semilogy(f, P * H, label=f"{name}: band excitation {E:.3g}")
+    axes[1].set_ylabel("|P(f)| |H(f)| [rad/s s]")
+    axes[1].set_xlabel("frequency [Hz]")
+    for ax in axes:
+        ax.axvspan(*metrics.CLONK_BAND_HZ, color="orange", alpha=0.12)
+        ax.grid(which="both", alpha=0.3)
+    axes[1].legend(fontsize=8)
+    axes[0].set_title("line-pressure command to propshaft speed (blocking stage, 2 MPa) and the commands' spectra")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return out
 
 
 def _nearest(points, bases):
@@ -205,4 +252,14 @@ def _markdown(p, points, bases, data, chosen) -> str:
                  f"{chosen.verification.engagement_time_s * 1e3:.2f} ms with clonk "
                  f"{chosen.verification.clonk_max_rad_s:.4f} rad/s: {ratio:.3f} of 5 MPa's "
                  f"{five['clonk_max_rad_s']:.4f} rad/s.\n\n![speeds](speeds.png)\n\n![spectra](spectra.png)\n")
+        ex = data.get("excitation")
+        if ex:
+            a, b = ex["optimal"]["band_excitation"], ex["constant 5 MPa"]["band_excitation"]
+            text += (f"\n## Which pressure frequencies reach the clonk band\n\nThe response from the line-pressure "
+                     f"command to the propshaft speeds (`dctctrl bode --input p_L`, blocking stage at 2 MPa) peaks in "
+                     f"the band at {ex['response_peak_hz']:.0f} Hz ({ex['response_peak_rad_s_per_pa']:.3g} (rad/s)/Pa). "
+                     f"Weighted by it, the optimal command's band content is {a:.3g} against constant 5 MPa's "
+                     f"{b:.3g} ({a / b:.2f}x), while its clonk is {ratio:.2f}x. Where the two ratios differ, the "
+                     "stage events (cone lock, dog indexing, lock-up), which this linear view does not see, set "
+                     "the clonk.\n\n![excitation](excitation.png)\n")
     return text

@@ -98,3 +98,24 @@ def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
     assert pt["clonk_max_rad_s"] < 0.5 * five["clonk_max_rad_s"]
     for name in ("front.csv", "front.json", "front.png", "profiles.png", "report.md"):
         assert (out / name).is_file()
+
+
+def test_shipped_front_is_of_the_reference_model_and_reproduces():
+    """controllers/optimal/reference/: computed for the reference parameter values (digest), and every optimum
+    re-simulated from its TOML engages exactly when the front says; the verified flags follow the 2%/10% rule."""
+    from dctctrl import optimize
+    from dctctrl.resources import package_dir
+
+    folder = package_dir("dctctrl.controllers") / "optimal" / "reference"
+    data = json.loads((folder / "front.json").read_text())
+    assert data["model_sha256"] == optimize.model_digest(REF)
+    assert len(data["front"]) >= 6
+    for pt in data["front"]:
+        prof = profiles.load_profile(folder / pt["profile"])
+        res = Simulator(REF, prof).run(+1)
+        assert res.engagement_time_s == pt["engagement_time_s"]
+        assert res.engagement_time_s <= pt["max_time_s"] * (1 + 1e-4)
+        pred = pt["predicted"]
+        ok = (abs(pt["engagement_time_s"] / pred["engagement_time_s"] - 1) <= ocp.TIME_TOL
+              and abs(pt["clonk_max_rad_s"] / pred["clonk_max_rad_s"] - 1) <= ocp.CLONK_TOL)
+        assert pt["verified"] == ok
