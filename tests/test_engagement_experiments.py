@@ -119,3 +119,11 @@ def test_convergence(tmp_path):
     assert damped[-1]["clonk_ok"] and damped[-1]["engagement_ok"]
     zeta = s["damped_contacts"]["max_modal_damping_ratio"]
     assert 0 < zeta["reference"] < zeta["damped_contacts"] < 1
+
+
+@slow
+def test_optimizer_benchmark_quick(tmp_path):
+    s = _run("optimizer_benchmark", tmp_path)
+    _files(tmp_path, "optimizer_benchmark.csv", "optimizer_benchmark.md")
+    assert s["shoot_value_s"] > 0 and s["shoot_gradient_extra_s"] > 0
+    assert len(s["solves"]) == 1 and s["median_solve_s"] > 0
