@@ -598,6 +598,11 @@ class FrontPoint:
     warm: str  # which warm start it came from
 
 
+def _knots(ocp: EngagementOCP, prof: profiles.Profile) -> np.ndarray:
+    """``prof`` at the OCP's knot times, scaled and within the bounds."""
+    return np.clip([prof.value(t) / P_SCALE for t in ocp.times], 0.0, ocp.p_max / P_SCALE)
+
+
 def _stretched(prof: profiles.Profile, factor: float) -> profiles.PiecewiseLinear:
     """``prof`` slowed down in time by ``factor`` (its knots' times scaled), a warm start for a longer bound."""
     return _profile(np.asarray(prof.times) * factor, np.asarray(prof.pressures), source="<stretched optimum>")
@@ -607,9 +612,10 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
           verbose: bool = False, max_iter: int = 60, options: Options | None = None) -> list[FrontPoint]:
     """The epsilon-constraint sweep: minimum clonk for every engagement-time bound in ``max_times`` [s].
 
-    Bounds are solved shortest first. Each warm start is the better (lower predicted
-    clonk within the bound) of the constant pressure of that engagement time and the
-    previous optimum stretched to the new bound. Every optimum is verified on the
+    Bounds are solved shortest first, each from the constant pressure of that
+    engagement time (feasible by construction, so the optimum is no louder than it);
+    the previous optimum stretched to the new bound is solved from too when it
+    starts below that optimum, and the better is kept. Every optimum is verified on the
     full simulator (:func:`verify`). ``progress(i, n, bound, phase)`` reports.
 
     Raises
@@ -627,28 +633,29 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
         if progress:
             progress(i, len(bounds), T, "warm start")
         ocp = EngagementOCP(params, T, transcription, options=options)
-        candidates = {"constant": profiles.constant(constant_of_time(params, T, options=options))}
-        if previous is not None:
-            candidates["previous optimum"] = _stretched(previous.solution.profile, T / previous.max_time_s)
         cost = _feasibility(Objective("clonk", max_time_s=T))
-        scored = []
-        for name, prof in candidates.items():
-            P0 = np.clip([prof.value(t) / P_SCALE for t in ocp.times], 0.0, ocp.p_max / P_SCALE)
-            try:
-                c = cost(ocp.shoot(np.asarray(P0), derivatives=False))
-            except SolverError:
-                c = None
-            if c is not None:
-                scored.append((c, name, P0))
-        if not scored:  # only the constant of equal time, to its bisection's tolerance
-            P0 = np.array([candidates["constant"].value(t) / P_SCALE for t in ocp.times])
-            scored = [(math.inf, "constant", P0)]
-        _, warm_name, P0 = min(scored, key=lambda s: s[0])
+        const = profiles.constant(constant_of_time(params, T, options=options))
+        runs = [("constant", _knots(ocp, const))]
         if progress:
-            progress(i, len(bounds), T, f"solving from the {warm_name}")
-        sol = ocp.solve(Objective("clonk", max_time_s=T), np.asarray(P0), verbose=verbose, max_iter=max_iter)
+            progress(i, len(bounds), T, "solving from the constant")
+        best = (ocp.solve(Objective("clonk", max_time_s=T), runs[0][1], verbose=verbose, max_iter=max_iter),
+                "constant")
+        if previous is not None:
+            # the neighbouring optimum, stretched: solved from too when it starts below the constant's optimum
+            P1 = _knots(ocp, _stretched(previous.solution.profile, T / previous.max_time_s))
+            try:
+                c1 = cost(ocp.shoot(P1, derivatives=False))
+            except SolverError:
+                c1 = None
+            if c1 is not None and c1 < best[0].clonk_max_rad_s:
+                if progress:
+                    progress(i, len(bounds), T, "solving from the previous optimum")
+                alt = ocp.solve(Objective("clonk", max_time_s=T), P1, verbose=verbose, max_iter=max_iter)
+                if alt.engagement_time_s <= T * (1 + 1e-4) and alt.clonk_max_rad_s < best[0].clonk_max_rad_s:
+                    best = (alt, "previous optimum")
         if progress:
             progress(i, len(bounds), T, "verifying")
+        sol, warm_name = best
         ver = verify(params, sol, warm_sequence=ocp.warm_sequence)
         points.append(FrontPoint(T, sol, ver, warm_name))
         previous = points[-1]
