@@ -10,8 +10,13 @@ profiles are re-evaluated on the no-backlash model at perturbed parameters:
   from anywhere); :func:`run` also takes a profile TOML directly;
 * **the constant pressure of equal engagement time**: found by bisection on the
   constant pressure until its nominal engagement time is within :data:`TIME_RTOL`
-  of the optimum's nominal one (engagement time falls monotonically with
-  pressure). That pressure is then held fixed at every perturbation.
+  of the optimum's nominal one (engagement time falls with pressure over
+  1..12 MPa, but not continuously: where the sleeve grazes the trap position in
+  dog indexing, a change of pressure of a fraction of a pascal moves the
+  engagement time by several percent). When the target time falls inside such
+  a jump, no constant pressure has it; the bisection then closes on the jump
+  and both sides, ``constant-below`` (slower) and ``constant-above`` (faster),
+  are compared. The pressure(s) are then held fixed at every perturbation.
 
 Perturbations (each against the nominal reference model, chamfer ``+``):
 
@@ -159,9 +164,85 @@ def _evaluate(sim: Simulator, chamfer: int, profile: Profile | None = None) -> d
             "second_bump_ratio": m.second_bump_ratio}
 
 
-def equal_time_pressure(sim: Simulator, target_s: float, chamfer: int = +1, rtol: float = TIME_RTOL,
-                        low_pa: float = BRACKET_LOW_PA, high_pa: float | None = None) -> dict:
-    """The constant line pressure whose engagement time is ``target_s``, by bisection.
+@dataclass(frozen=True)
+class Bisection:
+    """The outcome of :func:`bisect_pressure`.
+
+    Attributes
+    ----------
+    low, high : (float, float)
+        The final bracket as ``(pressure_pa, engagement_time_s)``: ``low`` engages no
+        faster than the target, ``high`` no slower.
+    best : (float, float)
+        The trial whose engagement time is closest to the target.
+    converged : bool
+        ``best`` is within the tolerance. False means the engagement time jumps across the
+        target between ``low`` and ``high``, which are then :data:`BRACKET_RTOL` apart.
+    trials : list of (float, float)
+        Every evaluation, in order (the bracket ends first).
+    """
+
+    low: tuple
+    high: tuple
+    best: tuple
+    converged: bool
+    trials: list
+
+
+def bisect_pressure(engagement_time_s, target_s: float, low_pa: float, high_pa: float,
+                    rtol: float = TIME_RTOL, bracket_rtol: float = BRACKET_RTOL) -> Bisection:
+    """Bisection on a constant pressure for an engagement time that falls with pressure.
+
+    Parameters
+    ----------
+    engagement_time_s : callable
+        Constant line pressure [Pa] -> engagement time [s].
+    target_s : float
+        The engagement time to match [s].
+    low_pa, high_pa : float
+        The bracket [Pa]; ``engagement_time_s(high_pa) <= target_s <= engagement_time_s(low_pa)``.
+    rtol : float
+        Stop when a trial is within ``rtol * target_s`` of the target [-].
+    bracket_rtol : float
+        Stop, unconverged, when the bracket is narrower than ``bracket_rtol * high_pa`` [-]:
+        the engagement time jumps across the target there.
+
+    Returns
+    -------
+    Bisection
+
+    Raises
+    ------
+    InputError
+        ``target_s`` is outside the engagement times of the bracket's ends.
+    """
+    trials = []
+
+    def trial(p_pa):
+        trials.append((p_pa, float(engagement_time_s(p_pa))))
+        return trials[-1]
+
+    lo, hi = trial(low_pa), trial(high_pa)
+    if not hi[1] <= target_s <= lo[1]:
+        raise InputError(f"no constant pressure in {low_pa / 1e6:g}..{high_pa / 1e6:g} MPa engages in "
+                         f"{1e3 * target_s:.3f} ms (those ends take {1e3 * lo[1]:.3f} and {1e3 * hi[1]:.3f} ms)")
+
+    def closest():
+        return min(trials, key=lambda e: abs(e[1] - target_s))
+
+    while abs(closest()[1] - target_s) > rtol * target_s and hi[0] - lo[0] > bracket_rtol * high_pa:
+        mid = trial(0.5 * (lo[0] + hi[0]))
+        if mid[1] > target_s:
+            lo = mid
+        else:
+            hi = mid
+    best = closest()
+    return Bisection(lo, hi, best, abs(best[1] - target_s) <= rtol * target_s, trials)
+
+
+def equal_time_constants(sim: Simulator, target_s: float, chamfer: int = +1, rtol: float = TIME_RTOL,
+                         low_pa: float = BRACKET_LOW_PA, high_pa: float | None = None) -> tuple[Bisection, dict]:
+    """The constant pressure(s) of engagement time ``target_s`` on ``sim`` (built for a constant profile).
 
     Parameters
     ----------
@@ -172,49 +253,29 @@ def equal_time_pressure(sim: Simulator, target_s: float, chamfer: int = +1, rtol
     chamfer : int
         Dog-chamfer alignment of the trials.
     rtol : float
-        Stop when ``|t - target_s| <= rtol * target_s`` [-].
+        Tolerance on the engagement time [-] (:func:`bisect_pressure`).
     low_pa, high_pa : float
         The bracket [Pa]; ``high_pa`` defaults to the model's ``actuator.p_max``.
 
     Returns
     -------
-    dict
-        ``pressure_pa``, its ``measures`` (as :func:`_evaluate`), ``time_mismatch_rel``
-        (signed, [-]), ``converged`` and ``trials`` (the ``(pressure_pa,
-        engagement_time_s)`` of every run, the bracket ends first).
-
-    Raises
-    ------
-    InputError
-        ``target_s`` is outside the engagement times of the bracket's ends.
+    (Bisection, dict)
+        The bisection, and ``{name: (pressure_pa, measures)}``: ``{"constant": ...}`` when it
+        converged; otherwise both sides of the jump, ``"constant-below"`` (the slower
+        side) and ``"constant-above"`` (the faster side), since no constant pressure
+        has the target time.
     """
     high_pa = sim.params.actuator.p_max if high_pa is None else high_pa
-    trials = []
+    measured = {}
 
-    def trial(p_pa):
-        m = _evaluate(sim, chamfer, profiles.constant(p_pa))
-        trials.append((p_pa, m["engagement_time_s"]))
-        return m
+    def time_at(p_pa):
+        measured[p_pa] = _evaluate(sim, chamfer, profiles.constant(p_pa))
+        return measured[p_pa]["engagement_time_s"]
 
-    lo, hi = (low_pa, trial(low_pa)), (high_pa, trial(high_pa))
-    # engagement time falls with pressure: the low end is the slow one
-    if not hi[1]["engagement_time_s"] <= target_s <= lo[1]["engagement_time_s"]:
-        raise InputError(f"no constant pressure in {low_pa / 1e6:g}..{high_pa / 1e6:g} MPa engages in "
-                         f"{1e3 * target_s:.3f} ms (those ends take {1e3 * lo[1]['engagement_time_s']:.3f} and "
-                         f"{1e3 * hi[1]['engagement_time_s']:.3f} ms)")
-    best = min((lo, hi), key=lambda e: abs(e[1]["engagement_time_s"] - target_s))
-    while abs(best[1]["engagement_time_s"] - target_s) > rtol * target_s and hi[0] - lo[0] > BRACKET_RTOL * hi[0]:
-        mid_pa = 0.5 * (lo[0] + hi[0])
-        mid = (mid_pa, trial(mid_pa))
-        if mid[1]["engagement_time_s"] > target_s:
-            lo = mid
-        else:
-            hi = mid
-        if abs(mid[1]["engagement_time_s"] - target_s) < abs(best[1]["engagement_time_s"] - target_s):
-            best = mid
-    mismatch = (best[1]["engagement_time_s"] - target_s) / target_s
-    return {"pressure_pa": best[0], "measures": best[1], "time_mismatch_rel": mismatch,
-            "converged": abs(mismatch) <= rtol, "trials": trials}
+    b = bisect_pressure(time_at, target_s, low_pa, high_pa, rtol)
+    if b.converged:
+        return b, {"constant": (b.best[0], measured[b.best[0]])}
+    return b, {"constant-below": (b.low[0], measured[b.low[0]]), "constant-above": (b.high[0], measured[b.high[0]])}
 
 
 def front_optimum(p: params.PowertrainParams, front_path: Path, reference_time_s: float) -> tuple[Path, dict]:
@@ -284,52 +345,73 @@ def _pct(x: float) -> str:
     return f"{100 * x:+.2f}%"
 
 
-def _verdict(rows: list[dict], p_eq_pa: float) -> str:
-    """One paragraph of verdict from the rows: domination count, exceptions and the largest moves."""
-    n, won = len(rows), [r for r in rows if r["optimum_dominates"]]
-    const = f"the constant {p_eq_pa / 1e6:.3f} MPa"
-    if len(won) == n:
-        text = f"The shaped optimum dominates {const} at all {n} parameter sets."
-    else:
-        lost = ", ".join(f"{r['perturbation']} (optimum {1e3 * r['optimum']['engagement_time_s']:.2f} ms / "
-                         f"{r['optimum']['clonk_max_rad_s']:.4g} rad/s against "
-                         f"{1e3 * r['constant']['engagement_time_s']:.2f} ms / "
-                         f"{r['constant']['clonk_max_rad_s']:.4g} rad/s)" for r in rows if not r["optimum_dominates"])
-        text = f"The shaped optimum dominates {const} at {len(won)} of {n} parameter sets; not at {lost}."
+def _jump_sentence(b: Bisection, target_s: float) -> str:
+    """Why there are two constants: the engagement time jumps across the target (empty when converged)."""
+    if b.converged:
+        return ""
+    return (f"No constant pressure engages within {100 * TIME_RTOL:g}% of the optimum's {1e3 * target_s:.3f} ms: "
+            f"bisection closed on a jump of the constant-pressure engagement time from {1e3 * b.low[1]:.3f} ms "
+            f"to {1e3 * b.high[1]:.3f} ms within {b.high[0] - b.low[0]:.2g} Pa of {b.low[0] / 1e6:.6f} MPa, so "
+            "both sides of the jump are compared. ")
+
+
+def _verdict(rows: list[dict], names: list[str]) -> str:
+    """The verdict from the rows: domination count per constant, exceptions and the largest moves."""
+    parts = []
+    for name in names:
+        sel = [r for r in rows if r["constant_name"] == name]
+        n, won = len(sel), sum(r["optimum_dominates"] for r in sel)
+        const = f"{name} ({sel[0]['constant_pressure_pa'] / 1e6:.6g} MPa)"
+        if won == n:
+            text = f"The shaped optimum dominates {const} at all {n} parameter sets"
+        else:
+            lost = ", ".join(f"{r['perturbation']} (optimum {1e3 * r['optimum']['engagement_time_s']:.2f} ms / "
+                             f"{r['optimum']['clonk_max_rad_s']:.4g} rad/s against "
+                             f"{1e3 * r['constant']['engagement_time_s']:.2f} ms / "
+                             f"{r['constant']['clonk_max_rad_s']:.4g} rad/s)"
+                             for r in sel if not r["optimum_dominates"])
+            text = f"The shaped optimum dominates {const} at {won} of {n} parameter sets; not at {lost}"
+        ratios = [r["clonk_ratio"] for r in sel]
+        parts.append(text + f"; its clonk is {min(ratios):.3f} to {max(ratios):.3f} times the constant's "
+                     f"(nominal {sel[0]['clonk_ratio']:.3f}).")
     off = [r for r in rows if r["perturbation"] != NOMINAL.name]
     if off:
-        parts = []
-        for who in ("optimum", "constant"):
-            for q, label in (("engagement_time", "engagement time"), ("clonk_max", "clonk")):
-                worst = max(off, key=lambda r: abs(r[who][f"{q}_change_rel"]))
-                parts.append(f"{label} of the {who} by {_pct(worst[who][f'{q}_change_rel'])} "
-                             f"({worst['perturbation']})")
-        text += " Largest moves from nominal: " + "; ".join(parts) + "."
-        ratios = [r["clonk_ratio"] for r in rows]
-        text += (f" Clonk of the optimum over the constant's: {min(ratios):.3f} to {max(ratios):.3f} "
-                 f"(nominal {rows[0]['clonk_ratio']:.3f}).")
-    return text
+        moves = []
+        for who, name in [("optimum", names[0])] + [("constant", n) for n in names]:
+            sel = [r for r in off if r["constant_name"] == name]
+            label = "the optimum" if who == "optimum" else name
+            for q, what in (("engagement_time", "engagement time"), ("clonk_max", "clonk")):
+                worst = max(sel, key=lambda r: abs(r[who][f"{q}_change_rel"]))
+                moves.append(f"{what} of {label} {_pct(worst[who][f'{q}_change_rel'])} ({worst['perturbation']})")
+        parts.append("Largest moves from nominal: " + "; ".join(moves) + ".")
+    return " ".join(parts)
 
 
 MARKERS = {"nominal": "o", "friction-20%": "v", "friction+20%": "^", "chamfer-": "s",
            "viscosity-30%": "<", "viscosity+30%": ">"}
 
 
-def _plot(rows: list[dict], path: Path, title: str) -> None:
+def _plot(rows: list[dict], names: list[str], path: Path, title: str) -> None:
+    """Engagement time against clonk: each profile's nominal point joined to its perturbed ones."""
     fig, ax = plt.subplots(figsize=(8, 5.5))
-    nominal = rows[0]
-    for who, color in (("optimum", "C0"), ("constant", "C1")):
+    series = [("optimum", names[0], "C0", "shaped optimum")]
+    series += [("constant", n, f"C{i + 1}", f"{n} {next(r for r in rows if r['constant_name'] == n)['constant_pressure_pa'] / 1e6:.6g} MPa")
+               for i, n in enumerate(names)]
+    handles = []
+    for who, name, color, label in series:
+        sel = [r for r in rows if r["constant_name"] == name]
+        nominal = next(r for r in sel if r["perturbation"] == NOMINAL.name)
         t0, c0 = 1e3 * nominal[who]["engagement_time_s"], nominal[who]["clonk_max_rad_s"]
-        for r in rows:
+        for r in sel:
             t, c = 1e3 * r[who]["engagement_time_s"], r[who]["clonk_max_rad_s"]
             if r is not nominal:
                 ax.plot([t0, t], [c0, c], color=color, lw=0.8, alpha=0.6)
             ax.plot(t, c, ls="none", marker=MARKERS.get(r["perturbation"], "x"), color=color,
                     ms=9 if r is nominal else 7, mfc=color if r is nominal else "none")
-    handles = [Line2D([], [], color="C0", marker="o", label="shaped optimum"),
-               Line2D([], [], color="C1", marker="o", label="constant pressure of equal nominal time")]
-    handles += [Line2D([], [], color="0.3", ls="none", marker=MARKERS.get(r["perturbation"], "x"),
-                       mfc="0.3" if r is nominal else "none", label=r["perturbation"]) for r in rows]
+        handles.append(Line2D([], [], color=color, marker="o", label=label))
+    perts = list(dict.fromkeys(r["perturbation"] for r in rows))
+    handles += [Line2D([], [], color="0.3", ls="none", marker=MARKERS.get(n, "x"),
+                       mfc="0.3" if n == NOMINAL.name else "none", label=n) for n in perts]
     ax.legend(handles=handles, fontsize=8)
     ax.set(xlabel="engagement time [ms]", ylabel="clonk max [rad/s]", title=title)
     ax.grid(alpha=0.3)
@@ -338,7 +420,7 @@ def _plot(rows: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-CSV_HEADER = (["perturbation", "description", "chamfer", "constant_pressure [Pa]"]
+CSV_HEADER = (["perturbation", "description", "chamfer", "constant", "constant_pressure [Pa]"]
               + [f"{who}_{q}" for who in ("optimum", "constant")
                  for q in ("engagement_time [ms]", "clonk_max [rad/s]", "second_bump_ratio [-]",
                            "engagement_time_change [-]", "clonk_max_change [-]")]
@@ -362,15 +444,15 @@ def run(out: Path, quick: bool = False, optimum: Path | None = None, front: Path
     Returns
     -------
     dict
-        JSON-able summary: the optimum's source, the constant's pressure and bisection,
-        one entry per perturbation, the domination count and the verdict.
+        JSON-able summary: the optimum's source, the constant(s) and the bisection, one
+        entry per (perturbation, constant), the domination counts and the verdict.
     """
     p = params.reference()
     opts: Options = E.QUICK_OPTIONS if quick else E.FULL_OPTIONS
     perts = QUICK_PERTURBATIONS if quick else PERTURBATIONS
     E.log(f"robustness: {len(perts)} parameter sets, {VARIANT}, rtol {opts.rtol:g}")
 
-    # one simulator per (parameter set, profile shape); the constant's is reused across pressures
+    # one simulator per (parameter set, profile shape); a constant's runs any constant pressure
     sims: dict = {}
 
     def simulator(pert: Perturbation, kind: str, profile: Profile) -> Simulator:
@@ -380,7 +462,8 @@ def run(out: Path, quick: bool = False, optimum: Path | None = None, front: Path
         return sims[k]
 
     reference_pa = REFERENCE_PRESSURE_PA
-    ref = _evaluate(simulator(NOMINAL, "constant", profiles.constant(reference_pa)), NOMINAL.chamfer)
+    ref = _evaluate(simulator(NOMINAL, "constant", profiles.constant(reference_pa)), NOMINAL.chamfer,
+                    profiles.constant(reference_pa))
     E.log(f"  constant {reference_pa / 1e6:g} MPa: {1e3 * ref['engagement_time_s']:.3f} ms")
     front_point = None
     if optimum is None:
@@ -390,75 +473,86 @@ def run(out: Path, quick: bool = False, optimum: Path | None = None, front: Path
     opt_profile = profiles.load_profile(optimum)
 
     opt_nominal = _evaluate(simulator(NOMINAL, "optimum", opt_profile), NOMINAL.chamfer)
-    E.log(f"  optimum {optimum.name}: {1e3 * opt_nominal['engagement_time_s']:.3f} ms, "
-          f"clonk {opt_nominal['clonk_max_rad_s']:.4g} rad/s")
-    eq = equal_time_pressure(simulator(NOMINAL, "constant", profiles.constant(reference_pa)),
-                             opt_nominal["engagement_time_s"], NOMINAL.chamfer)
-    p_eq = eq["pressure_pa"]
-    E.log(f"  equal-time constant: {p_eq / 1e6:.4f} MPa after {len(eq['trials'])} runs, engagement "
-          f"{1e3 * eq['measures']['engagement_time_s']:.3f} ms ({_pct(eq['time_mismatch_rel'])})")
-    constant = profiles.constant(p_eq)
+    target_s = opt_nominal["engagement_time_s"]
+    E.log(f"  optimum {optimum.name}: {1e3 * target_s:.3f} ms, clonk {opt_nominal['clonk_max_rad_s']:.4g} rad/s")
+    bis, constants = equal_time_constants(simulator(NOMINAL, "constant", profiles.constant(reference_pa)),
+                                          target_s, NOMINAL.chamfer)
+    jump = _jump_sentence(bis, target_s)
+    for name, (p_pa, m) in constants.items():
+        E.log(f"  {name}: {p_pa / 1e6:.6f} MPa after {len(bis.trials)} runs, engagement "
+              f"{1e3 * m['engagement_time_s']:.3f} ms ({_pct(_rel(m['engagement_time_s'], target_s))})")
+    if jump:
+        E.log("  " + jump)
+    names = list(constants)
 
     rows = []
     for pert in perts:
-        if pert is NOMINAL:
-            o, c = opt_nominal, eq["measures"]
-        else:
-            o = _evaluate(simulator(pert, "optimum", opt_profile), pert.chamfer)
-            c = _evaluate(simulator(pert, "constant", constant), pert.chamfer, constant)
-        rows.append({"perturbation": pert.name, "description": pert.description, "factors": dict(pert.factors),
-                     "chamfer": pert.chamfer, "optimum": dict(o), "constant": dict(c)})
+        o = opt_nominal if pert is NOMINAL else _evaluate(simulator(pert, "optimum", opt_profile), pert.chamfer)
+        for name, (p_pa, m_nominal) in constants.items():
+            const = profiles.constant(p_pa)
+            c = m_nominal if pert is NOMINAL else _evaluate(simulator(pert, "constant", const), pert.chamfer, const)
+            rows.append({"perturbation": pert.name, "description": pert.description, "factors": dict(pert.factors),
+                         "chamfer": pert.chamfer, "constant_name": name, "constant_pressure_pa": p_pa,
+                         "optimum": dict(o), "constant": dict(c)})
     for r in rows:
+        nominal = next(q for q in rows if q["perturbation"] == NOMINAL.name and q["constant_name"] == r["constant_name"])
         for who in ("optimum", "constant"):
-            m, m0 = r[who], rows[0][who]
+            m, m0 = r[who], nominal[who]
             m["engagement_time_change_rel"] = _rel(m["engagement_time_s"], m0["engagement_time_s"])
             m["clonk_max_change_rel"] = _rel(m["clonk_max_rad_s"], m0["clonk_max_rad_s"])
         r["clonk_ratio"] = r["optimum"]["clonk_max_rad_s"] / r["constant"]["clonk_max_rad_s"]
         r["optimum_dominates"] = dominates(r["optimum"]["engagement_time_s"], r["optimum"]["clonk_max_rad_s"],
                                            r["constant"]["engagement_time_s"], r["constant"]["clonk_max_rad_s"])
         E.log(f"  {r['perturbation']}: optimum {1e3 * r['optimum']['engagement_time_s']:.3f} ms / "
-              f"{r['optimum']['clonk_max_rad_s']:.4g} rad/s, constant {1e3 * r['constant']['engagement_time_s']:.3f}"
-              f" ms / {r['constant']['clonk_max_rad_s']:.4g} rad/s, dominates: {r['optimum_dominates']}")
+              f"{r['optimum']['clonk_max_rad_s']:.4g} rad/s, {r['constant_name']} "
+              f"{1e3 * r['constant']['engagement_time_s']:.3f} ms / {r['constant']['clonk_max_rad_s']:.4g} rad/s, "
+              f"optimum dominates: {r['optimum_dominates']}")
 
     def cells(m):
         return [f"{1e3 * m['engagement_time_s']:.4f}", f"{m['clonk_max_rad_s']:.5g}", E.fmt(m["second_bump_ratio"]),
                 f"{m['engagement_time_change_rel']:.5f}", f"{m['clonk_max_change_rel']:.5f}"]
 
     report.write_csv(out / "robustness.csv", CSV_HEADER,
-                     [[r["perturbation"], r["description"], "+" if r["chamfer"] > 0 else "-", f"{p_eq:.6g}"]
-                      + cells(r["optimum"]) + cells(r["constant"]) + [f"{r['clonk_ratio']:.5f}",
-                                                                       str(r["optimum_dominates"]).lower()]
-                      for r in rows])
+                     [[r["perturbation"], r["description"], "+" if r["chamfer"] > 0 else "-", r["constant_name"],
+                       f"{r['constant_pressure_pa']:.10g}"] + cells(r["optimum"]) + cells(r["constant"])
+                      + [f"{r['clonk_ratio']:.5f}", str(r["optimum_dominates"]).lower()] for r in rows])
     title = f"Robustness, {p.name} ({VARIANT})" + (" (quick)" if quick else "")
-    _plot(rows, out / "robustness.png", title)
+    _plot(rows, names, out / "robustness.png", title)
 
-    verdict = _verdict(rows, p_eq)
+    verdict = _verdict(rows, names)
     table = [[r["perturbation"], r["description"],
               f"{1e3 * r['optimum']['engagement_time_s']:.2f} ({_pct(r['optimum']['engagement_time_change_rel'])})",
               f"{r['optimum']['clonk_max_rad_s']:.4g} ({_pct(r['optimum']['clonk_max_change_rel'])})",
+              r["constant_name"],
               f"{1e3 * r['constant']['engagement_time_s']:.2f} ({_pct(r['constant']['engagement_time_change_rel'])})",
               f"{r['constant']['clonk_max_rad_s']:.4g} ({_pct(r['constant']['clonk_max_change_rel'])})",
               f"{r['clonk_ratio']:.3f}", "yes" if r["optimum_dominates"] else "no"] for r in rows]
     source = (f"the verified point of [{front.name}]({front}) closest to constant {reference_pa / 1e6:g} MPa's "
               f"{1e3 * ref['engagement_time_s']:.2f} ms" if front_point is not None else "given directly")
+    consts = ", ".join(f"{n} {p_pa:.10g} Pa ({1e3 * m['engagement_time_s']:.3f} ms, "
+                       f"{_pct(_rel(m['engagement_time_s'], target_s))})" for n, (p_pa, m) in constants.items())
     md = [f"# {title}\n\n",
-          f"Shaped optimum: `{optimum}` ({source}). Constant pressure of equal nominal engagement time: "
-          f"{p_eq / 1e6:.4f} MPa, by bisection over {len(eq['trials'])} runs "
-          f"(engagement time {_pct(eq['time_mismatch_rel'])} from the optimum's, tolerance {100 * TIME_RTOL:g}%). "
+          f"Shaped optimum: `{optimum}` ({source}); nominal engagement {1e3 * target_s:.3f} ms. Constant pressure "
+          f"of equal nominal engagement time, by bisection over {len(bis.trials)} runs to "
+          f"{100 * TIME_RTOL:g}%: {consts}. {jump}"
           f"Solver rtol {opts.rtol:g} / atol {opts.atol:g}. Changes in brackets are relative to each profile's "
           "own nominal run. The optimum dominates when it is no slower and strictly quieter, or no louder "
           "and strictly faster.\n\n",
           report.markdown_table(["perturbation", "what changed", "optimum engagement [ms]", "optimum clonk [rad/s]",
-                                 "constant engagement [ms]", "constant clonk [rad/s]", "clonk ratio opt/const",
-                                 "optimum dominates"], table),
+                                 "constant", "constant engagement [ms]", "constant clonk [rad/s]",
+                                 "clonk ratio opt/const", "optimum dominates"], table),
           f"\n{verdict}\n\n![plane](robustness.png)\n\nData: [robustness.csv](robustness.csv)\n"]
     (out / "robustness.md").write_text("".join(md))
     return {"model": p.name, "variant": VARIANT, "quick": quick, "options": E.options_dict(opts),
             "optimum": {"profile": str(optimum), "front": None if front_point is None else str(front),
-                        "front_point": front_point},
+                        "front_point": front_point, "engagement_time_s": target_s},
             "reference_constant": {"pressure_pa": reference_pa, **ref},
-            "equal_time_constant": {"pressure_pa": p_eq, "time_mismatch_rel": eq["time_mismatch_rel"],
-                                    "converged": eq["converged"], "time_rtol": TIME_RTOL,
-                                    "trials": [{"pressure_pa": a, "engagement_time_s": b} for a, b in eq["trials"]]},
-            "perturbations": rows, "dominated": sum(r["optimum_dominates"] for r in rows), "count": len(rows),
-            "verdict": verdict}
+            "bisection": {"converged": bis.converged, "time_rtol": TIME_RTOL,
+                          "low": {"pressure_pa": bis.low[0], "engagement_time_s": bis.low[1]},
+                          "high": {"pressure_pa": bis.high[0], "engagement_time_s": bis.high[1]},
+                          "trials": [{"pressure_pa": a, "engagement_time_s": t} for a, t in bis.trials],
+                          "note": jump.strip()},
+            "constants": {n: {"pressure_pa": p_pa, **m} for n, (p_pa, m) in constants.items()},
+            "rows": rows, "dominated": {n: sum(r["optimum_dominates"] for r in rows if r["constant_name"] == n)
+                                        for n in names},
+            "parameter_sets": len(perts), "verdict": verdict}
