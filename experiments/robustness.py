@@ -393,10 +393,10 @@ MARKERS = {"nominal": "o", "friction-20%": "v", "friction+20%": "^", "chamfer-":
 
 def _plot(rows: list[dict], names: list[str], path: Path, title: str) -> None:
     """Engagement time against clonk: each profile's nominal point joined to its perturbed ones."""
-    fig, ax = plt.subplots(figsize=(8, 5.5))
+    fig, ax = plt.subplots(figsize=(10, 5.5))
     series = [("optimum", names[0], "C0", "shaped optimum")]
-    series += [("constant", n, f"C{i + 1}", f"{n} {next(r for r in rows if r['constant_name'] == n)['constant_pressure_pa'] / 1e6:.6g} MPa")
-               for i, n in enumerate(names)]
+    pressure_pa = {r["constant_name"]: r["constant_pressure_pa"] for r in rows}
+    series += [("constant", n, f"C{i + 1}", f"{n} {pressure_pa[n] / 1e6:.6g} MPa") for i, n in enumerate(names)]
     handles = []
     for who, name, color, label in series:
         sel = [r for r in rows if r["constant_name"] == name]
@@ -412,7 +412,8 @@ def _plot(rows: list[dict], names: list[str], path: Path, title: str) -> None:
     perts = list(dict.fromkeys(r["perturbation"] for r in rows))
     handles += [Line2D([], [], color="0.3", ls="none", marker=MARKERS.get(n, "x"),
                        mfc="0.3" if n == NOMINAL.name else "none", label=n) for n in perts]
-    ax.legend(handles=handles, fontsize=8)
+    # outside the axes: the perturbed points spread over the whole plane
+    ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.set(xlabel="engagement time [ms]", ylabel="clonk max [rad/s]", title=title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -495,7 +496,8 @@ def run(out: Path, quick: bool = False, optimum: Path | None = None, front: Path
                          "chamfer": pert.chamfer, "constant_name": name, "constant_pressure_pa": p_pa,
                          "optimum": dict(o), "constant": dict(c)})
     for r in rows:
-        nominal = next(q for q in rows if q["perturbation"] == NOMINAL.name and q["constant_name"] == r["constant_name"])
+        nominal = next(q for q in rows
+                       if q["perturbation"] == NOMINAL.name and q["constant_name"] == r["constant_name"])
         for who in ("optimum", "constant"):
             m, m0 = r[who], nominal[who]
             m["engagement_time_change_rel"] = _rel(m["engagement_time_s"], m0["engagement_time_s"])
