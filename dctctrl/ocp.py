@@ -166,6 +166,8 @@ class Solution:
     iterations : int
     solve_time_s : float
         Wall time of the solve [s].
+    objective : Objective
+        What was solved.
     """
 
     profile: profiles.PiecewiseLinear
@@ -545,6 +547,25 @@ def verify(params: PowertrainParams, sol: Solution, profile: profiles.Profile | 
 
 
 # ------------------------------------------------------------------------- front
+def dominates(time_a_s: float, clonk_a_rad_s: float, time_b_s: float, clonk_b_rad_s: float) -> bool:
+    """Whether engagement ``a`` dominates ``b``: no slower and strictly quieter, or no louder and strictly faster.
+
+    Parameters
+    ----------
+    time_a_s, clonk_a_rad_s : float
+        Engagement time [s] and clonk max [rad/s] of ``a``.
+    time_b_s, clonk_b_rad_s : float
+        The same of ``b``.
+
+    Returns
+    -------
+    bool
+        False for identical points (neither is better) and for any NaN.
+    """
+    return ((time_a_s <= time_b_s and clonk_a_rad_s < clonk_b_rad_s)
+            or (clonk_a_rad_s <= clonk_b_rad_s and time_a_s < time_b_s))
+
+
 #: The constant line pressures [Pa] the front is laid out against and must dominate.
 BASELINE_PRESSURES = (1e6, 2e6, 3e6, 4e6, 5e6, 10e6)
 
@@ -635,10 +656,9 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
         ocp = EngagementOCP(params, T, transcription, options=options)
         cost = _feasibility(Objective("clonk", max_time_s=T))
         const = profiles.constant(constant_of_time(params, T, options=options))
-        runs = [("constant", _knots(ocp, const))]
         if progress:
             progress(i, len(bounds), T, "solving from the constant")
-        best = (ocp.solve(Objective("clonk", max_time_s=T), runs[0][1], verbose=verbose, max_iter=max_iter),
+        best = (ocp.solve(Objective("clonk", max_time_s=T), _knots(ocp, const), verbose=verbose, max_iter=max_iter),
                 "constant")
         if previous is not None:
             # the neighbouring optimum, stretched: solved from too when it starts below the constant's optimum

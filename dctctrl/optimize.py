@@ -60,9 +60,7 @@ def dominated_by(base: dict, points: list[ocp.FrontPoint]) -> list[str]:
         v = pt.verification
         if not v.verified:
             continue
-        t, c = v.engagement_time_s, v.clonk_max_rad_s
-        if (t <= base["engagement_time_s"] and c < base["clonk_max_rad_s"]) or (
-                c <= base["clonk_max_rad_s"] and t < base["engagement_time_s"]):
+        if ocp.dominates(v.engagement_time_s, v.clonk_max_rad_s, base["engagement_time_s"], base["clonk_max_rad_s"]):
             out.append(profile_name(pt))
     return out
 

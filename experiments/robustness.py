@@ -69,6 +69,7 @@ from dctctrl.measures import engagement_measures
 from dctctrl.profiles import Profile
 from dctctrl.resources import package_dir
 from dctctrl.simulate import Options, Simulator
+from dctctrl.ocp import dominates
 
 #: The optimum is a no-backlash result (its clonk is the Gramian's), so it is judged on that model.
 VARIANT = "no-backlash"
@@ -136,25 +137,6 @@ PERTURBATIONS = (
     Perturbation("viscosity+30%", "cone oil viscosity and clutch-2 viscous drag x 1.3", _scaled(VISCOSITY_FIELDS, 1.3)),
 )
 QUICK_PERTURBATIONS = (PERTURBATIONS[0], PERTURBATIONS[2])
-
-
-def dominates(time_a_s: float, clonk_a_rad_s: float, time_b_s: float, clonk_b_rad_s: float) -> bool:
-    """Whether engagement ``a`` dominates ``b``: no slower and strictly quieter, or no louder and strictly faster.
-
-    Parameters
-    ----------
-    time_a_s, clonk_a_rad_s : float
-        Engagement time [s] and clonk max [rad/s] of ``a``.
-    time_b_s, clonk_b_rad_s : float
-        The same of ``b``.
-
-    Returns
-    -------
-    bool
-        False for identical points (neither is better) and for any NaN.
-    """
-    return ((time_a_s <= time_b_s and clonk_a_rad_s < clonk_b_rad_s)
-            or (clonk_a_rad_s <= clonk_b_rad_s and time_a_s < time_b_s))
 
 
 def _evaluate(sim: Simulator, chamfer: int, profile: Profile | None = None) -> dict:

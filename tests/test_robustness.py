@@ -13,7 +13,7 @@ import json
 
 import pytest
 
-from dctctrl import params
+from dctctrl import ocp, params
 from dctctrl.errors import InputError
 
 R = importlib.import_module("dctctrl.experiments.robustness")
@@ -30,7 +30,7 @@ R = importlib.import_module("dctctrl.experiments.robustness")
     ((float("nan"), 0.2), (0.020, 0.3), False),
 ])
 def test_dominates(a, b, expected):
-    assert R.dominates(*a, *b) is expected
+    assert ocp.dominates(*a, *b) is expected
 
 
 def _model_time(p_pa):
@@ -136,7 +136,7 @@ def test_quick_run(tmp_path):
         assert b["high"]["pressure_pa"] - b["low"]["pressure_pa"] <= R.BRACKET_RTOL * 12e6
         assert "No constant pressure engages within 0.1%" in (tmp_path / "robustness.md").read_text()
     for r in s["rows"]:
-        assert r["optimum_dominates"] == R.dominates(
+        assert r["optimum_dominates"] == ocp.dominates(
             r["optimum"]["engagement_time_s"], r["optimum"]["clonk_max_rad_s"],
             r["constant"]["engagement_time_s"], r["constant"]["clonk_max_rad_s"])
     nominal = [r for r in s["rows"] if r["perturbation"] == "nominal"]
