@@ -449,8 +449,11 @@ def cmd_compare(args) -> None:
 
     p = _load(args.model)
     out = _out(args, RESULTS_DIR / "compare" / p.name)
+    opts = simulate.Options(compiled=args.compiled)
+    # the open-loop set is checked first: bad input stops before any optimum is computed
+    compare.make_plan(p, [], quick=args.quick, neighbours=args.neighbours, options=opts)
     plan = compare.make_plan(p, _optimal_profiles(p, args.quick), quick=args.quick, neighbours=args.neighbours,
-                             options=simulate.Options(compiled=args.compiled))
+                             options=opts)
     cmp = compare.run(plan, workers=args.workers)
     with report.results_folder(out) as tmp:
         summary = compare.write_report(cmp, tmp, out)
