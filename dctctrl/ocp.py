@@ -310,7 +310,7 @@ class EngagementOCP:
         """d(state after lock-up)/dP (nx, n), d(its parameter vector)/dP and d(lock-up time)/dP (n,)."""
         q = np.asarray(self._q(P)).ravel()
         prof = self.profile(P)
-        n, nq = self.n, q.size
+        n = self.n
         dq = self._dq  # (nq, n)
         st0 = self.table.initial
         x = self.sim.initial_state()
@@ -584,29 +584,105 @@ def minimum_time(params: PowertrainParams, options: Options | None = None) -> fl
     return constant_run(params, params.actuator.p_max, options).engagement_time_s
 
 
-def constant_of_time(params: PowertrainParams, time_s: float, rtol: float = 1e-3,
-                     options: Options | None = None) -> float:
-    """The constant line pressure [Pa] whose engagement time is ``time_s`` [s] (bisection in log p).
+#: Relative tolerance on the engagement time of the equal-time constant pressure [-].
+TIME_RTOL = 1e-3
+#: Bisection stops when the bracket is this narrow relative to its upper end [-], met or not:
+#: a jump of the engagement time (a change of stage sequence) cannot be bisected away.
+BRACKET_RTOL = 1e-9
 
-    The engagement time falls with the pressure (1 MPa 124 ms, 10 MPa 17.6 ms on the
-    reference model). Raises :class:`InputError` when ``time_s`` is below the time at ``p_max``.
+
+def constant_of_time(params: PowertrainParams, time_s: float, rtol: float = TIME_RTOL,
+                     options: Options | None = None) -> float:
+    """The constant line pressure [Pa] whose engagement time is ``time_s`` [s] (:func:`bisect_pressure`).
+
+    Where the engagement time jumps across ``time_s`` (it has steps in the pressure, where
+    the sleeve only just traps the gear), the faster side: its time is within the bound.
+    Raises :class:`InputError` when ``time_s`` is below the time at ``p_max``.
     """
-    lo, hi = 2e5, params.actuator.p_max
-    t_hi = constant_run(params, hi, options).engagement_time_s
-    if time_s < t_hi:
-        raise InputError(f"an engagement time of {time_s * 1e3:.4g} ms is below the fastest the actuator allows, "
-                         f"{t_hi * 1e3:.4g} ms (constant p_max = {hi / 1e6:g} MPa)")
-    for _ in range(60):
-        mid = math.sqrt(lo * hi)
+    def time_at(p_pa):
         try:
-            t = constant_run(params, mid, options).engagement_time_s
+            return constant_run(params, p_pa, options).engagement_time_s
         except SolverError:  # too low to engage within t_max
+            return math.inf
+
+    b = bisect_pressure(time_at, time_s, 2e5, params.actuator.p_max, rtol)
+    return b.best[0] if b.converged else b.high[0]
+
+
+@dataclass(frozen=True)
+class Bisection:
+    """The outcome of :func:`bisect_pressure`.
+
+    Attributes
+    ----------
+    low, high : (float, float)
+        The final bracket as ``(pressure_pa, engagement_time_s)``: ``low`` engages no
+        faster than the target, ``high`` no slower.
+    best : (float, float)
+        The trial whose engagement time is closest to the target.
+    converged : bool
+        ``best`` is within the tolerance. False means the engagement time jumps across the
+        target between ``low`` and ``high``, which are then :data:`BRACKET_RTOL` apart.
+    trials : list of (float, float)
+        Every evaluation, in order (the bracket ends first).
+    """
+
+    low: tuple
+    high: tuple
+    best: tuple
+    converged: bool
+    trials: list
+
+
+def bisect_pressure(engagement_time_s, target_s: float, low_pa: float, high_pa: float,
+                    rtol: float = TIME_RTOL, bracket_rtol: float = BRACKET_RTOL) -> Bisection:
+    """Bisection on a constant pressure for an engagement time that falls with pressure.
+
+    Parameters
+    ----------
+    engagement_time_s : callable
+        Constant line pressure [Pa] -> engagement time [s].
+    target_s : float
+        The engagement time to match [s].
+    low_pa, high_pa : float
+        The bracket [Pa]; ``engagement_time_s(high_pa) <= target_s <= engagement_time_s(low_pa)``.
+    rtol : float
+        Stop when a trial is within ``rtol * target_s`` of the target [-].
+    bracket_rtol : float
+        Stop, unconverged, when the bracket is narrower than ``bracket_rtol * high_pa`` [-]:
+        the engagement time jumps across the target there.
+
+    Returns
+    -------
+    Bisection
+
+    Raises
+    ------
+    InputError
+        ``target_s`` is outside the engagement times of the bracket's ends.
+    """
+    trials = []
+
+    def trial(p_pa):
+        trials.append((p_pa, float(engagement_time_s(p_pa))))
+        return trials[-1]
+
+    lo, hi = trial(low_pa), trial(high_pa)
+    if not hi[1] <= target_s <= lo[1]:
+        raise InputError(f"no constant pressure in {low_pa / 1e6:g}..{high_pa / 1e6:g} MPa engages in "
+                         f"{1e3 * target_s:.3f} ms (those ends take {1e3 * lo[1]:.3f} and {1e3 * hi[1]:.3f} ms)")
+
+    def closest():
+        return min(trials, key=lambda e: abs(e[1] - target_s))
+
+    while abs(closest()[1] - target_s) > rtol * target_s and hi[0] - lo[0] > bracket_rtol * high_pa:
+        mid = trial(0.5 * (lo[0] + hi[0]))
+        if mid[1] > target_s:
             lo = mid
-            continue
-        if abs(t / time_s - 1.0) <= rtol:
-            return mid
-        lo, hi = (mid, hi) if t > time_s else (lo, mid)
-    return math.sqrt(lo * hi)
+        else:
+            hi = mid
+    best = closest()
+    return Bisection(lo, hi, best, abs(best[1] - target_s) <= rtol * target_s, trials)
 
 
 @dataclass

@@ -69,7 +69,7 @@ from dctctrl.measures import engagement_measures
 from dctctrl.profiles import Profile
 from dctctrl.resources import package_dir
 from dctctrl.simulate import Options, Simulator
-from dctctrl.ocp import dominates
+from dctctrl.ocp import TIME_RTOL, Bisection, bisect_pressure, dominates
 
 #: The optimum is a no-backlash result (its clonk is the Gramian's), so it is judged on that model.
 VARIANT = "no-backlash"
@@ -77,14 +77,9 @@ VARIANT = "no-backlash"
 OPTIMAL_DIR = package_dir("dctctrl.controllers") / "optimal"
 #: The constant pressure whose engagement time picks the front point [Pa] (issue 9's benchmark).
 REFERENCE_PRESSURE_PA = 5e6
-#: Relative tolerance on the engagement time of the equal-time constant pressure [-].
-TIME_RTOL = 1e-3
 #: Lower end of the bisection bracket [Pa]; the upper end is the model's ``actuator.p_max``.
 #: 1 MPa engages in about 0.12 s, well inside ``Options.t_max``.
 BRACKET_LOW_PA = 1e6
-#: Bisection stops when the bracket is this narrow relative to its upper end [-], met or not:
-#: a jump of the engagement time (a change of stage sequence) cannot be bisected away.
-BRACKET_RTOL = 1e-9
 
 FRICTION_FIELDS = ("synchronizer.mu_dynamic", "synchronizer.mu_static")
 VISCOSITY_FIELDS = ("synchronizer.oil_viscosity", "clutch2.drag_c")
@@ -144,82 +139,6 @@ def _evaluate(sim: Simulator, chamfer: int, profile: Profile | None = None) -> d
     m = engagement_measures(sim.run(chamfer, profile=profile))
     return {"engagement_time_s": m.engagement_time_s, "clonk_max_rad_s": m.clonk_max_rad_s,
             "second_bump_ratio": m.second_bump_ratio}
-
-
-@dataclass(frozen=True)
-class Bisection:
-    """The outcome of :func:`bisect_pressure`.
-
-    Attributes
-    ----------
-    low, high : (float, float)
-        The final bracket as ``(pressure_pa, engagement_time_s)``: ``low`` engages no
-        faster than the target, ``high`` no slower.
-    best : (float, float)
-        The trial whose engagement time is closest to the target.
-    converged : bool
-        ``best`` is within the tolerance. False means the engagement time jumps across the
-        target between ``low`` and ``high``, which are then :data:`BRACKET_RTOL` apart.
-    trials : list of (float, float)
-        Every evaluation, in order (the bracket ends first).
-    """
-
-    low: tuple
-    high: tuple
-    best: tuple
-    converged: bool
-    trials: list
-
-
-def bisect_pressure(engagement_time_s, target_s: float, low_pa: float, high_pa: float,
-                    rtol: float = TIME_RTOL, bracket_rtol: float = BRACKET_RTOL) -> Bisection:
-    """Bisection on a constant pressure for an engagement time that falls with pressure.
-
-    Parameters
-    ----------
-    engagement_time_s : callable
-        Constant line pressure [Pa] -> engagement time [s].
-    target_s : float
-        The engagement time to match [s].
-    low_pa, high_pa : float
-        The bracket [Pa]; ``engagement_time_s(high_pa) <= target_s <= engagement_time_s(low_pa)``.
-    rtol : float
-        Stop when a trial is within ``rtol * target_s`` of the target [-].
-    bracket_rtol : float
-        Stop, unconverged, when the bracket is narrower than ``bracket_rtol * high_pa`` [-]:
-        the engagement time jumps across the target there.
-
-    Returns
-    -------
-    Bisection
-
-    Raises
-    ------
-    InputError
-        ``target_s`` is outside the engagement times of the bracket's ends.
-    """
-    trials = []
-
-    def trial(p_pa):
-        trials.append((p_pa, float(engagement_time_s(p_pa))))
-        return trials[-1]
-
-    lo, hi = trial(low_pa), trial(high_pa)
-    if not hi[1] <= target_s <= lo[1]:
-        raise InputError(f"no constant pressure in {low_pa / 1e6:g}..{high_pa / 1e6:g} MPa engages in "
-                         f"{1e3 * target_s:.3f} ms (those ends take {1e3 * lo[1]:.3f} and {1e3 * hi[1]:.3f} ms)")
-
-    def closest():
-        return min(trials, key=lambda e: abs(e[1] - target_s))
-
-    while abs(closest()[1] - target_s) > rtol * target_s and hi[0] - lo[0] > bracket_rtol * high_pa:
-        mid = trial(0.5 * (lo[0] + hi[0]))
-        if mid[1] > target_s:
-            lo = mid
-        else:
-            hi = mid
-    best = closest()
-    return Bisection(lo, hi, best, abs(best[1] - target_s) <= rtol * target_s, trials)
 
 
 def equal_time_constants(sim: Simulator, target_s: float, chamfer: int = +1, rtol: float = TIME_RTOL,

@@ -40,9 +40,9 @@ def _model_time(p_pa):
 
 def test_bisection_meets_the_tolerance_on_a_continuous_curve():
     target = _model_time(7.3e6)
-    b = R.bisect_pressure(_model_time, target, 1e6, 12e6)
+    b = ocp.bisect_pressure(_model_time, target, 1e6, 12e6)
     assert b.converged
-    assert abs(b.best[1] - target) <= R.TIME_RTOL * target
+    assert abs(b.best[1] - target) <= ocp.TIME_RTOL * target
     assert b.best[0] == pytest.approx(7.3e6, rel=5e-3)
     assert b.trials[:2] == [(1e6, _model_time(1e6)), (12e6, _model_time(12e6))]
 
@@ -53,16 +53,16 @@ def test_bisection_closes_on_a_jump_across_the_target():
         return _model_time(p_pa) - (0.6e-3 if p_pa >= 7.7e6 else 0.0)
 
     target = _model_time(7.7e6) - 0.3e-3
-    b = R.bisect_pressure(jumpy, target, 1e6, 12e6)
+    b = ocp.bisect_pressure(jumpy, target, 1e6, 12e6)
     assert not b.converged
     assert b.low[1] > target > b.high[1]
     assert b.low[0] < 7.7e6 <= b.high[0]
-    assert b.high[0] - b.low[0] <= R.BRACKET_RTOL * 12e6
+    assert b.high[0] - b.low[0] <= ocp.BRACKET_RTOL * 12e6
 
 
 def test_bisection_rejects_a_target_outside_the_bracket():
     with pytest.raises(InputError, match="no constant pressure in 1..12 MPa"):
-        R.bisect_pressure(_model_time, 5e-3, 1e6, 12e6)
+        ocp.bisect_pressure(_model_time, 5e-3, 1e6, 12e6)
 
 
 def _front(tmp_path, points, **top):
@@ -133,7 +133,7 @@ def test_quick_run(tmp_path):
         assert abs(s["constants"]["constant"]["engagement_time_s"] - target) <= 1e-3 * target
     else:
         assert b["low"]["engagement_time_s"] > target > b["high"]["engagement_time_s"]
-        assert b["high"]["pressure_pa"] - b["low"]["pressure_pa"] <= R.BRACKET_RTOL * 12e6
+        assert b["high"]["pressure_pa"] - b["low"]["pressure_pa"] <= ocp.BRACKET_RTOL * 12e6
         assert "No constant pressure engages within 0.1%" in (tmp_path / "robustness.md").read_text()
     for r in s["rows"]:
         assert r["optimum_dominates"] == ocp.dominates(
