@@ -136,10 +136,12 @@ STAGE_COLORS = {"free_fly_1": "0.92", "cone_wiping": "#fde0c5", "blocking": "#f9
 
 
 def _shade_stages(ax, stages, label=False):
+    seen = set()  # a stage the run enters again is shaded again but named once in the legend
     for s in stages:
         if s["end_s"] > s["start_s"] and s["name"] != "engaged":
             ax.axvspan(1e3 * s["start_s"], 1e3 * s["end_s"], color=STAGE_COLORS.get(s["name"], "0.9"), alpha=0.8,
-                       lw=0, label=s["name"] if label else None)
+                       lw=0, label=s["name"] if label and s["name"] not in seen else None)
+            seen.add(s["name"])
 
 
 def plot_engagement(res, path: Path) -> None:
