@@ -378,29 +378,16 @@ def _optimal_profiles(p: params.PowertrainParams, quick: bool) -> list:
 
 def _read_front(path: Path, p: params.PowertrainParams, digest: str, quick: bool) -> list | None:
     """The optimal profiles of the front file ``path``, or None if it is absent or of other parameter values."""
+    from dctctrl import optimize
     from dctctrl.compare import OptimalProfile
 
     if not path.is_file():
         return None
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: not a readable JSON file ({exc})") from None
-    if not isinstance(data, dict) or not isinstance(data.get("front"), list):
-        raise InputError(f"{path}: missing 'front' (a list of optimal points)")
-    if data.get("model") != p.name:
-        raise InputError(f"{path}: model = {data.get('model')!r}, expected {p.name!r}")
+    data = optimize.read_front(path, p)
     if data.get("model_sha256", digest) != digest:
         return None  # computed for other parameter values of this model name: stale
     out = []
-    for i, point in enumerate(data["front"][:1] if quick else data["front"]):
-        where = f"{path}: front[{i}]"
-        if not isinstance(point, dict):
-            raise InputError(f"{where} must be an object")
-        if not isinstance(point.get("profile"), str) or not point["profile"].strip():
-            raise InputError(f"{where}.profile: missing (the path of the point's profile TOML)")
-        if not isinstance(point.get("verified"), bool):
-            raise InputError(f"{where}.verified: missing or not true/false")
+    for point in data["front"][:1] if quick else data["front"]:
         toml = Path(point["profile"])
         if not toml.is_absolute() and (path.parent / toml).is_file():
             toml = path.parent / toml

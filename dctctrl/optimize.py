@@ -24,6 +24,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dctctrl import linear, metrics, ocp, params, pressure_linear, report
+from dctctrl.errors import InputError
 from dctctrl.powertrain import propshaft_bodies
 from dctctrl.simulate import Result
 
@@ -36,6 +37,37 @@ FRONT_HEADER = ["max_time_ms", "engagement_time_ms", "clonk_max_rad_s", "predict
 def model_digest(p: params.PowertrainParams) -> str:
     """SHA-256 of the model's parameter values (not its comments or file name)."""
     return hashlib.sha256(json.dumps(params.flat(p), sort_keys=True).encode()).hexdigest()
+
+
+def read_front(path: Path, p: params.PowertrainParams) -> dict:
+    """A saved ``front.json`` of model ``p``, checked.
+
+    Every point must be an object with a ``profile`` (the path of its TOML, as written)
+    and a boolean ``verified``.
+
+    Raises
+    ------
+    InputError
+        The file is not the optimiser's JSON or belongs to another model (one line
+        naming the file and the field).
+    """
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("front"), list):
+        raise InputError(f"{path}: missing 'front' (a list of optimal points)")
+    if data.get("model") != p.name:
+        raise InputError(f"{path}: model = {data.get('model')!r}, expected {p.name!r}")
+    for i, point in enumerate(data["front"]):
+        where = f"{path}: front[{i}]"
+        if not isinstance(point, dict):
+            raise InputError(f"{where} must be an object")
+        if not isinstance(point.get("profile"), str) or not point["profile"].strip():
+            raise InputError(f"{where}.profile: missing (the path of the point's profile TOML)")
+        if not isinstance(point.get("verified"), bool):
+            raise InputError(f"{where}.verified: missing or not true/false")
+    return data
 
 
 def profile_name(point: ocp.FrontPoint) -> str:

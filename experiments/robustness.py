@@ -54,7 +54,6 @@ Full mode: every perturbation, :data:`dctctrl.studies.FULL_OPTIONS`.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +69,7 @@ from dctctrl.profiles import Profile
 from dctctrl.resources import package_dir
 from dctctrl.simulate import Options, Simulator
 from dctctrl.ocp import TIME_RTOL, Bisection, bisect_pressure, dominates
+from dctctrl.optimize import read_front as front_reader
 
 #: The optimum is a no-backlash result (its clonk is the Gramian's), so it is judged on that model.
 VARIANT = "no-backlash"
@@ -207,30 +207,14 @@ def front_optimum(p: params.PowertrainParams, front_path: Path, reference_time_s
     if not front_path.is_file():
         raise InputError(f"{front_path}: no saved front for model {p.name!r}; run dctctrl optimize first or "
                          "pass the optimum's profile TOML")
-    try:
-        data = json.loads(front_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{front_path}: not a readable JSON file ({exc})") from None
-    if not isinstance(data, dict) or not isinstance(data.get("front"), list):
-        raise InputError(f"{front_path}: missing 'front' (a list of optimal points)")
-    if data.get("model") != p.name:
-        raise InputError(f"{front_path}: model = {data.get('model')!r}, expected {p.name!r}")
+    data = front_reader(front_path, p)
     if data.get("variant") != VARIANT:
         raise InputError(f"{front_path}: variant = {data.get('variant')!r}, expected {VARIANT!r}")
-    verified = []
     for i, point in enumerate(data["front"]):
-        where = f"{front_path}: front[{i}]"
-        if not isinstance(point, dict):
-            raise InputError(f"{where} must be an object")
-        if not isinstance(point.get("verified"), bool):
-            raise InputError(f"{where}.verified: missing or not true/false")
         t = point.get("engagement_time_s")
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
-            raise InputError(f"{where}.engagement_time_s: missing or not a finite number of seconds")
-        if not isinstance(point.get("profile"), str) or not point["profile"].strip():
-            raise InputError(f"{where}.profile: missing (the file name of the point's profile TOML)")
-        if point["verified"]:
-            verified.append(point)
+            raise InputError(f"{front_path}: front[{i}].engagement_time_s: missing or not a finite number of seconds")
+    verified = [point for point in data["front"] if point["verified"]]
     if not verified:
         raise InputError(f"{front_path}: no verified point in the front")
     point = min(verified, key=lambda q: abs(q["engagement_time_s"] - reference_time_s))
