@@ -191,6 +191,8 @@ class _Shot:
     sequence: list
     d_t_lock: np.ndarray | None = None  # (n,) [s per unit of scaled knot]
     d_clonk_sq: np.ndarray | None = None  # (k, n)
+    z: np.ndarray | None = field(default=None, repr=False)  # [dx; dp; 1] of the Gramian at lock-up
+    result: Result | None = field(default=None, repr=False)  # the simulation, for the sensitivities
 
 
 class EngagementOCP:
@@ -284,26 +286,29 @@ class EngagementOCP:
         return np.asarray(self.table.stages[stage].model.f(x, u, p)).ravel()
 
     def shoot(self, P: np.ndarray, derivatives: bool = True) -> _Shot:
-        """Shoot the phases for the scaled knots ``P``: lock-up time and clonk^2, and their derivatives."""
-        key = (np.asarray(P, float).tobytes(), derivatives)
-        hit = self._cache.get(key) or (self._cache.get((key[0], True)) if not derivatives else None)
-        if hit is not None:
-            return hit
-        res = self.run(P)
-        G = self._gramian(res)
-        tr = res.transitions
-        z = G.z(tr[-1]["x_next"], tr[-1]["p_next"])
-        csq = np.einsum("i,kij,j->k", z, G.W, z) / G.window
-        seq = [(e["source"], e["guard"]) for e in tr]
-        shot = _Shot(tr[-1]["t_s"], csq, seq)
-        if derivatives:
-            dx_lock, dp_lock, dt_lock = self._sensitivities(P, res)
+        """Shoot the phases for the scaled knots ``P``: lock-up time and clonk^2, and their derivatives.
+
+        One simulation per knot vector: IPOPT asks for the values and then the Jacobian at
+        the same point, and the sensitivities reuse the run kept with the values.
+        """
+        key = np.asarray(P, float).tobytes()
+        shot = self._cache.get(key)
+        if shot is None:
+            res = self.run(P)
+            G = self._gramian(res)
+            tr = res.transitions
+            z = G.z(tr[-1]["x_next"], tr[-1]["p_next"])
+            csq = np.einsum("i,kij,j->k", z, G.W, z) / G.window
+            shot = _Shot(tr[-1]["t_s"], csq, [(e["source"], e["guard"]) for e in tr], z=z, result=res)
+            if len(self._cache) > 16:
+                self._cache.clear()
+            self._cache[key] = shot
+        if derivatives and shot.d_t_lock is None:
+            G = self.gramian
+            dx_lock, dp_lock, dt_lock = self._sensitivities(P, shot.result)
             dz = np.vstack([dx_lock, dp_lock[self._stage_index], np.zeros((1, self.n))])
             shot.d_t_lock = dt_lock
-            shot.d_clonk_sq = 2.0 * np.einsum("i,kij,jn->kn", z, G.W, dz) / G.window
-        if len(self._cache) > 64:
-            self._cache.clear()
-        self._cache[key] = shot
+            shot.d_clonk_sq = 2.0 * np.einsum("i,kij,jn->kn", shot.z, G.W, dz) / G.window
         return shot
 
     def _sensitivities(self, P: np.ndarray, res: Result) -> tuple[np.ndarray, np.ndarray]:

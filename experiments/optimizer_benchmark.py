@@ -35,10 +35,9 @@ def run(out: Path, quick: bool = False) -> dict:
     t0 = time.perf_counter()
     prob.shoot(P0, derivatives=False)
     t_value = time.perf_counter() - t0
-    prob._cache.clear()
     t0 = time.perf_counter()
-    prob.shoot(P0, derivatives=True)
-    t_grad = time.perf_counter() - t0 - t_value
+    prob.shoot(P0, derivatives=True)  # the sensitivities of the run just kept
+    t_grad = time.perf_counter() - t0
     bounds = [five] if quick else sorted(ocp.constant_run(p, pa).engagement_time_s for pa in ocp.BASELINE_PRESSURES)
     points = ocp.front(p, bounds, tc, max_iter=4 if quick else 60)
     keys = ["bound_ms", "solve_s", "iterations", "ipopt_status", "engagement_time_ms", "clonk_max_rad_s", "verified"]
