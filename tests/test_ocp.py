@@ -121,3 +121,17 @@ def test_shipped_front_is_of_the_reference_model_and_reproduces():
         ok = (abs(pt["engagement_time_s"] / pred["engagement_time_s"] - 1) <= ocp.TIME_TOL
               and abs(pt["clonk_max_rad_s"] / pred["clonk_max_rad_s"] - 1) <= ocp.CLONK_TOL)
         assert pt["verified"] == ok
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--max-time", "abc"], "--max-time"),
+    (["--max-time", "-5ms"], "--max-time"),
+    (["--max-time", "40ms", "--front", "3"], "either --max-time or --front"),
+    (["--knots", "0"], "--knots"),
+    (["--max-iter", "x"], "--max-iter"),
+])
+def test_bad_optimize_options_are_exit_2_and_one_line(capsys, tmp_path, argv, needle):
+    code = cli.main(["optimize", *argv, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and needle in err[0] and "Traceback" not in err[0]
+    assert not (tmp_path / "o").exists()
