@@ -560,7 +560,8 @@ def make_parser() -> argparse.ArgumentParser:
                     help="N bounds spaced between constant 10 MPa's and 1 MPa's engagement times (default: the "
                     "engagement times of constant 1, 2, 3, 4, 5 and 10 MPa)")
     sp.add_argument("--knots", type=_positive_int, default=20, help="knots of the piecewise-linear command (default 20)")
-    sp.add_argument("--max-iter", type=_positive_int, default=60, help="IPOPT iterations per point (default 60)")
+    sp.add_argument("--max-iter", type=_positive_int, default=40,
+                    help="trust-region iterations per start (default 40)")
     sp.add_argument("--verbose", action="store_true", help="show IPOPT's own output")
     sp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="progress bar on stderr (default: when stderr is a terminal)")

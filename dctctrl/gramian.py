@@ -12,15 +12,26 @@ Construction, for element ``k`` with speed ratio ``r_k`` to the wheel ``T``:
   parameters ``p``): ``d(dx)/dt = A dx + f(x_nom)``, ``dx = x - x_nom``; the constant
   ``f(x_nom)`` (rigid-body acceleration, loads) is an extra state ``1``;
 * the output ``y_k = omega_SHk - r_k omega_T`` (:func:`dctctrl.metrics.remove_rigid_body`);
-* the band-pass :func:`dctctrl.metrics.clonk_filter_ss` (zero-phase: ``H(s)^2``, whose
-  magnitude is that of ``sosfiltfilt``), started at rest;
 * the stage parameters ``p_index`` (the offsets the lock-up transfer set from the
   state: where the gear was trapped, where the cone locked) are constant states
   ``dp`` of the cascade: the engaged springs see them as preloads, so two lock-ups
   at different offsets ring differently although their states look alike;
-* ``clonk_k^2 = z^T W_k z / window`` with ``z = [dx; dp; 1]`` and
-  ``W_k = integral_0^window exp(M^T t) C^T C exp(M t) dt`` (Van Loan's block
-  exponential), ``M`` the cascade's matrix.
+* the response of every unit ``z = [dx; dp; 1]`` sampled on the metric's own grid
+  (100 kHz over the window; the exact transition ``exp(M / fs)`` per sample) and
+  passed through the metric's own zero-phase band-pass
+  (:func:`dctctrl.metrics.bandpass`, which is linear in its input, edge padding
+  included): ``F_k``, one column per entry of ``z``;
+* ``clonk_k^2 = z^T W_k z / window`` with ``W_k = window F_k^T F_k / m`` over the
+  ``m`` samples, i.e. the discrete finite-horizon observability Gramian of the
+  band-passed output.
+
+Why the metric's own filter and not a continuous ``H(s)^2`` started at rest (by
+Parseval the same energy for a response that starts and ends at zero): the
+rigid-body-removed speeds do not start at zero at lock-up, and ``sosfiltfilt``'s
+odd padding treats that start differently from a filter at rest. The continuous
+form mispredicted the simulated clonk of a shaped optimum by 12% (0.1753 against
+0.1996 rad/s); this one is within 0.3% of :func:`dctctrl.metrics.clonk` of a
+simulation (the rest is the simulator's output interpolation).
 
 Only the states the outputs depend on enter (the actuator's are decoupled after
 lock-up). Checked against :func:`dctctrl.metrics.clonk` of a simulation from random
@@ -113,29 +124,25 @@ def _coupled_states(A: np.ndarray, C: np.ndarray) -> list[int]:
     return sorted(seen)
 
 
-def _finite_gramian(M: np.ndarray, Q: np.ndarray, horizon: float) -> np.ndarray:
-    """``integral_0^horizon exp(M^T t) Q exp(M t) dt``.
+def _sampled_response(M: np.ndarray, C: np.ndarray, lift: np.ndarray, fs: float, window: float) -> np.ndarray:
+    """``C exp(M t_j) lift`` on the metric's uniform grid ``t_j = j / fs`` over the window.
 
-    Van Loan's block exponential over a step ``h`` short enough that ``|M| h <= 1``
-    (over the whole horizon ``exp(-M^T T)`` overflows for the stiff, well-damped
-    modes), then doubled: ``W(2h) = W(h) + Phi(h)^T W(h) Phi(h)``, ``Phi(2h) = Phi(h)^2``.
+    Returns (m, k, nz): the outputs at every sample for every unit initial ``z``.
+    The exact transition over one sample, ``exp(M / fs)``, is applied ``m - 1`` times.
     """
-    doublings = max(0, int(np.ceil(np.log2(max(np.linalg.norm(M, 1) * horizon, 1.0)))))
-    h = horizon / 2.0 ** doublings
-    n = M.shape[0]
-    big = np.zeros((2 * n, 2 * n))
-    big[:n, :n], big[:n, n:], big[n:, n:] = -M.T, Q, M
-    E = expm(big * h)
-    phi = E[n:, n:]
-    W = phi.T @ E[:n, n:]
-    for _ in range(doublings):
-        W = W + phi.T @ W @ phi
-        phi = phi @ phi
-    return W
+    m = int(np.floor(window * fs * (1.0 + 1e-12) + 1e-9)) + 1  # as metrics.resample_uniform
+    step = expm(M / fs)
+    S = lift.copy()
+    Y = np.empty((m, C.shape[0], lift.shape[1]))
+    for j in range(m):
+        Y[j] = C @ S
+        S = step @ S
+    return Y
 
 
 def clonk_gramian(m: Model, p, x_nominal, u, elements, rigid_ratios: dict, window: float = metrics.CLONK_WINDOW_S,
-                  band=metrics.CLONK_BAND_HZ, order: int = metrics.CLONK_ORDER, p_index=()) -> ClonkGramian:
+                  band=metrics.CLONK_BAND_HZ, order: int = metrics.CLONK_ORDER, p_index=(),
+                  fs: float = metrics.FS_MAX_HZ) -> ClonkGramian:
     """The clonk Gramians of the engaged model ``m`` about the lock-up state ``x_nominal``.
 
     Parameters
@@ -150,8 +157,9 @@ def clonk_gramian(m: Model, p, x_nominal, u, elements, rigid_ratios: dict, windo
         Propshaft element bodies.
     rigid_ratios : dict
         Rigid-body speed ratio of each element to the wheel ``T``.
-    window, band, order
-        As :func:`dctctrl.metrics.clonk`.
+    window, band, order, fs
+        As :func:`dctctrl.metrics.clonk` [s, Hz, -, Hz]; its default rate is 100 kHz for the
+        clonk band (:func:`dctctrl.metrics.default_fs`).
     p_index : sequence of int
         Entries of ``p`` that vary from one lock-up to the next (the stage offsets);
         they become constant states of the cascade, so that ``W`` covers them.
@@ -165,23 +173,19 @@ def clonk_gramian(m: Model, p, x_nominal, u, elements, rigid_ratios: dict, windo
     keep = _coupled_states(A_full, C_full)
     A, f0 = A_full[np.ix_(keep, keep)], f0.ravel()[keep]
     Bp = Bp_full[np.ix_(keep, list(p_index))]
-    Af, Bf, Cf, _ = metrics.clonk_filter_ss(band, order, zero_phase=True)
-    n, nf, npar = len(keep), Af.shape[0], len(p_index)
+    n, npar = len(keep), len(p_index)
     nz = m.nx + npar + 1
-    W = np.zeros((len(elements), nz, nz))
-    for k in range(len(elements)):
-        Ck = C_full[k, keep]
-        # cascade state: [dx (kept), filter, dp, 1]
-        M = np.zeros((n + nf + npar + 1, n + nf + npar + 1))
-        M[:n, :n], M[:n, n + nf:n + nf + npar], M[:n, -1] = A, Bp, f0
-        M[n:n + nf, :n], M[n:n + nf, n:n + nf] = Bf @ Ck[None, :], Af
-        out = np.zeros((1, M.shape[0]))
-        out[0, n:n + nf] = Cf
-        G = _finite_gramian(M, out.T @ out, window)
-        # the cascade's initial state from [dx; dp; 1]: dx, the filter at rest, dp and 1
-        lift = np.zeros((M.shape[0], nz))
-        lift[np.arange(n), keep] = 1.0
-        lift[n + nf + np.arange(npar), m.nx + np.arange(npar)] = 1.0
-        lift[-1, -1] = 1.0
-        W[k] = lift.T @ (0.5 * (G + G.T)) @ lift
+    # the cascade: d/dt [dx (kept); dp; 1] = M [dx; dp; 1]; dp and 1 are constant
+    M = np.zeros((n + npar + 1, n + npar + 1))
+    M[:n, :n], M[:n, n:n + npar], M[:n, -1] = A, Bp, f0
+    lift = np.zeros((M.shape[0], nz))  # the cascade's initial state from z = [dx; dp; 1]
+    lift[np.arange(n), keep] = 1.0
+    lift[n + np.arange(npar), m.nx + np.arange(npar)] = 1.0
+    lift[-1, -1] = 1.0
+    C = np.zeros((len(elements), M.shape[0]))
+    C[:, :n] = C_full[:, keep]
+    Y = _sampled_response(M, C, lift, fs, window)
+    # the metric's own filter, applied to the response of every unit z (it is linear in its input)
+    F = metrics.bandpass(Y.reshape(Y.shape[0], -1), fs, band, order).reshape(Y.shape)
+    W = window * np.einsum("jka,jkb->kab", F, F) / F.shape[0]
     return ClonkGramian(W, x_nominal, list(elements), float(window), p[list(p_index)], p_index)

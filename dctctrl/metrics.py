@@ -42,11 +42,6 @@ each end. Measured on sinusoids of every phase in a 100 ms window at 100 kHz:
 an in-band (1 kHz) sinusoid of amplitude A gives ``A/sqrt(2)`` within 0.5 %,
 and the error grows as 1/window (about 2 % at 20 ms, 5 % at 10 ms); a 50 Hz
 sinusoid leaks less than 0.2 % of A and a 5.5 Hz one less than 1e-4.
-
-The same filter as a continuous-time state-space model (:func:`clonk_filter_ss`)
-lets the optimiser compute the post-lockup band-passed energy of the linear
-model as an observability-Gramian quadratic form: by Parseval the energy of the
-zero-phase output equals that of the causal cascade ``H(s)**2``.
 """
 
 from __future__ import annotations
@@ -388,61 +383,6 @@ def clonk(t, speeds, rigid_speed, ratios, t_lockup: float, window: float = CLONK
     rms = np.sqrt(np.mean(yf**2, axis=0))
     elements = [float(v) for v in np.atleast_1d(rms)]
     return Clonk(elements, max(elements), window, (lo, hi), t_lockup, fs, int(order))
-
-
-def clonk_filter_ss(band=CLONK_BAND_HZ, order: int = CLONK_ORDER, zero_phase: bool = True):
-    """Continuous-time state-space model of the clonk band-pass.
-
-    For the optimiser's Gramian terminal cost: if ``y`` is a model output, the
-    energy ``integral of yf**2 dt`` of the filtered output is a quadratic form of
-    the augmented state, and ``sqrt(energy / window)`` is the clonk RMS when the
-    response has decayed within the window.
-
-    Parameters
-    ----------
-    band : (float, float)
-        -3 dB edges of the analog Butterworth band-pass [Hz].
-    order : int
-        Butterworth order.
-    zero_phase : bool
-        If true (default) return the cascade ``H(s)**2``, whose output energy
-        equals that of the zero-phase ``sosfiltfilt`` used by :func:`clonk` (both
-        have magnitude ``|H|**2``; Parseval). If false return ``H(s)``.
-
-    Returns
-    -------
-    A, B, C, D : ndarray
-        Shapes (2m, 2m), (2m, 1), (1, 2m), (1, 1), ``m = order`` (or ``2 order``
-        sections with ``zero_phase``). Each section ``g s / (s^2 + a1 s + w0^2)``
-        is realised as ``x1' = w0 x2``, ``x2' = -w0 x1 - a1 x2 + g u``, ``y = x2``,
-        which keeps every entry of the order of ``w0`` [rad/s].
-    """
-    lo, hi = _check_band(band)
-    z, p, k = signal.butter(int(order), (2 * np.pi * lo, 2 * np.pi * hi), btype="bandpass",
-                            analog=True, output="zpk")
-    upper = p[p.imag > 0]  # one pole of each conjugate pair; ``order`` of them, zeros: ``order`` at s=0
-    if upper.size != order or np.count_nonzero(np.abs(z) < 1e-9 * np.abs(p).max()) != order:
-        raise ValueError(f"unexpected Butterworth band-pass structure for order {order}")
-    sections = [(float(-2 * q.real), float(abs(q))) for q in upper]
-    if zero_phase:
-        sections = sections * 2
-        k = k * k
-    g = float(k) ** (1.0 / len(sections))
-    n = 2 * len(sections)
-    A = np.zeros((n, n))
-    B = np.zeros((n, 1))
-    for j, (a1, w0) in enumerate(sections):
-        i = 2 * j
-        A[i, i + 1] = w0
-        A[i + 1, i] = -w0
-        A[i + 1, i + 1] = -a1
-        if j == 0:
-            B[i + 1, 0] = g
-        else:
-            A[i + 1, i - 1] = g  # input of this section = output (x2) of the previous one
-    C = np.zeros((1, n))
-    C[0, -1] = 1.0
-    return A, B, C, np.zeros((1, 1))
 
 
 # --------------------------------------------------------------------------- spectra

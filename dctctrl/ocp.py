@@ -38,11 +38,13 @@ Units: SI throughout (Pa, s, rad/s).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+from scipy.optimize import minimize
 
 from dctctrl import measures, profiles
 from dctctrl.errors import InputError, SolverError
@@ -100,14 +102,15 @@ class HybridShooting:
         The knots cover ``span x`` the time bound; the last value is held after them.
     rtol, atol : float
         CVODES tolerances of the sensitivities (the events and states themselves come from
-        the simulator at its own tolerances). At 1e-6 the gradient is within 6e-5 of its
-        value at 1e-8 and takes 0.6x the time.
+        the simulator at its own tolerances). At 1e-4 the gradient is within 0.11% of its
+        value at 1e-8 and takes 0.35x the time (0.97 against 2.80 s at 20 knots); the
+        trust region only needs the model to predict the direction of descent.
     """
 
     knots: int = 20
     span: float = 1.15
-    rtol: float = 1e-6
-    atol: float = 1e-8
+    rtol: float = 1e-4
+    atol: float = 1e-6
 
     def times(self, horizon_s: float) -> np.ndarray:
         """Knot times [s] for a time bound ``horizon_s``."""
@@ -192,6 +195,7 @@ class _Shot:
     d_t_lock: np.ndarray | None = None  # (n,) [s per unit of scaled knot]
     d_clonk_sq: np.ndarray | None = None  # (k, n)
     z: np.ndarray | None = field(default=None, repr=False)  # [dx; dp; 1] of the Gramian at lock-up
+    dz: np.ndarray | None = field(default=None, repr=False)  # (nz, n)
     result: Result | None = field(default=None, repr=False)  # the simulation, for the sensitivities
 
 
@@ -307,7 +311,7 @@ class EngagementOCP:
             G = self.gramian
             dx_lock, dp_lock, dt_lock = self._sensitivities(P, shot.result)
             dz = np.vstack([dx_lock, dp_lock[self._stage_index], np.zeros((1, self.n))])
-            shot.d_t_lock = dt_lock
+            shot.d_t_lock, shot.dz = dt_lock, dz
             shot.d_clonk_sq = 2.0 * np.einsum("i,kij,jn->kn", shot.z, G.W, dz) / G.window
         return shot
 
@@ -358,16 +362,30 @@ class EngagementOCP:
 
     # ------------------------------------------------------------------ solve
     def solve(self, objective: Objective, warm: np.ndarray | profiles.Profile, verbose: bool = False,
-              max_iter: int = 60, progress=None) -> Solution:
+              max_iter: int = 40, progress=None, method: str = "trust-region") -> Solution:
         """Solve the OCP for ``objective`` from the warm start ``warm`` (scaled knots or a profile).
 
-        ``progress(iteration, shot)`` is called after every evaluation with derivatives.
+        Parameters
+        ----------
+        method : {"trust-region", "ipopt"}
+            ``trust-region`` (default): :func:`trust_region`, a Gauss-Newton SQP that only
+            accepts steps the simulator confirms. ``ipopt``: IPOPT with a limited-memory
+            Hessian on the same shooting, which wanders on this nonsmooth NLP (measured
+            in ``docs/optimize.md``).
+        progress : callable, optional
+            ``progress(iteration, shot)``, called after every evaluation with derivatives.
         """
+        if method not in ("trust-region", "ipopt"):
+            raise InputError(f"method must be trust-region or ipopt, got {method!r}")
         P0 = (np.array([warm.value(t) for t in self.times]) / P_SCALE if isinstance(warm, profiles.Profile)
               else np.asarray(warm, float))
         P0 = np.clip(P0, 0.0, self.p_max / P_SCALE)
         warm_shot = self.shoot(P0)
         self.warm_sequence = warm_shot.sequence
+        if method == "trust-region":
+            t0 = time.perf_counter()
+            tr = trust_region(self, objective, P0, max_iter, progress, verbose)
+            return self._solution(tr.P, tr.converged, tr.status, tr.iterations, time.perf_counter() - t0, objective)
         cb = _ShootingCallback(self, progress, _feasibility(objective))
         cb.offer(P0, warm_shot)
         Pv = ca.MX.sym("P", self.n)
@@ -409,11 +427,187 @@ class EngagementOCP:
         cb.offer(Popt, shot)
         if cb.best is not None:  # the best iterate within the bound, which is IPOPT's own when it converged
             Popt = cb.best[1]
-            shot = self.shoot(Popt, derivatives=False)
+        return self._solution(Popt, bool(stats["success"]), str(stats["return_status"]),
+                              int(stats.get("iter_count", 0)), wall, objective)
+
+    def _solution(self, P, success, status, iterations, wall, objective) -> Solution:
+        shot = self.shoot(P, derivatives=False)
         el = np.sqrt(np.maximum(shot.clonk_sq, 0.0))
-        return Solution(self.profile(Popt), shot.t_lock, float(el.max()), el.tolist(), shot.sequence,
-                        bool(stats["success"]), str(stats["return_status"]), int(stats.get("iter_count", 0)), wall,
-                        objective)
+        return Solution(self.profile(P), shot.t_lock, float(el.max()), el.tolist(), shot.sequence, success, status,
+                        iterations, wall, objective)
+
+    def model(self, shot: _Shot, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """The Gauss-Newton model at ``shot`` of a step ``d`` of the scaled knots.
+
+        Returns
+        -------
+        clonk_sq : (k,) ndarray
+            ``(z + dz d)' W_k (z + dz d) / window``: exact for the linear engaged model
+            once the lock-up state is linear in ``d`` [(rad/s)^2].
+        d_clonk_sq : (k, n) ndarray
+            Its derivative in ``d``.
+        t_lock : float
+            ``t + dt d`` [s].
+        """
+        G = self.gramian
+        zl = shot.z + shot.dz @ d
+        Wz = np.einsum("kij,j->ki", G.W, zl) / G.window
+        return Wz @ zl, 2.0 * Wz @ shot.dz, shot.t_lock + shot.d_t_lock @ d
+
+
+#: Exact penalties of the trust region's merit: clonk^2 [(rad/s)^2] per ms of engagement time beyond the
+#: bound, and ms per (rad/s)^2 of clonk^2 beyond the bound. Both exceed the front's trade-off
+#: (about 0.04 rad/s per ms, i.e. 0.02 (rad/s)^2 per ms at 0.25 rad/s) by far.
+TIME_PENALTY, CLONK_PENALTY = 1.0, 1e3
+#: Trust-region radii in scaled knot units (P_SCALE = 10 MPa): start 0.5 MPa, largest 5 MPa; the solve
+#: stops below 10 kPa, where the simulator's event location makes the merit rough.
+RADIUS_START, RADIUS_MAX, RADIUS_MIN = 0.05, 0.5, 1e-3
+
+
+@dataclass
+class TrustRegionResult:
+    """The outcome of :func:`trust_region`: the accepted knots and why it stopped."""
+
+    P: np.ndarray
+    iterations: int
+    converged: bool
+    status: str
+
+
+def _merit(objective: Objective, clonk_sq: float, t_lock: float) -> float:
+    """The exact-penalty merit of an iterate (or of the model) for ``objective``."""
+    if objective.kind == "clonk":
+        return clonk_sq + TIME_PENALTY * 1e3 * max(0.0, t_lock - objective.max_time_s)
+    if objective.kind == "time":
+        return 1e3 * t_lock + CLONK_PENALTY * max(0.0, clonk_sq - objective.max_clonk_rad_s ** 2)
+    return math.sqrt(max(clonk_sq, 0.0)) + objective.weight * t_lock
+
+
+def _subproblem(ocp: EngagementOCP, objective: Objective, shot: _Shot, P: np.ndarray, radius: float):
+    """The trust-region step: minimise the Gauss-Newton model of the merit within the box ``|d| <= radius``.
+
+    Variables ``[d, a, s]``: the knot step, an epigraph of the largest clonk^2 and a
+    penalty slack. SLSQP solves it (a small, dense QCQP with convex quadratic constraints;
+    IPOPT stalls on it, measured). Returns the step and the model's merit.
+    """
+    n, k, pmax = ocp.n, shot.clonk_sq.size, ocp.p_max / P_SCALE
+    D = (np.eye(n, k=1) - np.eye(n))[:-1] * P_SCALE / np.diff(ocp.times)[:, None] / ocp.p_rate_max
+    DP = D @ P
+    kind = objective.kind
+
+    def f(x):
+        d, a, s = x[:n], x[n], x[n + 1]
+        t = shot.t_lock + shot.d_t_lock @ d
+        if kind == "clonk":
+            return a + TIME_PENALTY * s
+        if kind == "time":
+            return 1e3 * t + CLONK_PENALTY * s
+        return math.sqrt(max(a, 1e-12)) + objective.weight * t
+
+    def f_x(x):
+        g = np.zeros(n + 2)
+        if kind == "clonk":
+            g[n], g[n + 1] = 1.0, TIME_PENALTY
+        elif kind == "time":
+            g[:n], g[n + 1] = 1e3 * shot.d_t_lock, CLONK_PENALTY
+        else:
+            g[:n], g[n] = objective.weight * shot.d_t_lock, 0.5 / math.sqrt(max(x[n], 1e-12))
+        return g
+
+    def epigraph(x):
+        return x[n] - ocp.model(shot, x[:n])[0]
+
+    def epigraph_x(x):
+        J = np.zeros((k, n + 2))
+        J[:, :n], J[:, n] = -ocp.model(shot, x[:n])[1], 1.0
+        return J
+
+    # the penalised bound as a linear (time) or epigraph (clonk) inequality on the slack
+    A = np.zeros(n + 2)
+    if kind == "clonk":
+        A[:n], A[n + 1] = -1e3 * shot.d_t_lock, 1.0
+        b = 1e3 * (shot.t_lock - objective.max_time_s)  # s >= 1e3 (t + dt d - T)
+    else:
+        A[n], A[n + 1] = -1.0, 1.0
+        b = -objective.max_clonk_rad_s ** 2 if kind == "time" else 0.0  # s >= a - C^2
+    R = np.zeros((2 * (n - 1), n + 2))
+    R[:n - 1, :n], R[n - 1:, :n] = -D, D
+    cons = [{"type": "ineq", "fun": epigraph, "jac": epigraph_x},
+            {"type": "ineq", "fun": lambda x: R @ x + np.concatenate([1 - DP, 1 + DP]), "jac": lambda x: R}]
+    if kind != "weighted":
+        cons.append({"type": "ineq", "fun": lambda x: np.array([A @ x - b]), "jac": lambda x: A[None, :]})
+    bounds = ([(max(-radius, -Pi), min(radius, pmax - Pi)) for Pi in P]
+              + [(0.0, None), (0.0, None if kind != "weighted" else 0.0)])
+    a0 = float(shot.clonk_sq.max())
+    s0 = {"clonk": 1e3 * max(0.0, shot.t_lock - (objective.max_time_s or 0.0)),
+          "time": max(0.0, a0 - (objective.max_clonk_rad_s or 0.0) ** 2)}.get(kind, 0.0)
+    x0 = np.concatenate([np.zeros(n), [a0, s0]])
+    r = minimize(f, x0, jac=f_x, bounds=bounds, constraints=cons, method="SLSQP",
+                 options={"maxiter": 200, "ftol": 1e-12})
+    x = r.x if np.all(np.isfinite(r.x)) else x0
+    return np.clip(x[:n], [lo for lo, _ in bounds[:n]], [hi for _, hi in bounds[:n]]), float(f(x))
+
+
+def trust_region(ocp: EngagementOCP, objective: Objective, P0: np.ndarray, max_iter: int = 40, progress=None,
+                 verbose: bool = False) -> TrustRegionResult:
+    """A trust-region Gauss-Newton SQP on the shooting.
+
+    Each iteration minimises the Gauss-Newton model of an exact-penalty merit (the
+    clonk^2 as the Gramian's quadratic form of the linearised lock-up state, the
+    engagement time linearised) within a box of the knots, then shoots the step: it is
+    accepted only when the simulated merit falls by at least a tenth of the predicted
+    fall, and the box grows or shrinks with that ratio (the classical rule). So every
+    accepted iterate is a real engagement, better than the last; a step across a
+    nonsmooth point of the NLP (a stage sequence that changes) is refused, not taken.
+
+    Parameters
+    ----------
+    ocp : EngagementOCP
+    objective : Objective
+    P0 : (n,) ndarray
+        The warm start, scaled knots (``P_SCALE``).
+    max_iter : int
+        Trust-region iterations (each one shooting; an accepted step adds its sensitivities).
+    progress : callable, optional
+        ``progress(iteration, shot)`` after every accepted step.
+    verbose : bool
+        One line per iteration on stderr.
+    """
+    P = np.clip(np.asarray(P0, float), 0.0, ocp.p_max / P_SCALE)
+    shot = ocp.shoot(P)
+    phi, radius = _merit(objective, float(shot.clonk_sq.max()), shot.t_lock), RADIUS_START
+    status, converged = "maximum iterations", False
+    for it in range(1, max_iter + 1):
+        d, model = _subproblem(ocp, objective, shot, P, radius)
+        predicted = phi - model
+        if predicted <= 1e-6 * abs(phi):
+            status, converged = "the model predicts no further descent", True
+            break
+        trial = np.clip(P + d, 0.0, ocp.p_max / P_SCALE)
+        try:
+            new = ocp.shoot(trial, derivatives=False)
+            phi_new = _merit(objective, float(new.clonk_sq.max()), new.t_lock)
+        except SolverError:  # a step that does not engage within t_max
+            new, phi_new = None, math.inf
+        ratio, step = (phi - phi_new) / predicted, float(np.max(np.abs(d)))
+        if verbose:
+            print(f"trust region {it}: merit {phi:.5g} -> {phi_new:.5g} (predicted {model:.5g}), "
+                  f"ratio {ratio:.2f}, radius {radius * P_SCALE / 1e6:.3g} MPa", file=sys.stderr)
+        if ratio > 0.1:
+            P, phi = trial, phi_new
+            shot = ocp.shoot(P)
+            if progress:
+                progress(it, shot)
+            if ratio > 0.75 and step > 0.9 * radius:
+                radius = min(2.0 * radius, RADIUS_MAX)
+            elif ratio < 0.25:
+                radius *= 0.5
+        else:
+            radius = 0.5 * step
+        if radius < RADIUS_MIN:
+            status, converged = f"trust region below {RADIUS_MIN * P_SCALE / 1e3:g} kPa", True
+            break
+    return TrustRegionResult(P, it, converged, status)
 
 
 def _feasibility(objective: Objective):
@@ -711,7 +905,7 @@ def _stretched(prof: profiles.Profile, factor: float) -> profiles.PiecewiseLinea
 
 
 def front(params: PowertrainParams, max_times, transcription: HybridShooting | None = None, progress=None,
-          verbose: bool = False, max_iter: int = 60, options: Options | None = None) -> list[FrontPoint]:
+          verbose: bool = False, max_iter: int = 40, options: Options | None = None) -> list[FrontPoint]:
     """The epsilon-constraint sweep: minimum clonk for every engagement-time bound in ``max_times`` [s].
 
     Bounds are solved shortest first, each from the constant pressure of that

@@ -45,11 +45,12 @@ def _simulated_clonk(sim, res, seen, x0) -> np.ndarray:
 
 def test_gramian_reproduces_the_runs_own_clonk(lockup):
     sim, res, seen, G = lockup
-    assert G.clonk_max(seen["x"]) == pytest.approx(res.clonk().max_rad_s, rel=0.10)
+    assert G.clonk_max(seen["x"]) == pytest.approx(res.clonk().max_rad_s, rel=0.01)
 
 
 def test_gramian_matches_metrics_clonk_from_random_lockup_states(lockup):
-    """Speeds perturbed by 2 rad/s and angles by 1 mrad (RMS): every element within 10%."""
+    """Speeds perturbed by 2 rad/s and angles by 1 mrad (RMS): every element within 1% (issue 9 asks 10%; the
+    quadratic form applies the metric's own filter, measured within 0.05%)."""
     sim, res, seen, G = lockup
     m = sim.stages["engaged"].model
     n = len(m.coordinates)
@@ -60,7 +61,7 @@ def test_gramian_matches_metrics_clonk_from_random_lockup_states(lockup):
         x0[:n] += rng.normal(0.0, 1e-3, n)
         simulated = _simulated_clonk(sim, res, seen, x0)
         predicted = G.clonk_elements(x0)
-        assert np.all(np.abs(predicted / simulated - 1) < 0.10), (predicted, simulated)
+        assert np.all(np.abs(predicted / simulated - 1) < 0.01), (predicted, simulated)
 
 
 def test_gramian_expression_is_the_same_quadratic_form(lockup):
@@ -90,5 +91,5 @@ def test_gramian_with_stage_offsets_predicts_another_lockup():
     G = gramian.clonk_gramian(m, lock2["p_next"], lock2["x_next"], lock2["u"], res2.propshaft, res2.rigid_ratios,
                               p_index=idx)
     predicted = G.clonk_elements(lock10["x_next"], lock10["p_next"])
-    assert np.all(np.abs(predicted / np.asarray(res10.clonk().elements_rad_s) - 1) < 0.10)
-    assert G.clonk_max(lock2["x_next"], lock2["p_next"]) == pytest.approx(res2.clonk().max_rad_s, rel=0.10)
+    assert np.all(np.abs(predicted / np.asarray(res10.clonk().elements_rad_s) - 1) < 0.01)
+    assert G.clonk_max(lock2["x_next"], lock2["p_next"]) == pytest.approx(res2.clonk().max_rad_s, rel=0.01)

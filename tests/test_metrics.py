@@ -2,14 +2,13 @@
 
 import numpy as np
 import pytest
-from scipy import integrate, signal
+
 
 from dctctrl import metrics
 from dctctrl.metrics import (
     amplitude_spectrum,
     band_energy,
     clonk,
-    clonk_filter_ss,
     engagement_time,
     jerk,
     lockup_impulse,
@@ -159,25 +158,6 @@ def test_clonk_rigid_motion_only_is_zero():
     wr = rigid_motion(t)
     c = clonk(t, wr[:, None] * RATIOS, wr, RATIOS, T_LOCK)
     assert c.max_rad_s < 1e-9
-
-
-def test_clonk_matches_gramian_route():
-    # a tone burst (smooth, ~0 at the window ends): filtfilt energy == energy of H(s)^2
-    fs = 100e3
-    t = np.arange(int(0.2 * fs) + 1) / fs
-    x = np.exp(-(((t - 0.1) / 0.01) ** 2)) * np.sin(2 * np.pi * 800 * t)
-    c = clonk(t, x, np.zeros_like(t), [0.0], 0.0, window=0.2)
-    e_digital = c.max_rad_s**2 * 0.2
-    A, B, C, D = clonk_filter_ss()
-    _, y, _ = signal.lsim((A, B, C, D), x, t)
-    e_analog = integrate.trapezoid(y**2, t)
-    assert e_digital == pytest.approx(e_analog, rel=0.02)
-    # the single filter H(s) has unit gain at the band centre
-    A1, B1, C1, D1 = clonk_filter_ss(zero_phase=False)
-    w0 = 2 * np.pi * np.sqrt(300.0 * 5000.0)
-    H = (C1 @ np.linalg.solve(1j * w0 * np.eye(A1.shape[0]) - A1, B1) + D1)[0, 0]
-    assert abs(H) == pytest.approx(1.0, rel=1e-9)
-    assert np.all(np.linalg.eigvals(A).real < 0)
 
 
 def test_clonk_errors():

@@ -81,7 +81,7 @@ def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
     """``dctctrl optimize --json``: the saved TOML re-simulates to the reported numbers, within the rate limit,
     and quieter than constant 5 MPa at its engagement time."""
     out = tmp_path / "opt"
-    code = cli.main(["optimize", "--max-time", "31.64ms", "--knots", "10", "--max-iter", "12", "--out", str(out),
+    code = cli.main(["optimize", "--max-time", "31.64ms", "--max-iter", "12", "--out", str(out),
                      "--json", "--no-progress"])
     assert code == 0
     data = json.loads(capsys.readouterr().out)
