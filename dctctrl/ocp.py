@@ -168,7 +168,7 @@ class Solution:
     status : str
     iterations : int
     solve_time_s : float
-        Wall time of the solve [s].
+        Wall time of the solve [s] (in :func:`front`: of the bound's scan and every start).
     objective : Objective
         What was solved.
     """
@@ -904,15 +904,54 @@ def _stretched(prof: profiles.Profile, factor: float) -> profiles.PiecewiseLinea
     return _profile(np.asarray(prof.times) * factor, np.asarray(prof.pressures), source="<stretched optimum>")
 
 
+#: The boost warm-start family: ``p_L`` held at a boost level (fractions of ``p_max``) up to a switch time,
+#: then down at the rate limit to :data:`BOOST_LOW_PA` and held: synchronise fast, reach the dog teeth slowly.
+BOOST_LEVELS = (1.0, 5.0 / 6.0, 0.5)
+#: The boost family's low level [Pa]; its switch times, uniform over ``[0, BOOST_SPAN T)``; how many of the
+#: quietest boosts the front solves from. The clonk swings by 2x between switch times 0.5 ms apart (the
+#: phase of the driveline's ringing at lock-up), so a scan finds basins a local method cannot.
+BOOST_LOW_PA, BOOST_SWITCHES, BOOST_SPAN, BOOST_STARTS = 0.5e6, 12, 0.6, 2
+
+
+def boost_starts(ocp: EngagementOCP, max_time_s: float, count: int = BOOST_STARTS) -> list[tuple[np.ndarray, float]]:
+    """The ``count`` quietest boost profiles (:data:`BOOST_LEVELS`) that engage within ``max_time_s`` [s].
+
+    Scans the family with value-only shootings (no derivatives, about 0.25 s each).
+    Returns ``(scaled knots, clonk [rad/s])`` pairs, quietest first; empty when none
+    engages in time.
+    """
+    cost, found = _feasibility(Objective("clonk", max_time_s=max_time_s)), []
+    p_max, rate = ocp.p_max, ocp.p_rate_max
+    for level in BOOST_LEVELS:
+        high = level * p_max
+        for t_switch in np.arange(BOOST_SWITCHES) * BOOST_SPAN * max_time_s / BOOST_SWITCHES:
+            ramp_end = t_switch + (high - BOOST_LOW_PA) / rate
+            prof = (_profile([0.0, t_switch, ramp_end], [high, high, BOOST_LOW_PA]) if t_switch > 0
+                    else _profile([0.0, ramp_end], [high, BOOST_LOW_PA]))
+            P = _knots(ocp, prof)
+            try:
+                c = cost(ocp.shoot(P, derivatives=False))
+            except SolverError:  # does not engage within the simulator's t_max
+                continue
+            if c is not None:
+                found.append((P, c))
+    return sorted(found, key=lambda e: e[1])[:count]
+
+
 def front(params: PowertrainParams, max_times, transcription: HybridShooting | None = None, progress=None,
           verbose: bool = False, max_iter: int = 40, options: Options | None = None) -> list[FrontPoint]:
     """The epsilon-constraint sweep: minimum clonk for every engagement-time bound in ``max_times`` [s].
 
-    Bounds are solved shortest first, each from the constant pressure of that
-    engagement time (feasible by construction, so the optimum is no louder than it);
-    the previous optimum stretched to the new bound is solved from too when it
-    starts below that optimum, and the better is kept. Every optimum is verified on the
-    full simulator (:func:`verify`). ``progress(i, n, bound, phase)`` reports.
+    Bounds are solved shortest first, each from several warm starts, and the best optimum is kept:
+
+    * the constant pressure of that engagement time (feasible by construction, so the
+      optimum is no louder than it);
+    * the quietest boost profiles within the bound (:func:`boost_starts`).
+
+    The previous optimum stretched to the new bound is solved from too when it starts
+    below the better optimum. Every optimum is verified on the full simulator
+    (:func:`verify`). The solution's ``solve_time_s`` is the bound's whole wall time
+    (the scan and every start). ``progress(i, n, bound, phase)`` reports.
 
     Raises
     ------
@@ -926,32 +965,38 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
                          f"allows, {t_min * 1e3:.4g} ms (constant p_max = {params.actuator.p_max / 1e6:g} MPa)")
     points, previous = [], None
     for i, T in enumerate(bounds):
+        t0 = time.perf_counter()
+        objective = Objective("clonk", max_time_s=T)
         if progress:
-            progress(i, len(bounds), T, "warm start")
+            progress(i, len(bounds), T, "warm starts")
         ocp = EngagementOCP(params, T, transcription, options=options)
-        cost = _feasibility(Objective("clonk", max_time_s=T))
-        const = profiles.constant(constant_of_time(params, T, options=options))
-        if progress:
-            progress(i, len(bounds), T, "solving from the constant")
-        best = (ocp.solve(Objective("clonk", max_time_s=T), _knots(ocp, const), verbose=verbose, max_iter=max_iter),
-                "constant")
+        starts = [(_knots(ocp, profiles.constant(constant_of_time(params, T, options=options))), "constant")]
+        starts += [(P, "boost") for P, _ in boost_starts(ocp, T)]
+        best = None
+        for P0, name in starts:
+            if progress:
+                progress(i, len(bounds), T, f"solving from the {name}")
+            sol = ocp.solve(objective, P0, verbose=verbose, max_iter=max_iter)
+            if best is None or sol.clonk_max_rad_s < best[0].clonk_max_rad_s:
+                best = (sol, name, list(ocp.warm_sequence))
         if previous is not None:
-            # the neighbouring optimum, stretched: solved from too when it starts below the constant's optimum
+            # the neighbouring optimum, stretched: solved from too when it starts below the best optimum
             P1 = _knots(ocp, _stretched(previous.solution.profile, T / previous.max_time_s))
             try:
-                c1 = cost(ocp.shoot(P1, derivatives=False))
+                c1 = _feasibility(objective)(ocp.shoot(P1, derivatives=False))
             except SolverError:
                 c1 = None
             if c1 is not None and c1 < best[0].clonk_max_rad_s:
                 if progress:
                     progress(i, len(bounds), T, "solving from the previous optimum")
-                alt = ocp.solve(Objective("clonk", max_time_s=T), P1, verbose=verbose, max_iter=max_iter)
+                alt = ocp.solve(objective, P1, verbose=verbose, max_iter=max_iter)
                 if alt.engagement_time_s <= T * (1 + 1e-4) and alt.clonk_max_rad_s < best[0].clonk_max_rad_s:
-                    best = (alt, "previous optimum")
+                    best = (alt, "previous optimum", list(ocp.warm_sequence))
         if progress:
             progress(i, len(bounds), T, "verifying")
-        sol, warm_name = best
-        ver = verify(params, sol, warm_sequence=ocp.warm_sequence)
+        sol, warm_name, warm_sequence = best
+        sol.solve_time_s = time.perf_counter() - t0
+        ver = verify(params, sol, warm_sequence=warm_sequence)
         points.append(FrontPoint(T, sol, ver, warm_name))
         previous = points[-1]
     return points

@@ -30,7 +30,7 @@ from dctctrl.simulate import Result
 
 FRONT_HEADER = ["max_time_ms", "engagement_time_ms", "clonk_max_rad_s", "predicted_engagement_time_ms",
                 "predicted_clonk_max_rad_s", "verified", "time_error_pct", "clonk_error_pct", "sequence_changed",
-                "second_bump_ratio", "lockup_impulse_nms", "solve_time_s", "iterations", "ipopt_status", "warm_start",
+                "second_bump_ratio", "lockup_impulse_nms", "solve_time_s", "iterations", "solver_status", "warm_start",
                 "profile"]
 
 
@@ -107,7 +107,7 @@ def summary(p: params.PowertrainParams, points: list[ocp.FrontPoint], folder: Pa
             "predicted": {"engagement_time_s": s.engagement_time_s, "clonk_max_rad_s": s.clonk_max_rad_s},
             "verified": v.verified, "time_error": v.time_error, "clonk_error": v.clonk_error,
             "sequence_changed": v.sequence_changed, "second_bump_ratio": v.second_bump_ratio,
-            "lockup_impulse_nms": v.lockup_impulse_nms, "ipopt_status": s.status, "iterations": s.iterations,
+            "lockup_impulse_nms": v.lockup_impulse_nms, "solver_status": s.status, "iterations": s.iterations,
             "warm_start": pt.warm, "profile": str(folder / "profiles" / f"{profile_name(pt)}.toml"),
         })
     return {
@@ -135,7 +135,7 @@ def write(p: params.PowertrainParams, points: list[ocp.FrontPoint], bases: list[
              f"{r['predicted']['engagement_time_s'] * 1e3:.3f}", f"{r['predicted']['clonk_max_rad_s']:.5g}",
              r["verified"], f"{100 * r['time_error']:.2f}", f"{100 * r['clonk_error']:.2f}", r["sequence_changed"],
              "" if r["second_bump_ratio"] is None else f"{r['second_bump_ratio']:.3f}",
-             f"{r['lockup_impulse_nms']:.4g}", f"{pt.solution.solve_time_s:.1f}", r["iterations"], r["ipopt_status"],
+             f"{r['lockup_impulse_nms']:.4g}", f"{pt.solution.solve_time_s:.1f}", r["iterations"], r["solver_status"],
              r["warm_start"], f"profiles/{profile_name(pt)}.toml"] for pt, r in zip(points, data["front"])]
     report.write_csv(tmp / "front.csv", FRONT_HEADER, rows)
     on_disk = json.loads(json.dumps(data))
@@ -258,7 +258,7 @@ def _plot_profiles(points, path: Path) -> None:
 def _markdown(p, points, bases, data, chosen) -> str:
     rows = [[f"{r['max_time_s'] * 1e3:.2f}", f"{r['engagement_time_s'] * 1e3:.2f}", f"{r['clonk_max_rad_s']:.4f}",
              f"{r['predicted']['engagement_time_s'] * 1e3:.2f}", f"{r['predicted']['clonk_max_rad_s']:.4f}",
-             "yes" if r["verified"] else "**no**", f"{pt.solution.solve_time_s:.0f}", r["ipopt_status"],
+             "yes" if r["verified"] else "**no**", f"{pt.solution.solve_time_s:.0f}", r["solver_status"],
              f"[{profile_name(pt)}](profiles/{profile_name(pt)}.toml)"] for pt, r in zip(points, data["front"])]
     brows = [[f"{b['pressure_pa'] / 1e6:g}", f"{b['engagement_time_s'] * 1e3:.2f}", f"{b['clonk_max_rad_s']:.4f}",
               ", ".join(b["dominated_by"]) or "**none**"] for b in data["baselines"]]
@@ -270,7 +270,7 @@ def _markdown(p, points, bases, data, chosen) -> str:
             f"within {100 * ocp.TIME_TOL:g}% and {100 * ocp.CLONK_TOL:g}%.\n\n"
             "![front](front.png)\n\n"
             + report.markdown_table(["bound [ms]", "time [ms]", "clonk [rad/s]", "predicted time [ms]",
-                                     "predicted clonk [rad/s]", "verified", "solve [s]", "IPOPT", "profile"], rows)
+                                     "predicted clonk [rad/s]", "verified", "solve [s]", "solver", "profile"], rows)
             + "\n## Constant-pressure baselines\n\n"
             + report.markdown_table(["p [MPa]", "time [ms]", "clonk [rad/s]", "dominated by"], brows)
             + "\n![profiles](profiles.png)\n")

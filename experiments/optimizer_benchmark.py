@@ -5,10 +5,10 @@ Times, in one run on this machine, what a solve of the line-pressure OCP costs:
 * one shooting without derivatives (the simulator to lock-up) and one with the
   exact event sensitivities, at constant 5 MPa's engagement time;
 * every solve of the front over the constant baselines' engagement times
-  (``dctctrl optimize``'s default), with IPOPT's iterations, and their median;
+  (``dctctrl optimize``'s default), with the solver's iterations, and their median;
 * the ratio of the median solve to the 60 s target of issue 9.
 
-Quick mode: one bound (constant 5 MPa's time), 6 knots, 4 IPOPT iterations.
+Quick mode: one bound (constant 5 MPa's time), 6 knots, 4 trust-region iterations.
 Writes ``optimizer_benchmark.csv`` and ``optimizer_benchmark.md``.
 """
 
@@ -39,8 +39,8 @@ def run(out: Path, quick: bool = False) -> dict:
     prob.shoot(P0, derivatives=True)  # the sensitivities of the run just kept
     t_grad = time.perf_counter() - t0
     bounds = [five] if quick else sorted(ocp.constant_run(p, pa).engagement_time_s for pa in ocp.BASELINE_PRESSURES)
-    points = ocp.front(p, bounds, tc, max_iter=4 if quick else 60)
-    keys = ["bound_ms", "solve_s", "iterations", "ipopt_status", "engagement_time_ms", "clonk_max_rad_s", "verified"]
+    points = ocp.front(p, bounds, tc, max_iter=4 if quick else 40)
+    keys = ["bound_ms", "solve_s", "iterations", "solver_status", "engagement_time_ms", "clonk_max_rad_s", "verified"]
     rows = [[f"{pt.max_time_s * 1e3:.2f}", f"{pt.solution.solve_time_s:.1f}", pt.solution.iterations,
              pt.solution.status, f"{pt.verification.engagement_time_s * 1e3:.2f}",
              f"{pt.verification.clonk_max_rad_s:.4f}", pt.verification.verified] for pt in points]
