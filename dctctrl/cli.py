@@ -562,7 +562,7 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--knots", type=_positive_int, default=20, help="knots of the piecewise-linear command (default 20)")
     sp.add_argument("--max-iter", type=_positive_int, default=40,
                     help="trust-region iterations per start (default 40)")
-    sp.add_argument("--verbose", action="store_true", help="show IPOPT's own output")
+    sp.add_argument("--verbose", action="store_true", help="one line per trust-region iteration on stderr")
     sp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="progress bar on stderr (default: when stderr is a terminal)")
     sp.set_defaults(func=cmd_optimize)

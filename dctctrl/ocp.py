@@ -37,7 +37,9 @@ Units: SI throughout (Pa, s, rad/s).
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -148,6 +150,21 @@ class _PhaseSensitivity:
         self.np = m.p_sym.shape[0]
 
 
+@contextlib.contextmanager
+def _native_stderr_muted():
+    """Silence what CVODES and CasADi write to file descriptor 2 when a sensitivity run fails (a dump of
+    every input): the failure is retried or reported in one line instead."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 # ----------------------------------------------------------------------- problem
 @dataclass
 class Solution:
@@ -239,6 +256,8 @@ class EngagementOCP:
         throttle = params.operating_point.throttle
         self._sens = {name: _PhaseSensitivity(st, flat, throttle, self.n, self.tc.rtol, self.tc.atol)
                       for name, st in self.table.stages.items() if name != FINAL_STAGE}
+        self._sens_args = (flat, throttle)
+        self._sens_tight: dict = {}  # built when CVODES fails at the transcription's tolerances
         self._jac = {}
         self._cache: dict = {}
         self._stage_index = [i for i, name in enumerate(self.table.p_names) if name.startswith("stage.")]
@@ -315,6 +334,24 @@ class EngagementOCP:
             shot.d_clonk_sq = 2.0 * np.einsum("i,kij,jn->kn", shot.z, G.W, dz) / G.window
         return shot
 
+    def _advance(self, stage: str, t0: float, args) -> np.ndarray:
+        """One phase's sensitivities; at 100x tighter tolerances where CVODES fails at the transcription's."""
+        try:
+            with _native_stderr_muted():
+                return np.asarray(self._sens[stage].F(*args)[1])
+        except RuntimeError:
+            pass
+        if stage not in self._sens_tight:
+            self._sens_tight[stage] = _PhaseSensitivity(self.table.stages[stage], *self._sens_args, self.n,
+                                                        1e-2 * self.tc.rtol, 1e-2 * self.tc.atol)
+        try:
+            with _native_stderr_muted():
+                return np.asarray(self._sens_tight[stage].F(*args)[1])
+        except RuntimeError:
+            raise SolverError(f"the sensitivities of stage {stage} (from t = {t0:.6f} s) failed in CVODES at "
+                              f"rtol {self.tc.rtol:g} and {1e-2 * self.tc.rtol:g}; try another warm start or "
+                              "--knots") from None
+
     def _sensitivities(self, P: np.ndarray, res: Result) -> tuple[np.ndarray, np.ndarray]:
         """d(state after lock-up)/dP (nx, n), d(its parameter vector)/dP and d(lock-up time)/dP (n,)."""
         q = np.asarray(self._q(P)).ravel()
@@ -327,13 +364,11 @@ class EngagementOCP:
         dx, dp, dt = np.zeros((x.size, n)), np.zeros((p.size, n)), np.zeros(n)  # the initial state does not move
         t0, stage = 0.0, st0
         for e in res.transitions:
-            sens = self._sens[stage]
             H = e["t_s"] - t0
             if H > 0:
                 par = np.concatenate([p, q, [t0, H]])
                 seed = np.vstack([dp, dq, dt[None, :], np.zeros((1, n))])
-                _, dxf = sens.F(x, par, dx, seed)
-                dx = np.asarray(dxf)
+                dx = self._advance(stage, t0, (x, par, dx, seed))
             x_end, u = e["x"], e["u"]
             (R_x, R_u, R_p, T_x, T_p, T_pn, g_x, g_u, g_p, f_end) = (np.asarray(v) for v in
                                                                       self._edge_jacobians(stage, e["guard"])(x_end, u, p))
@@ -594,8 +629,12 @@ def trust_region(ocp: EngagementOCP, objective: Objective, P0: np.ndarray, max_i
             print(f"trust region {it}: merit {phi:.5g} -> {phi_new:.5g} (predicted {model:.5g}), "
                   f"ratio {ratio:.2f}, radius {radius * P_SCALE / 1e6:.3g} MPa", file=sys.stderr)
         if ratio > 0.1:
+            try:
+                shot = ocp.shoot(trial)
+            except SolverError:  # no sensitivities there: refuse the step
+                radius = 0.5 * step
+                continue
             P, phi = trial, phi_new
-            shot = ocp.shoot(P)
             if progress:
                 progress(it, shot)
             if ratio > 0.75 and step > 0.9 * radius:
@@ -972,13 +1011,19 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
         ocp = EngagementOCP(params, T, transcription, options=options)
         starts = [(_knots(ocp, profiles.constant(constant_of_time(params, T, options=options))), "constant")]
         starts += [(P, "boost") for P, _ in boost_starts(ocp, T)]
-        best = None
+        best, failure = None, None
         for P0, name in starts:
             if progress:
                 progress(i, len(bounds), T, f"solving from the {name}")
-            sol = ocp.solve(objective, P0, verbose=verbose, max_iter=max_iter)
+            try:
+                sol = ocp.solve(objective, P0, verbose=verbose, max_iter=max_iter)
+            except SolverError as exc:  # no sensitivities at this start: the others go on
+                failure = exc
+                continue
             if best is None or sol.clonk_max_rad_s < best[0].clonk_max_rad_s:
                 best = (sol, name, list(ocp.warm_sequence))
+        if best is None:
+            raise failure
         if previous is not None:
             # the neighbouring optimum, stretched: solved from too when it starts below the best optimum
             P1 = _knots(ocp, _stretched(previous.solution.profile, T / previous.max_time_s))
@@ -989,7 +1034,10 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
             if c1 is not None and c1 < best[0].clonk_max_rad_s:
                 if progress:
                     progress(i, len(bounds), T, "solving from the previous optimum")
-                alt = ocp.solve(objective, P1, verbose=verbose, max_iter=max_iter)
+                try:
+                    alt = ocp.solve(objective, P1, verbose=verbose, max_iter=max_iter)
+                except SolverError:
+                    alt = best[0]
                 if alt.engagement_time_s <= T * (1 + 1e-4) and alt.clonk_max_rad_s < best[0].clonk_max_rad_s:
                     best = (alt, "previous optimum", list(ocp.warm_sequence))
         if progress:

@@ -127,3 +127,5 @@ def test_optimizer_benchmark_quick(tmp_path):
     _files(tmp_path, "optimizer_benchmark.csv", "optimizer_benchmark.md")
     assert s["shoot_value_s"] > 0 and s["shoot_gradient_extra_s"] > 0
     assert len(s["solves"]) == 1 and s["median_solve_s"] > 0
+    assert set(s["methods"]) == {"trust-region", "ipopt"}
+    assert all(m["clonk_max_rad_s"] > 0 and m["solve_s"] > 0 for m in s["methods"].values())
