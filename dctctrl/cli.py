@@ -404,11 +404,11 @@ def cmd_optimize(args) -> None:
     out = _out_dir(args, "optimize", p, "no-backlash")
     if args.max_time is not None and args.front is not None:
         raise InputError("give either --max-time or --front, not both")
+    bases = optimize.baselines(p)
+    times = sorted(b["engagement_time_s"] for b in bases)
     if args.max_time is not None:
         bounds = [args.max_time]
     else:
-        bases = optimize.baselines(p)
-        times = sorted(b["engagement_time_s"] for b in bases)
         bounds = times if args.front is None else list(np.geomspace(times[0], times[-1], args.front))
     tc = ocp.HybridShooting(knots=args.knots)
     with tqdm(total=len(bounds), unit="point", desc="optimize", file=sys.stderr, dynamic_ncols=True,
@@ -418,10 +418,10 @@ def cmd_optimize(args) -> None:
             bar.n = i
             bar.set_postfix_str(f"bound {bound * 1e3:.1f} ms: {phase}")
 
-        points = ocp.front(p, bounds, tc, progress=progress, verbose=args.verbose, max_iter=args.max_iter)
+        points = ocp.front(p, bounds, tc, progress=progress, verbose=args.verbose, max_iter=args.max_iter,
+                           constants={b["engagement_time_s"]: b["pressure_pa"] for b in bases})
         bar.n = bar.total
         bar.refresh()
-    bases = optimize.baselines(p) if args.max_time is not None else bases
     with report.results_folder(out) as tmp:
         summary = optimize.write(p, points, bases, tmp, out)
     rows = [[f"{r['max_time_s'] * 1e3:.2f}", f"{r['engagement_time_s'] * 1e3:.2f}", f"{r['clonk_max_rad_s']:.4f}",

@@ -837,9 +837,11 @@ def constant_of_time(params: PowertrainParams, time_s: float, rtol: float = TIME
     the sleeve only just traps the gear), the faster side: its time is within the bound.
     Raises :class:`InputError` when ``time_s`` is below the time at ``p_max``.
     """
+    to_lockup = Options(**{**(options or Options()).__dict__, "post_lockup": 1e-6})  # no clonk window needed
+
     def time_at(p_pa):
         try:
-            return constant_run(params, p_pa, options).engagement_time_s
+            return constant_run(params, p_pa, to_lockup).engagement_time_s
         except SolverError:  # too low to engage within t_max
             return math.inf
 
@@ -949,7 +951,7 @@ BOOST_LEVELS = (1.0, 5.0 / 6.0, 0.5)
 #: The boost family's low level [Pa]; its switch times, uniform over ``[0, BOOST_SPAN T)``; how many of the
 #: quietest boosts the front solves from. The clonk swings by 2x between switch times 0.5 ms apart (the
 #: phase of the driveline's ringing at lock-up), so a scan finds basins a local method cannot.
-BOOST_LOW_PA, BOOST_SWITCHES, BOOST_SPAN, BOOST_STARTS = 0.5e6, 12, 0.6, 2
+BOOST_LOW_PA, BOOST_SWITCHES, BOOST_SPAN, BOOST_STARTS = 0.5e6, 8, 0.6, 2
 
 
 def boost_starts(ocp: EngagementOCP, max_time_s: float, count: int = BOOST_STARTS) -> list[tuple[np.ndarray, float]]:
@@ -978,7 +980,8 @@ def boost_starts(ocp: EngagementOCP, max_time_s: float, count: int = BOOST_START
 
 
 def front(params: PowertrainParams, max_times, transcription: HybridShooting | None = None, progress=None,
-          verbose: bool = False, max_iter: int = 40, options: Options | None = None) -> list[FrontPoint]:
+          verbose: bool = False, max_iter: int = 40, options: Options | None = None,
+          constants: dict | None = None) -> list[FrontPoint]:
     """The epsilon-constraint sweep: minimum clonk for every engagement-time bound in ``max_times`` [s].
 
     Bounds are solved shortest first, each from several warm starts, and the best optimum is kept:
@@ -990,7 +993,9 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
     The previous optimum stretched to the new bound is solved from too when it starts
     below the better optimum. Every optimum is verified on the full simulator
     (:func:`verify`). The solution's ``solve_time_s`` is the bound's whole wall time
-    (the scan and every start). ``progress(i, n, bound, phase)`` reports.
+    (the scan and every start). ``progress(i, n, bound, phase)`` reports. ``constants`` maps a
+    bound [s] to a constant pressure [Pa] known to engage in that time (the baselines'), which
+    spares its bisection.
 
     Raises
     ------
@@ -1009,7 +1014,8 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
         if progress:
             progress(i, len(bounds), T, "warm starts")
         ocp = EngagementOCP(params, T, transcription, options=options)
-        starts = [(_knots(ocp, profiles.constant(constant_of_time(params, T, options=options))), "constant")]
+        p_equal = (constants or {}).get(T) or constant_of_time(params, T, options=options)
+        starts = [(_knots(ocp, profiles.constant(p_equal)), "constant")]
         starts += [(P, "boost") for P, _ in boost_starts(ocp, T)]
         best, failure = None, None
         for P0, name in starts:

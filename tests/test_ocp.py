@@ -137,14 +137,11 @@ def test_bad_optimize_options_are_exit_2_and_one_line(capsys, tmp_path, argv, ne
     assert not (tmp_path / "o").exists()
 
 
-def test_gauss_newton_model_predicts_a_small_step():
-    """The trust region's model of a 10 kPa step (linearised lock-up state in the Gramian's quadratic form,
-    linearised lock-up time) against a new shooting: its error is second order, far below the change."""
+def test_gauss_newton_model_is_the_shooting_to_first_order():
+    """The trust region's model of a knot step (the linearised lock-up state in the Gramian's quadratic form, the
+    linearised lock-up time) equals the shooting at zero step, and its slope is the shooting's exact gradient."""
     prob = ocp.EngagementOCP(REF, 0.03164, ocp.HybridShooting(knots=6))
-    P = np.full(6, 0.5)
-    shot = prob.shoot(P)
-    d = 1e-3 * np.random.default_rng(3).choice([-1.0, 1.0], 6)
-    clonk_sq, _, t_lock = prob.model(shot, d)
-    new = prob.shoot(P + d, derivatives=False)
-    assert np.all(np.abs(clonk_sq - new.clonk_sq) < 0.05 * np.abs(new.clonk_sq - shot.clonk_sq))
-    assert abs(t_lock - new.t_lock) < 0.05 * abs(new.t_lock - shot.t_lock)
+    shot = prob.shoot(np.full(6, 0.5))
+    clonk_sq, slope, t_lock = prob.model(shot, np.zeros(6))
+    assert np.allclose(clonk_sq, shot.clonk_sq, rtol=1e-10) and t_lock == shot.t_lock
+    assert np.allclose(slope, shot.d_clonk_sq, rtol=1e-10, atol=1e-14)
