@@ -523,7 +523,7 @@ def _subproblem(ocp: EngagementOCP, objective: Objective, shot: _Shot, P: np.nda
 
     Variables ``[d, a, s]``: the knot step, an epigraph of the largest clonk^2 and a
     penalty slack. SLSQP solves it (a small, dense QCQP with convex quadratic constraints;
-    IPOPT stalls on it, measured). Returns the step and the model's merit.
+    IPOPT stalls on it, measured). Returns the step and the model's merit of it.
     """
     n, k, pmax = ocp.n, shot.clonk_sq.size, ocp.p_max / P_SCALE
     D = (np.eye(n, k=1) - np.eye(n))[:-1] * P_SCALE / np.diff(ocp.times)[:, None] / ocp.p_rate_max
@@ -579,8 +579,10 @@ def _subproblem(ocp: EngagementOCP, objective: Objective, shot: _Shot, P: np.nda
     x0 = np.concatenate([np.zeros(n), [a0, s0]])
     r = minimize(f, x0, jac=f_x, bounds=bounds, constraints=cons, method="SLSQP",
                  options={"maxiter": 200, "ftol": 1e-12})
-    x = r.x if np.all(np.isfinite(r.x)) else x0
-    return np.clip(x[:n], [lo for lo, _ in bounds[:n]], [hi for _, hi in bounds[:n]]), float(f(x))
+    d = np.clip(r.x[:n], [lo for lo, _ in bounds[:n]], [hi for _, hi in bounds[:n]]) if np.all(np.isfinite(r.x)) \
+        else np.zeros(n)
+    clonk_sq, _, t_lock = ocp.model(shot, d)  # the model's merit of the step SLSQP returned, met or not
+    return d, _merit(objective, float(clonk_sq.max()), t_lock)
 
 
 def trust_region(ocp: EngagementOCP, objective: Objective, P0: np.ndarray, max_iter: int = 40, progress=None,
@@ -951,7 +953,7 @@ BOOST_LEVELS = (1.0, 5.0 / 6.0, 0.5)
 #: The boost family's low level [Pa]; its switch times, uniform over ``[0, BOOST_SPAN T)``; how many of the
 #: quietest boosts the front solves from. The clonk swings by 2x between switch times 0.5 ms apart (the
 #: phase of the driveline's ringing at lock-up), so a scan finds basins a local method cannot.
-BOOST_LOW_PA, BOOST_SWITCHES, BOOST_SPAN, BOOST_STARTS = 0.5e6, 8, 0.6, 2
+BOOST_LOW_PA, BOOST_SWITCHES, BOOST_SPAN, BOOST_STARTS = 0.5e6, 12, 0.6, 2
 
 
 def boost_starts(ocp: EngagementOCP, max_time_s: float, count: int = BOOST_STARTS) -> list[tuple[np.ndarray, float]]:
