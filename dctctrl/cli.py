@@ -419,7 +419,8 @@ def cmd_optimize(args) -> None:
             bar.set_postfix_str(f"bound {bound * 1e3:.1f} ms: {phase}")
 
         points = ocp.front(p, bounds, tc, progress=progress, verbose=args.verbose, max_iter=args.max_iter,
-                           constants={b["engagement_time_s"]: b["pressure_pa"] for b in bases})
+                           constants={b["engagement_time_s"]: b["pressure_pa"] for b in bases},
+                           workers=args.workers)
         bar.n = bar.total
         bar.refresh()
     with report.results_folder(out) as tmp:
@@ -562,6 +563,8 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--knots", type=_positive_int, default=20, help="knots of the piecewise-linear command (default 20)")
     sp.add_argument("--max-iter", type=_positive_int, default=40,
                     help="trust-region iterations per start (default 40)")
+    sp.add_argument("--workers", type=_positive_int, default=2,
+                    help="processes that solve a bound's warm starts at once (default 2; 1: in this process)")
     sp.add_argument("--verbose", action="store_true", help="one line per trust-region iteration on stderr")
     sp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="progress bar on stderr (default: when stderr is a terminal)")

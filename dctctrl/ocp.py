@@ -981,9 +981,50 @@ def boost_starts(ocp: EngagementOCP, max_time_s: float, count: int = BOOST_START
     return sorted(found, key=lambda e: e[1])[:count]
 
 
+@dataclass
+class _StartOutcome:
+    """A start's trust-region result, as it comes back from a worker."""
+
+    P: np.ndarray
+    converged: bool
+    status: str
+    iterations: int
+    warm_sequence: list
+
+
+#: A worker's OCP of its last bound: ``(key, EngagementOCP)``, rebuilt when the bound changes.
+_WORKER_OCP: list = []
+
+
+def _solve_start(case) -> "_StartOutcome | SolverError":
+    """One start of one bound (runs in a worker process): build the bound's OCP once, then solve."""
+    (params, T, transcription, options), objective, P0, max_iter, verbose = case
+    key = (T, transcription)  # the pool lives for one front(), so its model does not change
+    if not _WORKER_OCP or _WORKER_OCP[0][0] != key:
+        _WORKER_OCP[:] = [(key, EngagementOCP(params, T, transcription, options=options))]
+    return _run_start(_WORKER_OCP[0][1], objective, P0, max_iter, verbose)
+
+
+def _run_start(ocp: EngagementOCP, objective, P0, max_iter, verbose):
+    try:
+        ocp.shoot(P0)
+        tr = trust_region(ocp, objective, P0, max_iter, None, verbose)
+    except SolverError as exc:
+        return exc
+    return _StartOutcome(tr.P, tr.converged, tr.status, tr.iterations, list(ocp.shoot(P0).sequence))
+
+
+def _solve_starts(engine, ocp, problem, objective, starts, max_iter, verbose) -> list:
+    """Every start's :class:`_StartOutcome` (or its SolverError), on the engine's workers or here."""
+    if engine is None or len(starts) < 2:
+        return [_run_start(ocp, objective, P0, max_iter, verbose) for P0 in starts]
+    futures = [engine.submit((problem, objective, P0, max_iter, verbose), fn=_solve_start) for P0 in starts]
+    return [engine.result(f) for f in futures]
+
+
 def front(params: PowertrainParams, max_times, transcription: HybridShooting | None = None, progress=None,
           verbose: bool = False, max_iter: int = 40, options: Options | None = None,
-          constants: dict | None = None) -> list[FrontPoint]:
+          constants: dict | None = None, workers: int = 2) -> list[FrontPoint]:
     """The epsilon-constraint sweep: minimum clonk for every engagement-time bound in ``max_times`` [s].
 
     Bounds are solved shortest first, each from several warm starts, and the best optimum is kept:
@@ -997,7 +1038,8 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
     (:func:`verify`). The solution's ``solve_time_s`` is the bound's whole wall time
     (the scan and every start). ``progress(i, n, bound, phase)`` reports. ``constants`` maps a
     bound [s] to a constant pressure [Pa] known to engage in that time (the baselines'), which
-    spares its bisection.
+    spares its bisection. ``workers`` > 1 solves a bound's starts in that many processes at once
+    (the sweep's local engine); 1 solves them one after the other here.
 
     Raises
     ------
@@ -1009,6 +1051,24 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
     if bounds[0] < t_min:
         raise InputError(f"--max-time {bounds[0] * 1e3:.4g} ms is below the fastest engagement the actuator "
                          f"allows, {t_min * 1e3:.4g} ms (constant p_max = {params.actuator.p_max / 1e6:g} MPa)")
+    engine = None
+    if workers > 1:
+        from dctctrl.sweep import LocalEngine  # the sweep's process pool: forkserver workers, Ctrl-C in the parent
+
+        engine = LocalEngine(workers)
+    try:
+        return _front(params, bounds, transcription, progress, verbose, max_iter, options, constants, engine)
+    except BaseException:
+        if engine is not None:
+            engine.abort()
+            engine = None
+        raise
+    finally:
+        if engine is not None:
+            engine.close()
+
+
+def _front(params, bounds, transcription, progress, verbose, max_iter, options, constants, engine):
     points, previous = [], None
     for i, T in enumerate(bounds):
         t0 = time.perf_counter()
@@ -1019,17 +1079,17 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
         p_equal = (constants or {}).get(T) or constant_of_time(params, T, options=options)
         starts = [(_knots(ocp, profiles.constant(p_equal)), "constant")]
         starts += [(P, "boost") for P, _ in boost_starts(ocp, T)]
+        if progress:
+            progress(i, len(bounds), T, f"solving from {len(starts)} starts")
         best, failure = None, None
-        for P0, name in starts:
-            if progress:
-                progress(i, len(bounds), T, f"solving from the {name}")
-            try:
-                sol = ocp.solve(objective, P0, verbose=verbose, max_iter=max_iter)
-            except SolverError as exc:  # no sensitivities at this start: the others go on
-                failure = exc
+        for (P0, name), outcome in zip(starts, _solve_starts(engine, ocp, (params, T, transcription, options),
+                                                              objective, [P for P, _ in starts], max_iter, verbose)):
+            if isinstance(outcome, SolverError):  # no sensitivities at this start: the others go on
+                failure = outcome
                 continue
+            sol = ocp._solution(outcome.P, outcome.converged, outcome.status, outcome.iterations, 0.0, objective)
             if best is None or sol.clonk_max_rad_s < best[0].clonk_max_rad_s:
-                best = (sol, name, list(ocp.warm_sequence))
+                best = (sol, name, outcome.warm_sequence)
         if best is None:
             raise failure
         if previous is not None:
