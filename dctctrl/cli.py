@@ -191,34 +191,87 @@ def cmd_calibrate(args) -> None:
     targets = cal.read_targets(targets_path)
     default_fit = cal.BACKLASH_FIT if args.backlash else cal.DEFAULT_FIT
     fit = [s.strip() for s in args.fit.split(",") if s.strip()] if args.fit else list(default_fit)
-    res = cal.calibrate(p, targets, fit, variant, prior_weight=args.prior_weight, max_nfev=args.max_nfev)
+    source_text = Path(p.source).read_text(encoding="utf-8")
+    ranges = cal.source_ranges(source_text, p.source)
+    bounds = cal.fit_bounds(p, fit, ranges)
+    keep_arg = args.keep if args.keep is not None else ("table1_no_backlash.csv" if args.backlash else "none")
+    keep = []
+    if keep_arg != "none":
+        keep_path = Path(keep_arg) if Path(keep_arg).exists() else params.MODELS_DIR / keep_arg
+        keep = [("no-backlash" if args.backlash else "backlash", cal.read_targets(keep_path), args.keep_tol)]
+    loss = args.loss or ("soft_l1" if args.backlash else "linear")
+    accuracy = args.accuracy if args.accuracy is not None else (0.05 if args.backlash else 1e-3)
+    required = args.required
+    if required is not None and not 0 < required <= len(targets):
+        raise InputError(f"--required {required}: must be between 1 and the {len(targets)} target modes")
+    opts = dict(bounds=bounds, max_nfev=args.max_nfev, loss=loss, keep=keep)
+    if args.prior_weight == "auto":
+        res, scan = cal.choose_prior_weight(p, targets, fit, variant, accuracy=accuracy, required=required,
+                                            keep_accuracy=1e-3, **opts)
+        chosen = next((s for s in scan if s["accepted"]), None)
+        need = f"{required} of {len(targets)}" if required else "every"
+        criterion = (f"largest prior weight of {', '.join(f'{w:.3g}' for w in cal.PRIOR_GRID)} (strongest pull "
+                     f"toward the sources first) with {need} target frequencies within {100 * accuracy:g}%"
+                     + (" and every kept target within 0.1%" if keep else "") + ": "
+                     + (f"{res.prior_weight:.3g}" if chosen else
+                        f"none meets it; {res.prior_weight:.3g} gives the most targets within it"))
+    else:
+        res = cal.calibrate(p, targets, fit, variant, prior_weight=args.prior_weight, **opts)
+        scan = [dict(prior_weight=res.prior_weight, max_abs_deviation=max(abs(r["deviation"]) for r in res.table),
+                     within=sum(abs(r["deviation"]) <= accuracy for r in res.table),
+                     keep_max_abs_deviation=max((abs(r["deviation"]) for r in res.keep_table), default=0.0),
+                     accepted=None)]
+        criterion = f"given: --prior-weight {res.prior_weight:g}"
     note = f"dctctrl calibrate vs {targets_path.name}"
-    text = cal.rewrite_toml(Path(p.source).read_text(), res.final, note)
+    outside = cal.outside_source_notes(res, ranges)
+    text = cal.rewrite_toml(source_text, res.final, note, outside)
     bnds = params.bounds(p)
-    rows = [[r["target_hz"], f"{r['model_hz']:.2f}", f"{100 * r['deviation']:+.2f}",
+    rows = [[r["target_hz"], f"{r['model_hz']:.2f}", f"{100 * r['deviation']:+.3f}",
              "" if r["target_damping"] is None else f"{100 * r['target_damping']:.3f}",
              f"{100 * r['model_damping']:.3f}"] for r in res.table]
     mode_table = report.markdown_table(["target f [Hz]", "model f [Hz]", "dev [%]", "target zeta [%]",
                                         "model zeta [%]"], rows)
-    prows = [[n, f"{res.start[n]:.4g}", f"{res.final[n]:.4g}", bnds[n][2], f"[{bnds[n][0]:g}, {bnds[n][1]:g}]"]
+
+    def source(n):
+        r = ranges.get(n)
+        return "" if r is None else f"[{r.lo:g}, {r.hi:g}]" + (" may be left" if r.soft else "")
+
+    prows = [[n, f"{res.start[n]:.4g}", f"{res.final[n]:.4g}", bnds[n][2], source(n),
+              f"[{res.bounds[n][0]:g}, {res.bounds[n][1]:g}]", "outside source" if n in outside else ""]
              for n in fit]
     summary = {
         "model": p.name, "variant": variant, "targets": str(targets_path), "success": res.success,
         "message": res.message, "evaluations": res.evaluations,
         "max_abs_deviation": max(abs(r["deviation"]) for r in res.table),
-        "modes": res.table,
-        "fit": {n: {"start": res.start[n], "final": res.final[n], "unit": bnds[n][2]} for n in fit},
+        "prior_weight": res.prior_weight, "prior_weight_criterion": criterion, "prior_weight_scan": scan,
+        "loss": loss, "modes": res.table, "kept_modes": list(res.keep_table),
+        "fit": {n: {"start": res.start[n], "final": res.final[n], "unit": bnds[n][2],
+                    "source_range": None if n not in ranges else [ranges[n].lo, ranges[n].hi],
+                    "search_bounds": list(res.bounds[n])} for n in fit},
+        "outside_source": outside,
         "results_dir": str(out),
     }
+    scan_table = report.markdown_table(
+        ["prior weight", "largest abs. deviation [%]", f"within {100 * accuracy:g}%", "kept: largest abs. deviation [%]",
+         "accepted"],
+        [[f"{s['prior_weight']:.3g}", f"{100 * s['max_abs_deviation']:.3f}", f"{s['within']}/{len(targets)}",
+          f"{100 * s['keep_max_abs_deviation']:.3f}" if keep else "",
+          "" if s["accepted"] is None else ("yes" if s["accepted"] else "no")] for s in scan])
+    outside_text = "".join(f"- `{n}`: {t}\n" for n, t in outside.items()) or "none\n"
     with report.results_folder(out) as tmp:
         (tmp / "calibrated.toml").write_text(text)
         report.write_csv(tmp / "modes.csv", ["target_hz", "model_hz", "deviation_pct", "target_zeta_pct",
                                               "model_zeta_pct"], rows)
-        report.write_csv(tmp / "parameters.csv", ["parameter", "start", "final", "unit", "bounds"], prows)
+        report.write_csv(tmp / "parameters.csv", ["parameter", "start", "final", "unit", "source range",
+                                                   "search bounds", "note"], prows)
         report.write_json(tmp / "summary.json", summary)
         (tmp / "report.md").write_text(
             f"# Calibration of {p.name} ({variant}) against {targets_path.name}\n\n{res.message}\n\n"
-            + mode_table + "\n" + report.markdown_table(["parameter", "start", "final", "unit", "bounds"], prows)
+            + mode_table + f"\n## Prior weight\n\n{criterion}\n\n" + scan_table
+            + "\n## Parameters\n\n"
+            + report.markdown_table(["parameter", "start", "final", "unit", "source range", "search bounds",
+                                     "note"], prows)
+            + "\n## Outside their source range\n\n" + outside_text
         )
     if args.save_model:
         dest = Path(args.save_model)
@@ -227,7 +280,8 @@ def cmd_calibrate(args) -> None:
         tmp_file.write_text(text)
         tmp_file.replace(dest)
     saved = f"\nsaved model: {args.save_model}" if args.save_model else ""
-    _emit(args, summary, mode_table + f"{res.message}\nresults: {out}{saved}")
+    _emit(args, summary, mode_table + f"prior weight: {criterion}\noutside source: {len(outside)}\n"
+          f"{res.message}\nresults: {out}{saved}")
 
 
 def _profile(args, p):
@@ -463,6 +517,17 @@ def _time_option(text: str) -> float:
     return v
 
 
+def _prior_weight(text: str):
+    return "auto" if text.strip() == "auto" else _positive_float(text)
+
+
+def _fraction(text: str) -> float:
+    v = _positive_float(text)
+    if v >= 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a fraction below 1 (0.001 = 0.1%)")
+    return v
+
+
 def _positive_float(text: str) -> float:
     try:
         v = float(text)
@@ -530,8 +595,21 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--targets", help="CSV with frequency_hz[,damping_ratio] (default: the paper's Table 1 column of the variant)")
     sp.add_argument("--fit", help="comma-separated parameters to fit (default: stiffnesses, open inertias and dampings; "
                     "with --backlash the mesh, bearing and dog-tooth parameters)")
-    sp.add_argument("--prior-weight", type=_positive_float, default=1.0,
-                    help="pull toward the start values per log-unit (default 1)")
+    sp.add_argument("--prior-weight", type=_prior_weight, default="auto",
+                    help="pull toward the start values per log-unit, or 'auto' (default): the largest weight of "
+                    "1, 0.316, ..., 1e-4 with every target frequency within --accuracy")
+    sp.add_argument("--accuracy", type=_fraction, default=None,
+                    help="with --prior-weight auto: largest relative frequency deviation accepted (default 0.001; "
+                    "0.05 with --backlash)")
+    sp.add_argument("--required", type=_positive_int, default=None,
+                    help="with --prior-weight auto: how many targets must lie within --accuracy (default all)")
+    sp.add_argument("--keep", help="targets CSV of the other variant fitted at the same time and kept within "
+                    "--keep-tol (default: with --backlash the no-backlash Table 1 column; 'none' for none)")
+    sp.add_argument("--keep-tol", type=_fraction, default=2e-4,
+                    help="frequency scale of the kept targets' residuals (default 0.0002)")
+    sp.add_argument("--loss", choices=cal.LOSSES, default=None,
+                    help="least-squares loss (default linear; soft_l1 with --backlash, so that the backlash "
+                    "modes the model cannot reach weigh less)")
     sp.add_argument("--max-nfev", type=_positive_int, default=500, help="evaluation budget (default 500)")
     sp.add_argument("--save-model", help="also write the calibrated TOML to this path")
     sp.set_defaults(func=cmd_calibrate)

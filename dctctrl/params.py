@@ -50,6 +50,20 @@ class ShaftParams:
 
 
 @dataclass(frozen=True)
+class TyreParams:
+    """Tyre of one driven wheel, as a rigid ring: sidewall spring and damper between rim and belt.
+
+    The rim turns with the hub (its inertia is part of ``hub.J``); the belt and tread
+    roll on the road without slip, so ``J_belt`` turns with the vehicle and is
+    added to the vehicle's equivalent inertia at the wheel.
+    """
+
+    k: float = spec("N m/rad", 1.0, 1e8, "torsional (wind-up) stiffness of the sidewall, rim to belt", positive=True)
+    c: float = spec("N m s/rad", 0.0, 1e3, "viscous damping in parallel with the spring")
+    J_belt: float = spec("kg m^2", 0.0, 5.0, "polar inertia of the belt and tread (outboard of the sidewall)")
+
+
+@dataclass(frozen=True)
 class EngineParams:
     J: float = spec("kg m^2", 0.01, 2.0, "engine inertia (crank, pistons, rods)", positive=True)
     speed_grid_rad_s: tuple = spec("rad/s", 0.0, 1500.0, "engine map speed breakpoints")
@@ -224,7 +238,7 @@ class PowertrainParams:
     differential: DifferentialParams
     half_shaft: ShaftParams
     hub: InertiaParams
-    tyre: ShaftParams
+    tyre: TyreParams
     vehicle: VehicleParams
     operating_point: OperatingPointParams
     synchronizer: SynchronizerMechanismParams

@@ -184,11 +184,13 @@ def topology(params: PowertrainParams, P: dict, variant: str = "no-backlash", sy
         for i, (a, b) in enumerate(zip(ends, ends[1:]))
     ))
 
-    # two driven wheels lumped into one: half-shafts and tyres in parallel
+    # two driven wheels lumped into one: half-shafts and tyres in parallel. The hub H carries
+    # hub, brake disc, rim and the tyre's beads and sidewalls; the tyre belts roll with the
+    # road, so they add to the vehicle's equivalent inertia beyond the sidewall springs.
     g.add(
         Inertia("H", 2 * P["hub.J"]),
         shaft("half_shaft", "DIFF", "H", scale=2.0, group="half_shafts"),
-        Inertia("T", P["vehicle.mass"] * P["vehicle.wheel_radius"] ** 2),
+        Inertia("T", P["vehicle.mass"] * P["vehicle.wheel_radius"] ** 2 + 2 * P["tyre.J_belt"]),
         shaft("tyre", "H", "T", scale=2.0, group="tyres"),
         VehicleLoad("road_load", "T", P["vehicle.mass"], P["vehicle.wheel_radius"], P["vehicle.frontal_area"],
                     P["vehicle.drag_coefficient"], P["vehicle.rolling_coefficient"], P["vehicle.grade"],
