@@ -10,8 +10,11 @@ Every profile of a :class:`Plan` is evaluated three ways (:data:`VARIANTS`):
   run's clonk is one sample, and the row gives the ensemble mean and its
   standard error (:func:`dctctrl.studies.spread`);
 * ``backlash-damped``: the same ensemble on the backlash model with the contact
-  dampings of :data:`dctctrl.studies.DAMPED_CONTACTS`, which shows whether a
-  conclusion depends on the near-elastic contacts of the calibrated model.
+  dampings of the damped-contact model ``models/reference_damped_contacts.toml``
+  (a literature damping ratio on each contact's own mass-spring,
+  :mod:`dctctrl.contacts`; :data:`dctctrl.studies.DAMPED_CONTACTS` holds its four
+  values), which shows whether a conclusion depends on the near-elastic contacts
+  of the calibrated model.
 
 The runs are independent: :func:`run` spreads them over local worker processes
 with the sweep's machinery (:class:`dctctrl.sweep.LocalEngine`,
@@ -42,7 +45,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dctctrl import params as params_mod
-from dctctrl import profiles, report, studies, sweep
+from dctctrl import contacts, profiles, report, studies, sweep
 from dctctrl.errors import InputError, SolverError
 from dctctrl.profiles import Profile
 from dctctrl.simulate import Options, Result
@@ -53,6 +56,7 @@ VARIANTS = ("no-backlash", "backlash", "backlash-damped")
 MODEL_VARIANTS = {
     "no-backlash": ("no-backlash", ()),
     "backlash": ("backlash", ()),
+    # the contact dampings of models/reference_damped_contacts.toml (dctctrl.contacts)
     "backlash-damped": ("backlash", tuple(sorted(studies.DAMPED_CONTACTS.items()))),
 }
 #: Constant line pressures of the default set [Pa] (BRIEF section 5's baselines).
@@ -586,7 +590,8 @@ def write_report(cmp: Comparison, folder: Path, out: Path) -> dict:
     explain = {"no-backlash": "one run (after lock-up the model is linear and the clonk deterministic);",
                "backlash": f"mean and standard error of the mean (SEM) over {cmp.plan.neighbours} runs with the line "
                            f"pressure scaled by 1 + k {studies.ENSEMBLE_STEP:g} (the post-lockup rattle is chaotic);",
-               "backlash-damped": f"the same ensemble with damped contacts ({damped})."}
+               "backlash-damped": f"the same ensemble with the damped contacts of "
+                                  f"`{contacts.DAMPED_CONTACTS_MODEL.name}` ({damped})."}
     failed = [r for r in s["profiles"] if r["status"] != "ok"]
     (folder / "report.md").write_text(
         f"# Line-pressure profiles compared: {cmp.plan.params.name}\n\n"

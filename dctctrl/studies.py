@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dctctrl import measures as engagement
-from dctctrl import metrics, profiles, report
+from dctctrl import contacts, metrics, profiles, report
 from dctctrl.powertrain import STAGES
 from dctctrl.profiles import Profile
 from dctctrl.simulate import Options, Result, Simulator
@@ -76,10 +76,11 @@ def run_one(p, pressure_pa: float, variant: str, options: Options, chamfer: int 
 ENSEMBLE_STEP = 1e-5
 #: Relative line-pressure step of the pair that measures how fast runs separate (Lyapunov exponent).
 PREDICTABILITY_STEP = 1e-9
-#: Contact damping of the "damped contacts" control case: a few percent of critical
-#: for steel contacts, against the near-zero values the calibration to the paper's
-#: Table 1 gives (N m s/rad for the splines, N s/m for the meshes).
-DAMPED_CONTACTS = {"sync1.spline_c": 4.0, "sync2.spline_c": 4.0, "gear1.mesh_c": 1000.0, "gear2.mesh_c": 1000.0}
+#: Contact damping of the "damped contacts" control case, read from the damped-contact model
+#: ``models/reference_damped_contacts.toml``: a damping ratio ``contacts.ZETA`` on each contact's own
+#: mass-spring (:mod:`dctctrl.contacts`), against the near-zero values the calibration to the
+#: paper's Table 1 gives (N m s/rad for the splines, N s/m for the meshes).
+DAMPED_CONTACTS = contacts.damped_contacts()
 
 
 def run_scaled(p, profile: Profile, variant: str, options: Options, chamfer: int, factors, labels) -> list[Case]:
