@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 from dctctrl import linear, params
-from dctctrl.calibrate import (DEFAULT_FIT, ModalSensitivity, Target, calibrate, read_targets, rewrite_toml)
+from dctctrl.calibrate import (BACKLASH_FIT, DEFAULT_FIT, OUTSIDE_TAG, ModalSensitivity, Target, calibrate,
+                               choose_prior_weight, fit_bounds, outside_source_notes, read_targets, rewrite_toml,
+                               source_ranges)
 from dctctrl.errors import InputError
 
 
@@ -38,23 +40,103 @@ def test_recovers_parameters_from_perturbed_start(ref):
     assert max(abs(r["deviation"]) for r in res.table) < 1e-7
 
 
-def test_reference_fit_is_recovered_from_the_literature_start(ref):
-    """The committed calibration reproduces Table 1 from the literature values."""
-    lit = params.load(params.MODELS_DIR / "reference_literature.toml")
+LIT = params.MODELS_DIR / "reference_literature.toml"
+#: Fields of models/reference.toml that Table 1 forces outside their stated source range
+#: ([fitted, outside source: ...] tags), as docs/parameters.md section 4 reports; at most 3.
+OUTSIDE_SOURCE_FIELDS = 1
+
+
+def _first_step():
+    """Step 1 of models/README.md: the no-backlash column, source bounds, prior weight by the criterion."""
+    lit = params.load(LIT)
+    ranges = source_ranges(LIT.read_text())
     targets = read_targets(params.MODELS_DIR / "table1_no_backlash.csv")
-    res = calibrate(lit, targets, DEFAULT_FIT)
-    assert all(abs(r["deviation"]) < 0.02 for r in res.table)
+    res, scan = choose_prior_weight(lit, targets, DEFAULT_FIT, accuracy=1e-3,
+                                    bounds=fit_bounds(lit, DEFAULT_FIT, ranges), max_nfev=500)
+    return res, scan, ranges
+
+
+def test_reference_fit_is_recovered_from_the_literature_start(ref):
+    """The documented first step reproduces the committed no-backlash fit from the literature values.
+
+    The second step (backlash column) refits the gearbox fields of BACKLASH_FIT, so only the others
+    are compared; the criterion must pick a weight that meets 0.1% on every Table 1 frequency.
+    """
+    res, scan, _ = _first_step()
+    assert scan[-1]["accepted"] and all(not s["accepted"] for s in scan[:-1])
+    assert all(abs(r["deviation"]) <= 1e-3 for r in res.table)
     ref_flat = params.flat(ref)
-    for n in DEFAULT_FIT:
+    for n in set(DEFAULT_FIT) - set(BACKLASH_FIT):
         assert res.final[n] == pytest.approx(ref_flat[n], rel=1e-3), n
 
 
 def test_fitted_values_stay_within_bounds(ref):
-    lit = params.load(params.MODELS_DIR / "reference_literature.toml")
-    res = calibrate(lit, read_targets(params.MODELS_DIR / "table1_no_backlash.csv"), max_nfev=20)
-    b = params.bounds(lit)
+    lit = params.load(LIT)
+    ranges = source_ranges(LIT.read_text())
+    b = fit_bounds(lit, DEFAULT_FIT, ranges)
+    res = calibrate(lit, read_targets(params.MODELS_DIR / "table1_no_backlash.csv"), max_nfev=20, bounds=b)
+    phys = params.bounds(lit)
     for n, v in res.final.items():
-        assert b[n][0] <= v <= b[n][1]
+        assert phys[n][0] <= v <= phys[n][1]
+        assert b[n][0] * (1 - 1e-9) <= v <= b[n][1] * (1 + 1e-9), n
+        if n in ranges and not ranges[n].soft:
+            assert ranges[n].contains(v), n
+
+
+def _calibrated_lines(text):
+    """``(name, value, comment)`` of every [calibrated] value line of a TOML text."""
+    section, out = None, []
+    for line in text.splitlines():
+        if line.startswith("["):
+            section = line[1:line.index("]")].strip()
+            continue
+        code, _, comment = line.partition("#")
+        if "=" in code and "[calibrated]" in comment:
+            key, _, value = code.partition("=")
+            out.append((f"{section}.{key.strip()}", float(value), comment))
+    return out
+
+
+def test_every_calibrated_field_lies_in_its_source_range_or_is_tagged(ref):
+    """models/reference.toml: each [calibrated] value states a source range and lies in it, or carries the
+    outside-source tag with its reason; the number of tags is OUTSIDE_SOURCE_FIELDS (at most 3)."""
+    text = params.REFERENCE_MODEL.read_text()
+    ranges = source_ranges(text)
+    lines = _calibrated_lines(text)
+    assert {n for n, _, _ in lines} == set(DEFAULT_FIT) | set(BACKLASH_FIT)
+    tagged = []
+    for name, value, comment in lines:
+        assert name in ranges, f"{name}: no [source range LO..HI] in its comment"
+        if OUTSIDE_TAG in comment:
+            tagged.append(name)
+            assert not ranges[name].contains(value), f"{name} is tagged outside its source but lies inside it"
+            assert ranges[name].soft, f"{name} left a source range the fit should have enforced"
+            reason = comment.split(OUTSIDE_TAG, 1)[1].split("]", 1)[1].split(";")[0]
+            assert "Table 1" in reason and "needs" in reason, f"{name}: no reason given"
+        else:
+            assert ranges[name].contains(value), f"{name} = {value:g} outside {ranges[name]} without the tag"
+    assert len(tagged) == OUTSIDE_SOURCE_FIELDS <= 3, tagged
+
+
+def test_outside_source_tag_is_given_exactly_to_values_outside_their_range():
+    """A fit that must leave a soft range gets the tag; one inside a range does not."""
+    lit = params.load(LIT)
+    text = LIT.read_text()
+    ranges = source_ranges(text)
+    targets = read_targets(params.MODELS_DIR / "table1_no_backlash.csv")
+    res = calibrate(lit, targets, ["tyre.c", "crank.k"], bounds=fit_bounds(lit, ["tyre.c", "crank.k"], ranges),
+                    prior_weight=0.01)
+    notes = outside_source_notes(res, ranges)
+    assert set(notes) == {"tyre.c"} and notes["tyre.c"].startswith(OUTSIDE_TAG)
+    line = next(x for x in rewrite_toml(text, res.final, "fit", notes).splitlines() if x.startswith("c = ")
+                and "wind-up" in x)
+    assert OUTSIDE_TAG in line and "97.7 Hz" in line
+
+
+@pytest.mark.parametrize("comment", ["# x [source range 5..1]", "# x [source range -1..1]"])
+def test_bad_source_range_is_rejected(comment):
+    with pytest.raises(InputError, match="crank.k"):
+        source_ranges(f"[crank]\nk = 1.0 {comment}\n", "f.toml")
 
 
 @pytest.mark.parametrize("text, field", [
@@ -88,7 +170,6 @@ def test_reference_carries_every_uncalibrated_value_of_the_literature_file(ref):
     """``calibrate --save-model`` rewrites only fitted lines, so the committed reference must hold the
     literature file's value of every other field (e.g. ``actuator.p_rate_max``); a field added to one
     file and not the other, or edited in one only, breaks the documented reproduction."""
-    from dctctrl.calibrate import BACKLASH_FIT
     lit = params.flat(params.load(params.MODELS_DIR / "reference_literature.toml"))
     ref_flat = params.flat(ref)
     assert list(lit) == list(ref_flat)

@@ -517,7 +517,7 @@ def test_flat_and_bounds_agree(params):
 
 
 # --------------------------------------------------------------------- provenance notes
-TAG = re.compile(r"\[(lit|plausible|Simscape|TDL|paper|calibrated)\]")
+TAG = re.compile(r"\[(lit|geometry|plausible|Simscape|TDL|paper|calibrated)\]")
 VALUE_LINE = re.compile(r"^\s*[A-Za-z_][\w-]*\s*=")
 
 
@@ -588,17 +588,21 @@ def test_propshaft_is_uniform_by_construction(params, variant, elements):
 
 
 @pytest.mark.parametrize("variant", ["no-backlash", "backlash"])
-def test_vehicle_inertia_is_mass_times_radius_squared(params, models, variant):
+def test_vehicle_inertia_is_mass_times_radius_squared_plus_the_tyre_belts(params, models, variant):
+    """The belts roll with the road beyond the sidewall springs: both add to the vehicle's inertia."""
     model = models[variant]
     iT = model.body_names.index("T")
     J_T = float(model.body_inertia(model.p0)[iT])
     v = params.vehicle
-    assert J_T == pytest.approx(v.mass * v.wheel_radius**2, rel=1e-14)
+    assert params.tyre.J_belt > 0
+    assert J_T == pytest.approx(v.mass * v.wheel_radius**2 + 2 * params.tyre.J_belt, rel=1e-14)
     # and it follows the parameters, not a number frozen at build time
     p = model.p0.copy()
     p[model.p_names.index("vehicle.mass")] *= 2.0
     p[model.p_names.index("vehicle.wheel_radius")] *= 1.5
-    assert float(model.body_inertia(p)[iT]) == pytest.approx(2.0 * 1.5**2 * J_T, rel=1e-14)
+    p[model.p_names.index("tyre.J_belt")] *= 3.0
+    expected = 2.0 * 1.5**2 * v.mass * v.wheel_radius**2 + 3.0 * 2 * params.tyre.J_belt
+    assert float(model.body_inertia(p)[iT]) == pytest.approx(expected, rel=1e-14)
     # the vehicle is its own coordinate: its generalized mass is that inertia
     i, s = model.coordinate_of("T")
     assert s == 1.0 and float(model.mass(model.p0)[i]) == pytest.approx(J_T, rel=1e-14)
