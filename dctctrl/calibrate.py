@@ -138,6 +138,9 @@ def source_ranges(text: str, where: str = "<text>") -> dict[str, SourceRange]:
 def fit_bounds(params: PowertrainParams, fit, ranges: dict[str, SourceRange] | None = None) -> dict:
     """``{name: (lo, hi)}`` of the fit: the physical bounds, narrowed to each enforced source range."""
     phys = params_mod.bounds(params)
+    unknown = [n for n in fit if n not in phys]
+    if unknown:
+        raise InputError(f"unknown parameter(s) to fit: {', '.join(unknown)}")
     out = {}
     for n in fit:
         lo, hi = phys[n][:2]

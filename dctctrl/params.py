@@ -266,7 +266,7 @@ COMPONENT_BOUNDS = {
     "final_drive.J_gear": (0.002, 0.2),
     "differential.J": (0.005, 0.3),
     "propshaft.J_element": (2e-5, 0.02),  # down to a 1/32 share of a shaft (refinement)
-    "propshaft.k_element": (5e4, 2e7),
+    "propshaft.k_element": (1e4, 2e7),  # down to a 60 x 1.5 mm tube in 2 elements (refinement)
 }
 
 #: Table name -> section dataclass, in file order.

@@ -79,6 +79,17 @@ def test_calibrate_writes_a_valid_model(tmp_path, capsys):
     assert set(data["fit"]) == {"crank.k", "damper.k"}
     p = params.load(dest)
     assert p.crank.k == pytest.approx(data["fit"]["crank.k"]["final"], rel=1e-5)
+    # the prior weight is chosen by the stated criterion and reported with every weight tried
+    from dctctrl.calibrate import PRIOR_GRID
+    scan = data["prior_weight_scan"]
+    assert [s["prior_weight"] for s in scan] == list(PRIOR_GRID[:len(scan)])
+    assert data["prior_weight"] == scan[-1]["prior_weight"] and "0.1%" in data["prior_weight_criterion"]
+    assert all(s["accepted"] == (s["max_abs_deviation"] <= 1e-3) for s in scan)
+    # the fit searched inside the source ranges the reference states for both fields
+    for n in ("crank.k", "damper.k"):
+        lo, hi = data["fit"][n]["source_range"]
+        assert data["fit"][n]["search_bounds"] == [pytest.approx(max(lo, params.bounds(p)[n][0])),
+                                                   pytest.approx(min(hi, params.bounds(p)[n][1]))]
 
 
 def _bad_profile(tmp_path):

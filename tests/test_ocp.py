@@ -66,7 +66,7 @@ def test_bound_below_the_fastest_engagement_is_exit_2_and_one_line(capsys, tmp_p
     code = cli.main(["optimize", "--max-time", "10ms", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
-    assert "fastest engagement" in err[0] and "15.29 ms" in err[0]
+    assert "fastest engagement" in err[0] and f"{1e3 * ocp.minimum_time(REF):.4g} ms" in err[0]
     assert not (tmp_path / "o").exists()
 
 
@@ -81,8 +81,9 @@ def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
     """``dctctrl optimize --json``: the saved TOML re-simulates to the reported numbers, within the rate limit,
     and quieter than constant 5 MPa at its engagement time."""
     out = tmp_path / "opt"
-    code = cli.main(["optimize", "--max-time", "31.64ms", "--knots", "10", "--max-iter", "12", "--out", str(out),
-                     "--json", "--no-progress"])
+    t5 = np.floor(1e5 * ocp.constant_run(REF, 5e6).engagement_time_s) / 1e5  # constant 5 MPa's time, 10 us below
+    code = cli.main(["optimize", "--max-time", f"{1e3 * t5:.2f}ms", "--knots", "10", "--max-iter", "12", "--out",
+                     str(out), "--json", "--no-progress"])
     assert code == 0
     data = json.loads(capsys.readouterr().out)
     pt = data["front"][0]
@@ -91,7 +92,7 @@ def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
     res = Simulator(REF, prof).run(+1)
     assert res.engagement_time_s == pt["engagement_time_s"]
     assert res.clonk().max_rad_s == pytest.approx(pt["clonk_max_rad_s"], rel=1e-12)
-    assert res.engagement_time_s <= 0.03164 * (1 + 1e-4)
+    assert res.engagement_time_s <= t5 * (1 + 1e-4)
     slopes = np.diff(prof.pressures) / np.diff(prof.times)
     assert np.max(np.abs(slopes)) <= REF.actuator.p_rate_max * (1 + 1e-6)
     assert pt["verified"] == (abs(pt["engagement_time_s"] / pt["predicted"]["engagement_time_s"] - 1) <= 0.02

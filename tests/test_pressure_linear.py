@@ -52,7 +52,7 @@ def test_cone_torque_static_gain_is_mu_r_area_over_sin_alpha(ref, sys_p):
     """DC: p_A = p_L, the blocked sleeve passes p_A*A_A, the cone turns it into mu*F*R/sin(alpha)."""
     sy, a = ref.synchronizer, ref.actuator
     k_t = sy.mu_dynamic * sy.cone_radius * a.piston_area_apply / math.sin(sy.cone_angle)
-    assert k_t == pytest.approx(0.1 * 0.022 * 5e-4 / math.sin(0.1047), rel=1e-12)  # N m/Pa, reference: 1.05e-5
+    assert k_t == pytest.approx(0.1 * 0.022 * 5e-4 / math.sin(0.11), rel=1e-12)  # N m/Pa, reference: 1.00e-5
     f = 1e-4  # Hz: the actuator path has a finite DC gain (no integrator on it)
     assert _h(sys_p, "p_L", "p_A", f)[0] == pytest.approx(1.0, abs=1e-6)
     assert _h(sys_p, "p_L", "F_axial", f)[0] == pytest.approx(a.piston_area_apply, rel=1e-5)
