@@ -48,7 +48,8 @@ def test_shooting_reproduces_the_simulator_and_the_gramian_the_runs_clonk(small)
 def test_minimum_time_is_p_max_throughout():
     """Known answer: the fastest engagement holds p_max from the command on (the rate limit is then idle)."""
     prob = ocp.EngagementOCP(REF, 0.02, ocp.HybridShooting(knots=5))
-    sol = prob.solve(ocp.Objective("time", max_clonk_rad_s=100.0), np.full(5, 0.6), max_iter=30)
+    # IPOPT needs 38 iterations on the issue-10 reference (it stops on its own; the budget only caps it)
+    sol = prob.solve(ocp.Objective("time", max_clonk_rad_s=100.0), np.full(5, 0.6), max_iter=60)
     times, knots = np.asarray(sol.profile.times), np.asarray(sol.profile.pressures)
     acting = times < sol.engagement_time_s + (times[1] - times[0])  # the knots that shape p_L before lock-up
     assert np.min(knots[acting]) > 0.99 * REF.actuator.p_max
