@@ -27,7 +27,12 @@ value ``[fitted, outside source: <start>]`` with the Table 1 mode that forces it
 
 **Prior weight.** :func:`choose_prior_weight` applies a stated criterion: the
 *largest* weight of :data:`PRIOR_GRID` (strongest pull toward the sources) at
-which every target frequency is matched within ``accuracy``.
+which every target frequency (or a ``required`` number of them) is matched
+within ``accuracy``, and every kept target (``keep``) within ``keep_accuracy``.
+
+**Kept targets.** ``keep`` fits a second target set on another variant in the
+same least squares: the backlash column is fitted with the no-backlash column
+kept, so parameters both columns share (gear inertias, gearbox shafts) serve both.
 
 Targets are matched to the elastic modes by :func:`match`: a target that names
 its owner body takes that body's mode; the rest go in ascending order when the
