@@ -70,6 +70,31 @@ def test_reference_fit_is_recovered_from_the_literature_start(ref):
         assert res.final[n] == pytest.approx(ref_flat[n], rel=1e-3), n
 
 
+def test_backlash_step_reproduces_the_committed_reference(ref, tmp_path):
+    """Step 2 of models/README.md from step 1's file: the backlash column with the no-backlash column kept
+    reproduces every committed value, 16+ of the 20 modes within 5% and the no-backlash column within 0.1%.
+
+    Step 1's file holds 6 significant digits, as ``--save-model`` writes it; the bearing masses of a gear
+    pair are nearly interchangeable in the backlash modes, so the start must be that file, not the
+    unrounded fit."""
+    first, _, ranges = _first_step()
+    step1 = tmp_path / "reference.toml"
+    step1.write_text(rewrite_toml(LIT.read_text(), first.final, "fit", outside_source_notes(first, ranges)))
+    first = type(first)(params.load(step1), *[getattr(first, f) for f in ("fit", "start", "final", "table",
+                                                                          "success", "message", "evaluations")])
+    targets = read_targets(params.MODELS_DIR / "table1_backlash.csv")
+    keep = [("no-backlash", read_targets(params.MODELS_DIR / "table1_no_backlash.csv"), 2e-4)]
+    res, scan = choose_prior_weight(first.params, targets, BACKLASH_FIT, "backlash", accuracy=0.05, required=16,
+                                    bounds=fit_bounds(first.params, BACKLASH_FIT, ranges), max_nfev=500,
+                                    loss="soft_l1", keep=keep)
+    assert scan[-1]["accepted"]
+    assert sum(abs(r["deviation"]) <= 0.05 for r in res.table) >= 16
+    assert all(abs(r["deviation"]) <= 1e-3 for r in res.keep_table)
+    ref_flat = params.flat(ref)
+    for n in BACKLASH_FIT:
+        assert res.final[n] == pytest.approx(ref_flat[n], rel=1e-3), n
+
+
 def test_fitted_values_stay_within_bounds(ref):
     lit = params.load(LIT)
     ranges = source_ranges(LIT.read_text())
