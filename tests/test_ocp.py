@@ -83,7 +83,8 @@ def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
     and quieter than constant 5 MPa at its engagement time."""
     out = tmp_path / "opt"
     t5 = np.floor(1e5 * ocp.constant_run(REF, 5e6).engagement_time_s) / 1e5  # constant 5 MPa's time, 10 us below
-    code = cli.main(["optimize", "--max-time", f"{1e3 * t5:.2f}ms", "--knots", "10", "--max-iter", "12", "--out",
+    # 30 iterations: on the issue-10 reference 12 leave the optimum at 0.80 rad/s, 30 reach 0.66 (5 MPa: 1.39)
+    code = cli.main(["optimize", "--max-time", f"{1e3 * t5:.2f}ms", "--knots", "10", "--max-iter", "30", "--out",
                      str(out), "--json", "--no-progress"])
     assert code == 0
     data = json.loads(capsys.readouterr().out)
