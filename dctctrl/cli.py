@@ -209,9 +209,9 @@ def cmd_calibrate(args) -> None:
         res, scan = cal.choose_prior_weight(p, targets, fit, variant, accuracy=accuracy, required=required,
                                             keep_accuracy=1e-3, **opts)
         chosen = next((s for s in scan if s["accepted"]), None)
-        need = f"{required} of {len(targets)}" if required else "every"
+        need = f"{required} of {len(targets)} target frequencies" if required else "every target frequency"
         criterion = (f"largest prior weight of {', '.join(f'{w:.3g}' for w in cal.PRIOR_GRID)} (strongest pull "
-                     f"toward the sources first) with {need} target frequencies within {100 * accuracy:g}%"
+                     f"toward the sources first) with {need} within {100 * accuracy:g}%"
                      + (" and every kept target within 0.1%" if keep else "") + ": "
                      + (f"{res.prior_weight:.3g}" if chosen else
                         f"none meets it; {res.prior_weight:.3g} gives the most targets within it"))
