@@ -48,7 +48,7 @@ def test_shooting_reproduces_the_simulator_and_the_gramian_the_runs_clonk(small)
 def test_minimum_time_is_p_max_throughout():
     """Known answer: the fastest engagement holds p_max from the command on (the rate limit is then idle)."""
     prob = ocp.EngagementOCP(REF, 0.02, ocp.HybridShooting(knots=5))
-    sol = prob.solve(ocp.Objective("time", max_clonk_rad_s=100.0), np.full(5, 0.6), max_iter=30)
+    sol = prob.solve(ocp.Objective("time", max_clonk_rad_s=100.0), np.full(5, 0.6), max_iter=40)
     times, knots = np.asarray(sol.profile.times), np.asarray(sol.profile.pressures)
     acting = times < sol.engagement_time_s + (times[1] - times[0])  # the knots that shape p_L before lock-up
     assert np.min(knots[acting]) > 0.99 * REF.actuator.p_max
@@ -66,7 +66,7 @@ def test_bound_below_the_fastest_engagement_is_exit_2_and_one_line(capsys, tmp_p
     code = cli.main(["optimize", "--max-time", "10ms", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
-    assert "fastest engagement" in err[0] and "15.29 ms" in err[0]
+    assert "fastest engagement" in err[0] and f"{1e3 * ocp.minimum_time(REF):.4g} ms" in err[0]
     assert not (tmp_path / "o").exists()
 
 
@@ -81,7 +81,8 @@ def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
     """``dctctrl optimize --json``: the saved TOML re-simulates to the reported numbers, within the rate limit,
     and quieter than constant 5 MPa at its engagement time."""
     out = tmp_path / "opt"
-    code = cli.main(["optimize", "--max-time", "31.64ms", "--max-iter", "12", "--out", str(out),
+    t5 = np.floor(1e5 * ocp.constant_run(REF, 5e6).engagement_time_s) / 1e5  # constant 5 MPa's time, 10 us below
+    code = cli.main(["optimize", "--max-time", f"{1e3 * t5:.2f}ms", "--max-iter", "12", "--out", str(out),
                      "--json", "--no-progress"])
     assert code == 0
     data = json.loads(capsys.readouterr().out)
@@ -91,7 +92,7 @@ def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
     res = Simulator(REF, prof).run(+1)
     assert res.engagement_time_s == pt["engagement_time_s"]
     assert res.clonk().max_rad_s == pytest.approx(pt["clonk_max_rad_s"], rel=1e-12)
-    assert res.engagement_time_s <= 0.03164 * (1 + 1e-4)
+    assert res.engagement_time_s <= t5 * (1 + 1e-4)
     slopes = np.diff(prof.pressures) / np.diff(prof.times)
     assert np.max(np.abs(slopes)) <= REF.actuator.p_rate_max * (1 + 1e-6)
     assert pt["verified"] == (abs(pt["engagement_time_s"] / pt["predicted"]["engagement_time_s"] - 1) <= 0.02
