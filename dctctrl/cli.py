@@ -317,7 +317,8 @@ def cmd_simulate(args) -> None:
 
         runs = [res]
         for k in range(1, args.neighbours):
-            runs.append(sim.run(chamfer, profile=prof.scaled(1 + k * studies.ENSEMBLE_STEP)))
+            factor = studies.neighbour_factor(prof, k, args.neighbours, p.actuator.p_max)
+            runs.append(sim.run(chamfer, profile=prof.scaled(factor)))
             print(f"neighbour {k}: clonk max {runs[-1].clonk().max_rad_s:.4g} rad/s", file=sys.stderr, flush=True)
         summary["neighbours"] = nb = studies.neighbours(runs)
         c = nb["clonk_max_rad_s"]

@@ -5,7 +5,7 @@ Every profile of a :class:`Plan` is evaluated three ways (:data:`VARIANTS`):
 * ``no-backlash``: one run. After lock-up the no-backlash model is linear, so
   its clonk is deterministic;
 * ``backlash``: the ensemble of ``neighbours`` runs with the line pressure
-  scaled by ``1 + k * studies.ENSEMBLE_STEP`` (``k = 0 .. n-1``, as
+  scaled by ``1 + k * studies.ENSEMBLE_STEP`` (downwards at the pressure limit; ``k = 0 .. n-1``, as
   ``dctctrl simulate --neighbours``): the post-lockup rattle is chaotic, so one
   run's clonk is one sample, and the row gives the ensemble mean and its
   standard error (:func:`dctctrl.studies.spread`);
@@ -169,7 +169,9 @@ class Plan:
             model_variant, overrides = MODEL_VARIANTS[variant]
             for e in self.entries:
                 for k in range(self.members(variant)):
-                    prof = e.profile if k == 0 else e.profile.scaled(1 + k * studies.ENSEMBLE_STEP)
+                    n = self.members(variant)
+                    prof = e.profile if k == 0 else e.profile.scaled(
+                        studies.neighbour_factor(e.profile, k, n, self.params.actuator.p_max))
                     case = sweep.Case(self.params.name, self.params.source, sha, model_variant, prof.max_pressure(),
                                       "+", overrides, self.options.rtol, self.options.atol, self.model_toml,
                                       self.options.compiled, prof, e.name)

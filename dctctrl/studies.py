@@ -96,16 +96,23 @@ def run_scaled(p, profile: Profile, variant: str, options: Options, chamfer: int
     return out
 
 
+def neighbour_factor(profile: Profile, k: int, n: int, p_max: float, step: float = ENSEMBLE_STEP) -> float:
+    """The line-pressure scale of ensemble member ``k`` of ``n``: ``1 + k step``, or ``1 - k step`` when the
+    upward members of ``profile`` would pass ``p_max`` [Pa] (an optimum that touches the limit)."""
+    return 1 + k * step if profile.max_pressure() * (1 + (n - 1) * step) <= p_max else 1 - k * step
+
+
 def ensemble(p, profile: Profile, variant: str, options: Options, n: int, step: float = ENSEMBLE_STEP,
              label: str = "", chamfer: int = +1, workers: int = 1) -> list[Case]:
-    """``n`` engagements with the line pressure scaled by ``1 + k * step``, ``k = 0 .. n-1``.
+    """``n`` engagements with the line pressure scaled by ``1 + k * step``, ``k = 0 .. n-1``
+    (:func:`neighbour_factor`: downwards for a profile at the pressure limit).
 
     Member 0 is the nominal run. One simulator serves every member (the profile's
     values are parameters of its functions); ``workers > 1`` splits the members
     into that many contiguous blocks, one simulator per process. A member's
     ``wall_s`` includes the build for the first member of each block.
     """
-    factors = [1 + k * step for k in range(n)]
+    factors = [neighbour_factor(profile, k, n, p.actuator.p_max, step) for k in range(n)]
     labels = [f"{label} member {k}" for k in range(n)]
     workers = max(1, min(workers, n))
     blocks = [slice(i * n // workers, (i + 1) * n // workers) for i in range(workers)]

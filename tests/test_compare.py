@@ -244,3 +244,13 @@ def test_a_model_whose_p_max_is_below_a_default_pressure_is_exit_2(tmp_path, mon
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "10 MPa" in err and "p_max" in err and str(model) in err
     assert not (tmp_path / "results").exists()
+
+
+def test_neighbours_of_a_profile_at_the_pressure_limit_step_down():
+    """Ensemble members scale the pressure up by 1e-5 per member, except where that would pass p_max."""
+    p_max = params.reference().actuator.p_max
+    at_limit, below = profiles.constant(p_max), profiles.constant(5e6)
+    up = [studies.neighbour_factor(below, k, 16, p_max) for k in range(16)]
+    down = [studies.neighbour_factor(at_limit, k, 16, p_max) for k in range(16)]
+    assert up[0] == down[0] == 1.0 and all(f > 1 for f in up[1:]) and all(f < 1 for f in down[1:])
+    assert max(at_limit.scaled(f).max_pressure() for f in down) <= p_max
