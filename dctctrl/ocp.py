@@ -38,6 +38,7 @@ Units: SI throughout (Pa, s, rad/s).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import sys
@@ -1034,7 +1035,9 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
     * the quietest boost profiles within the bound (:func:`boost_starts`).
 
     The previous optimum stretched to the new bound is solved from too when it starts
-    below the better optimum. Every optimum is verified on the full simulator
+    below the best optimum, and a shorter bound's verified optimum that is quieter still
+    is kept as this bound's (it meets the longer bound), so the front's clonk never rises
+    with the bound. Every optimum is verified on the full simulator
     (:func:`verify`). The solution's ``solve_time_s`` is the bound's whole wall time
     (the scan and every start). ``progress(i, n, bound, phase)`` reports. ``constants`` maps a
     bound [s] to a constant pressure [Pa] known to engage in that time (the baselines'), which
@@ -1113,6 +1116,13 @@ def _front(params, bounds, transcription, progress, verbose, max_iter, options, 
         sol, warm_name, warm_sequence = best
         sol.solve_time_s = time.perf_counter() - t0
         ver = verify(params, sol, warm_sequence=warm_sequence)
+        # a shorter bound's optimum meets this bound too: where it is quieter, it is this bound's optimum
+        # (the starts above are local; the clonk of a profile is rugged, so resampling it loses it)
+        shorter = min((pt for pt in points if pt.verification.verified), default=None,
+                      key=lambda pt: pt.verification.clonk_max_rad_s)
+        if shorter is not None and shorter.verification.clonk_max_rad_s < ver.clonk_max_rad_s:
+            sol = dataclasses.replace(shorter.solution, objective=objective, solve_time_s=sol.solve_time_s)
+            ver, warm_name = shorter.verification, f"optimum of {shorter.max_time_s * 1e3:.2f} ms"
         points.append(FrontPoint(T, sol, ver, warm_name))
         previous = points[-1]
     return points
