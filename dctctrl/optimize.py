@@ -21,6 +21,7 @@ import json
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+from matplotlib import ticker
 import numpy as np
 
 from dctctrl import linear, metrics, ocp, params, pressure_linear, report
@@ -224,6 +225,8 @@ def _plot_front(points, bases, path: Path, model: str) -> None:
     ax.plot([1e3 * pt.solution.engagement_time_s for pt in points], [pt.solution.clonk_max_rad_s for pt in points],
             ".", color="C1", label="optimal, predicted by the OCP")
     ax.set_xscale("log")
+    for axis in (ax.xaxis.set_major_formatter, ax.xaxis.set_minor_formatter):
+        axis(ticker.FormatStrFormatter("%g"))  # 20, 30, 50 ms rather than 2 x 10^1
     ax.set_yscale("log")
     ax.set_xlabel("engagement time [ms]")
     ax.set_ylabel("clonk, max over propshaft elements [rad/s]")

@@ -41,8 +41,9 @@ def run(out: Path, quick: bool = False) -> dict:
     t0 = time.perf_counter()
     prob.shoot(P0, derivatives=True)  # the sensitivities of the run just kept
     t_grad = time.perf_counter() - t0
-    bounds = [five] if quick else sorted(ocp.constant_run(p, pa).engagement_time_s for pa in ocp.BASELINE_PRESSURES)
-    points = ocp.front(p, bounds, tc, max_iter=4 if quick else 40)
+    pressures = [5e6] if quick else ocp.BASELINE_PRESSURES
+    constants = {ocp.constant_run(p, pa).engagement_time_s: pa for pa in pressures}  # as dctctrl optimize
+    points = ocp.front(p, sorted(constants), tc, max_iter=4 if quick else 40, constants=constants)
     keys = ["bound_ms", "solve_s", "iterations", "solver_status", "engagement_time_ms", "clonk_max_rad_s", "verified"]
     rows = [[f"{pt.max_time_s * 1e3:.2f}", f"{pt.solution.solve_time_s:.1f}", pt.solution.iterations,
              pt.solution.status, f"{pt.verification.engagement_time_s * 1e3:.2f}",
