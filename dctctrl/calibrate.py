@@ -108,17 +108,40 @@ class SourceRange:
         return self.lo * (1 - rtol) <= value <= self.hi * (1 + rtol)
 
 
-def _value_lines(text: str):
-    """Yield ``(section.key, value text, comment)`` for every ``key = value`` line of TOML ``text``."""
+def _toml_lines(text: str):
+    """Yield ``(line, section.key or None, match)`` for every line of TOML ``text`` (``match`` of a value line)."""
     section = None
     for line in text.splitlines():
         head = re.match(r"^\[(?P<name>[^\]]+)\]", line)
         if head:
             section = head.group("name").strip()
-            continue
-        m = _VALUE_LINE.match(line)
-        if m and section:
-            yield f"{section}.{m.group('key')}", m.group("value").strip(), (m.group("comment") or "")
+        m = None if head else _VALUE_LINE.match(line)
+        yield line, (f"{section}.{m.group('key')}" if (m and section) else None), m
+
+
+def _value_lines(text: str):
+    """Yield ``(section.key, value text, comment)`` for every ``key = value`` line of TOML ``text``."""
+    for _, name, m in _toml_lines(text):
+        if name:
+            yield name, m.group("value").strip(), (m.group("comment") or "")
+
+
+def replace_values(text: str, names, line_for) -> str:
+    """TOML ``text`` with the line of every ``section.key`` in ``names`` replaced by ``line_for(name, match)``.
+
+    Every other line, comment and the layout are kept. Raises :class:`InputError` naming
+    the fields the text does not have.
+    """
+    out, seen = [], set()
+    for line, name, m in _toml_lines(text):
+        if name in names:
+            line = line_for(name, m)
+            seen.add(name)
+        out.append(line)
+    missing = set(names) - seen
+    if missing:
+        raise InputError(f"cannot find {', '.join(sorted(missing))} in the parameter file")
+    return "\n".join(out) + "\n"
 
 
 def source_ranges(text: str, where: str = "<text>") -> dict[str, SourceRange]:
@@ -502,30 +525,20 @@ def rewrite_toml(text: str, values: dict[str, float], note: str, tags: dict[str,
     tags of :func:`outside_source_notes`).
     """
     tags = tags or {}
-    out, section, seen = [], None, set()
-    for line in text.splitlines():
-        head = re.match(r"^\[(?P<name>[^\]]+)\]", line)
-        if head:
-            section = head.group("name").strip()
-        m = _VALUE_LINE.match(line)
-        name = f"{section}.{m.group('key')}" if (m and section) else None
-        if name in values:
-            old = m.group("value").strip()
-            comment = (m.group("comment") or "#").lstrip("#").strip()
-            prov = _PROVENANCE.match(comment)
-            unit, origin = (prov.group("unit"), f"[{prov.group('tag')}] {prov.group('rest')}".strip()) if prov \
-                else ("", comment)
-            if prov and prov.group("tag") == "calibrated":
-                origin = prov.group("rest").partition(";")[2].strip()
-            new_value = f"{values[name]:.6g}"
-            if "." not in new_value and "e" not in new_value:
-                new_value += ".0"
-            line = f"{m.group('key')}{m.group('eq')}{new_value}"
-            extra = f" {tags[name]}" if name in tags else ""
-            line = f"{line:<40}# {unit} [calibrated] {note}, start {old}{extra}; {origin}".rstrip()
-            seen.add(name)
-        out.append(line)
-    missing = set(values) - seen
-    if missing:
-        raise InputError(f"cannot find {', '.join(sorted(missing))} in the parameter file to rewrite")
-    return "\n".join(out) + "\n"
+
+    def line_for(name, m):
+        old = m.group("value").strip()
+        comment = (m.group("comment") or "#").lstrip("#").strip()
+        prov = _PROVENANCE.match(comment)
+        unit, origin = (prov.group("unit"), f"[{prov.group('tag')}] {prov.group('rest')}".strip()) if prov \
+            else ("", comment)
+        if prov and prov.group("tag") == "calibrated":
+            origin = prov.group("rest").partition(";")[2].strip()
+        new_value = f"{values[name]:.6g}"
+        if "." not in new_value and "e" not in new_value:
+            new_value += ".0"
+        line = f"{m.group('key')}{m.group('eq')}{new_value}"
+        extra = f" {tags[name]}" if name in tags else ""
+        return f"{line:<40}# {unit} [calibrated] {note}, start {old}{extra}; {origin}".rstrip()
+
+    return replace_values(text, values, line_for)

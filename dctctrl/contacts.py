@@ -22,11 +22,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 import sys
 import tomllib
 from pathlib import Path
 
+from dctctrl import calibrate
 from dctctrl import params as params_mod
 from dctctrl.errors import InputError
 
@@ -73,31 +73,17 @@ def contact_damping(p: params_mod.PowertrainParams, zeta: float = ZETA) -> dict[
     return out
 
 
-_LINE = re.compile(r"^(?P<key>[A-Za-z_]\w*)(?P<eq>\s*=\s*)(?P<value>[^#\n]*?)\s*(?P<comment>#.*)?$")
-
-
 def damped_text(text: str, values: dict[str, tuple[float, str]], source_name: str) -> str:
     """TOML ``text`` with ``values`` replaced, each comment the value's note and the value it replaced."""
-    out, section, seen = [], None, set()
-    for line in text.splitlines():
-        head = re.match(r"^\[(?P<name>[^\]]+)\]", line)
-        if head:
-            section = head.group("name").strip()
-        m = _LINE.match(line)
-        name = f"{section}.{m.group('key')}" if (m and section) else None
-        if name in values:
-            v, note = values[name]
-            code = f"{m.group('key')}{m.group('eq')}{v:.6g}"
-            line = f"{code:<40}# {note}; {source_name}: {m.group('value').strip()}"
-            seen.add(name)
-        out.append(line)
-    missing = set(values) - seen
-    if missing:
-        raise InputError(f"cannot find {', '.join(sorted(missing))} in the parameter file")
+    def line_for(name, m):
+        v, note = values[name]
+        code = f"{m.group('key')}{m.group('eq')}{v:.6g}"
+        return f"{code:<40}# {note}; {source_name}: {m.group('value').strip()}"
+
     header = (f"# Damped-contact model: {source_name} with the gear-mesh and dog-spline dampings of a damping\n"
               f"# ratio on each contact's own mass-spring (dctctrl.contacts). Written by\n"
               f"# `python -m dctctrl.contacts`; edit {source_name} and rerun it, not this file.\n")
-    return header + "\n".join(out) + "\n"
+    return header + calibrate.replace_values(text, values, line_for)
 
 
 def damped_contacts(path: str | Path = DAMPED_CONTACTS_MODEL) -> dict[str, float]:
