@@ -982,22 +982,11 @@ def boost_starts(ocp: EngagementOCP, max_time_s: float, count: int = BOOST_START
     return sorted(found, key=lambda e: e[1])[:count]
 
 
-@dataclass
-class _StartOutcome:
-    """A start's trust-region result, as it comes back from a worker."""
-
-    P: np.ndarray
-    converged: bool
-    status: str
-    iterations: int
-    warm_sequence: list
-
-
 #: A worker's OCP of its last bound: ``(key, EngagementOCP)``, rebuilt when the bound changes.
 _WORKER_OCP: list = []
 
 
-def _solve_start(case) -> "_StartOutcome | SolverError":
+def _solve_start(case):
     """One start of one bound (runs in a worker process): build the bound's OCP once, then solve."""
     (params, T, transcription, options), objective, P0, max_iter, verbose = case
     key = (T, transcription)  # the pool lives for one front(), so its model does not change
@@ -1007,16 +996,15 @@ def _solve_start(case) -> "_StartOutcome | SolverError":
 
 
 def _run_start(ocp: EngagementOCP, objective, P0, max_iter, verbose):
+    """``(Solution, the start's stage sequence)`` of one start, or its SolverError (returned, to cross processes)."""
     try:
-        ocp.shoot(P0)
-        tr = trust_region(ocp, objective, P0, max_iter, None, verbose)
+        return ocp.solve(objective, P0, verbose=verbose, max_iter=max_iter), list(ocp.warm_sequence)
     except SolverError as exc:
         return exc
-    return _StartOutcome(tr.P, tr.converged, tr.status, tr.iterations, list(ocp.shoot(P0).sequence))
 
 
 def _solve_starts(engine, ocp, problem, objective, starts, max_iter, verbose) -> list:
-    """Every start's :class:`_StartOutcome` (or its SolverError), on the engine's workers or here."""
+    """Every start's :func:`_run_start` outcome, on the engine's workers or here."""
     if engine is None or len(starts) < 2:
         return [_run_start(ocp, objective, P0, max_iter, verbose) for P0 in starts]
     futures = [engine.submit((problem, objective, P0, max_iter, verbose), fn=_solve_start) for P0 in starts]
@@ -1090,9 +1078,12 @@ def _front(params, bounds, transcription, progress, verbose, max_iter, options, 
             if isinstance(outcome, SolverError):  # no sensitivities at this start: the others go on
                 failure = outcome
                 continue
-            sol = ocp._solution(outcome.P, outcome.converged, outcome.status, outcome.iterations, 0.0, objective)
+            sol, sequence = outcome
+            # evaluated on this OCP, so that every start is judged by the same Gramian
+            sol = ocp._solution(np.asarray(sol.profile.pressures) / P_SCALE, sol.success, sol.status, sol.iterations,
+                                0.0, objective)
             if best is None or sol.clonk_max_rad_s < best[0].clonk_max_rad_s:
-                best = (sol, name, outcome.warm_sequence)
+                best = (sol, name, sequence)
         if best is None:
             raise failure
         if previous is not None:

@@ -130,6 +130,7 @@ def test_shipped_front_is_of_the_reference_model_and_reproduces():
     (["--max-time", "40ms", "--front", "3"], "either --max-time or --front"),
     (["--knots", "0"], "--knots"),
     (["--max-iter", "x"], "--max-iter"),
+    (["--workers", "0"], "--workers"),
 ])
 def test_bad_optimize_options_are_exit_2_and_one_line(capsys, tmp_path, argv, needle):
     code = cli.main(["optimize", *argv, "--out", str(tmp_path / "o")])
