@@ -545,6 +545,80 @@ def table_rows(rows: list[dict]) -> list[list[str]]:
     return out
 
 
+#: How many combined standard errors an optimum's ensemble mean must lie below a constant's (issue 9).
+BACKLASH_MARGIN_SE = 2.0
+
+
+def backlash_checks(rows: list[dict]) -> list[dict]:
+    """Each optimal profile's backlash ensembles against the constants that engage no faster.
+
+    For every optimal profile and ensemble variant, the constant pressures whose
+    no-backlash engagement time is equal or longer than the optimum's are its
+    comparison set (engagement time is the no-backlash one for both: with backlash
+    it moves by a few percent). The margin against a constant ``c`` is
+    ``(mean_c - mean_opt) / sqrt(sem_c**2 + sem_opt**2)`` [standard errors]: positive
+    when the optimum is quieter, and above :data:`BACKLASH_MARGIN_SE` when it is
+    significantly so.
+
+    Returns
+    -------
+    list of dict
+        ``{"name", "variant", "clonk_max_rad_s", "clonk_sem_rad_s", "nearest"`` (the
+        slower constant of closest engagement time), ``"quietest"`` (the slower
+        constant of lowest mean), each ``{"name", "clonk_max_rad_s", "clonk_sem_rad_s",
+        "margin_se"}`` or None, ``"beats_nearest", "beats_all"}``.
+    """
+    nb = {r["name"]: r for r in _ok(rows, "no-backlash")}
+    out = []
+    for r in _ok(rows):
+        if r["kind"] != "optimal" or r["variant"] == "no-backlash" or r["name"] not in nb or r["clonk_sem_rad_s"] is None:
+            continue
+        t_opt = nb[r["name"]]["engagement_time_s"]
+        slower = [(nb[c["name"]]["engagement_time_s"], c) for c in _ok(rows, r["variant"])
+                  if c["kind"] == "constant" and c["name"] in nb and c["clonk_sem_rad_s"] is not None
+                  and nb[c["name"]]["engagement_time_s"] >= t_opt]
+
+        def against(c):
+            se = np.hypot(c["clonk_sem_rad_s"], r["clonk_sem_rad_s"])
+            margin = (c["clonk_max_rad_s"] - r["clonk_max_rad_s"]) / se if se > 0 else float("nan")
+            return {"name": c["name"], "clonk_max_rad_s": c["clonk_max_rad_s"],
+                    "clonk_sem_rad_s": c["clonk_sem_rad_s"], "margin_se": float(margin)}
+
+        checks = [against(c) for _, c in sorted(slower, key=lambda tc: tc[0])]
+        quietest = min(checks, key=lambda c: c["clonk_max_rad_s"]) if checks else None
+        out.append({"name": r["name"], "variant": r["variant"], "clonk_max_rad_s": r["clonk_max_rad_s"],
+                    "clonk_sem_rad_s": r["clonk_sem_rad_s"], "nearest": checks[0] if checks else None,
+                    "quietest": quietest,
+                    "beats_nearest": bool(checks) and checks[0]["margin_se"] > BACKLASH_MARGIN_SE,
+                    "beats_all": bool(checks) and all(c["margin_se"] > BACKLASH_MARGIN_SE for c in checks)})
+    return out
+
+
+def backlash_check_rows(checks: list[dict]) -> list[list[str]]:
+    """Markdown rows of :func:`backlash_checks`."""
+    def cell(c):
+        return "-" if c is None else (f"{c['name']}: {c['clonk_max_rad_s']:.4g} +- {c['clonk_sem_rad_s']:.2g} "
+                                      f"({c['margin_se']:+.1f} SE)")
+    return [[k["name"], k["variant"], f"{k['clonk_max_rad_s']:.4g} +- {k['clonk_sem_rad_s']:.2g}",
+             cell(k["nearest"]), cell(k["quietest"]), "yes" if k["beats_nearest"] else "no",
+             "yes" if k["beats_all"] else "no"] for k in checks]
+
+
+def backlash_section(checks: list[dict]) -> str:
+    """The report's section on :func:`backlash_checks` (empty without optimal profiles on an ensemble)."""
+    if not checks:
+        return ""
+    return ("\n## Optimal profiles on the backlash model\n\nEach optimal profile's ensemble against the constant "
+            "pressures of equal or longer engagement time (no backlash). Margin: the constant's mean less the "
+            "optimum's, in combined standard errors; the optimum is significantly quieter above "
+            f"{BACKLASH_MARGIN_SE:g}.\n\n" + report.markdown_table(BACKLASH_CHECK_HEADER, backlash_check_rows(checks))
+            + "\n")
+
+
+BACKLASH_CHECK_HEADER = ["optimal profile", "variant", "clonk [rad/s]", "nearest slower constant (margin)",
+                         "quietest slower constant (margin)", "beats nearest", "beats all slower"]
+
+
 TABLE_HEADER = ["profile", "kind", "variant", "engagement [ms]", "clonk max [rad/s]", "second bump [-]",
                 "lock-up impulse [N m s]", "verified", "runs", "status"]
 
@@ -555,6 +629,7 @@ def summary(cmp: Comparison, out: Path) -> dict:
     counts = {"rows": len(rows), "ok": sum(r["status"] == "ok" for r in rows)}
     counts["failed"] = counts["rows"] - counts["ok"]
     return {"model": cmp.plan.params.name, "source": cmp.plan.params.source, "profiles": rows,
+            "backlash_checks": backlash_checks(cmp.rows),
             "neighbours": cmp.plan.neighbours, "pressure_step_rel": studies.ENSEMBLE_STEP,
             "damped_contacts": dict(studies.DAMPED_CONTACTS), "options": studies.options_dict(cmp.plan.options),
             "compiled": cmp.plan.options.compiled, "counts": counts, "wall_s": cmp.wall_s, "cpu_s": cmp.cpu_s,
@@ -606,7 +681,8 @@ def write_report(cmp: Comparison, folder: Path, out: Path) -> dict:
         + report.markdown_table(TABLE_HEADER, table_rows(s["profiles"]))
         + "\nClonk: RMS of the band-passed (300-5000 Hz) propshaft element speeds over 100 ms after lock-up, the "
         "largest element. Second bump: peak sleeve force in dog indexing over that in blocking (target <= 1/3).\n\n"
-        "![pressure traces](pressures.png)\n\n" + speeds
+        + backlash_section(s["backlash_checks"])
+        + "![pressure traces](pressures.png)\n\n" + speeds
         + f"\nEvery profile is in [{PROFILES_DIR}/]({PROFILES_DIR}/): `dctctrl simulate --profile "
         f"{PROFILES_DIR}/NAME.toml [--backlash --neighbours {cmp.plan.neighbours}]` reruns a row (the damped rows "
         "need a copy of the model with the contact dampings above).\n\n"

@@ -269,7 +269,7 @@ class Profile:
             breaks = tuple(starts[1:])
         else:
             starts, ps, slopes = _normalise(segs)
-            breaks = _breaks(starts, ps, slopes)
+            breaks = tuple(starts[1:])
         object.__setattr__(self, "_starts", np.array(starts, dtype=float))
         object.__setattr__(self, "_p", np.array(ps, dtype=float))
         object.__setattr__(self, "_slopes", np.array(slopes, dtype=float))
@@ -640,34 +640,33 @@ def _knot_levels(prof):
     return [(f"profile.pressures[{i}]", p, t) for i, (t, p) in enumerate(zip(prof.times, prof.pressures))]
 
 
+#: Relative rounding within which two segments are one line (the slopes of knot differences carry it).
+LINE_RTOL = 1e-9
+
+
+def _continues(prev, start: float, p: float, g: float, rtol: float = LINE_RTOL) -> bool:
+    """Whether the segment ``(start, p, g)`` goes on the line of ``prev = (start, p, slope)``
+    (no jump and no kink beyond rounding), so that the structure of a profile does not
+    depend on the rounding of its values (a scaled copy has as many segments)."""
+    s0, p0, g0 = prev
+    if g0 == 0.0:  # the left limit is exact: any difference is a jump
+        jump = p != p0
+    else:  # the left limit carries rounding
+        left = p0 + g0 * (start - s0)
+        jump = abs(p - left) > rtol * max(abs(p), abs(p0), abs(left))
+    return not jump and abs(g - g0) <= rtol * max(abs(g), abs(g0))
+
+
 def _normalise(segs):
     """Drop zero-width segments and merge continuations, so starts are breakpoints."""
     out: list[list[float]] = []
     for start, p, g in segs:
         if out and out[-1][0] == start:  # the previous segment has zero width
             out.pop()
-        if out:
-            s0, p0, g0 = out[-1]
-            if g0 == g and (p0 == p if g == 0.0 else p0 + g0 * (start - s0) == p):
-                continue  # same line goes on: no jump, no kink
+        if out and _continues(out[-1], start, p, g):
+            continue  # same line goes on: no jump, no kink
         out.append([start, p, g])
     return [s for s, _, _ in out], [p for _, p, _ in out], [g for _, _, g in out]
-
-
-def _breaks(starts, ps, slopes, rtol: float = 1e-9) -> tuple[float, ...]:
-    """Segment starts where the profile jumps or bends by more than rounding."""
-    out = []
-    for k in range(1, len(starts)):
-        s0, p0, g0 = starts[k - 1], ps[k - 1], slopes[k - 1]
-        if g0 == 0.0:  # the left limit is exact: any difference is a jump
-            jump = ps[k] != p0
-        else:  # the left limit carries rounding
-            left = p0 + g0 * (starts[k] - s0)
-            jump = abs(ps[k] - left) > rtol * max(abs(ps[k]), abs(p0), abs(left))
-        kink = abs(slopes[k] - g0) > rtol * max(abs(slopes[k]), abs(g0))
-        if jump or kink:
-            out.append(float(starts[k]))
-    return tuple(out)
 
 
 #: kind -> class.

@@ -254,3 +254,30 @@ def test_neighbours_of_a_profile_at_the_pressure_limit_step_down():
     down = [studies.neighbour_factor(at_limit, k, 16, p_max) for k in range(16)]
     assert up[0] == down[0] == 1.0 and all(f > 1 for f in up[1:]) and all(f < 1 for f in down[1:])
     assert max(at_limit.scaled(f).max_pressure() for f in down) <= p_max
+
+
+def _check_row(name, kind, variant, t_s, clonk, sem):
+    return {"name": name, "kind": kind, "variant": variant, "status": "ok", "engagement_time_s": t_s,
+            "clonk_max_rad_s": clonk, "clonk_sem_rad_s": sem}
+
+
+def test_backlash_checks_compare_with_the_constants_that_engage_no_faster():
+    """Margins in combined standard errors against every constant of equal or longer no-backlash time."""
+    rows = [_check_row("opt", "optimal", "no-backlash", 0.020, 0.2, None),
+            _check_row("opt", "optimal", "backlash", 0.021, 2.0, 0.3),
+            _check_row("fast", "constant", "no-backlash", 0.018, 1.5, None),  # faster: not compared
+            _check_row("fast", "constant", "backlash", 0.019, 9.0, 0.4),
+            _check_row("mid", "constant", "no-backlash", 0.030, 0.8, None),
+            _check_row("mid", "constant", "backlash", 0.031, 4.0, 0.4),
+            _check_row("slow", "constant", "no-backlash", 0.020, 0.3, None),  # equal time: compared
+            _check_row("slow", "constant", "backlash", 0.021, 2.5, 0.4)]
+    (check,) = compare.backlash_checks(rows)
+    assert check["name"] == "opt" and check["variant"] == "backlash"
+    assert check["nearest"]["name"] == "slow" and check["quietest"]["name"] == "slow"
+    assert check["nearest"]["margin_se"] == pytest.approx(0.5 / 0.5)
+    assert not check["beats_nearest"] and not check["beats_all"]
+    rows[-1]["clonk_max_rad_s"] = 3.2  # 2.4 SE above the optimum: now both constants are beaten
+    (check,) = compare.backlash_checks(rows)
+    assert check["beats_nearest"] and check["beats_all"] and check["quietest"]["name"] == "slow"
+    assert check["quietest"]["margin_se"] == pytest.approx(1.2 / 0.5)
+    assert compare.backlash_checks(rows[:2])[0]["nearest"] is None  # no constant: nothing to beat

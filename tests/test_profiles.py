@@ -611,3 +611,17 @@ def test_scaled_multiplies_every_pressure_and_keeps_the_times():
     assert P.constant("2MPa").scaled(1 + 1e-9).max_pressure() == 2e6 * (1 + 1e-9)
     with pytest.raises(InputError, match="scale"):
         t.scaled(0.0)
+
+
+@given(profiles, st.integers(0, 15))
+def test_a_scaled_profile_has_the_same_segments(profile, k):
+    """An ensemble member (pressure x (1 + k 1e-5)) runs on its nominal's simulator: collinear knots stay merged."""
+    s = profile.scaled(1 + k * 1e-5)
+    assert s.n_segments == profile.n_segments and s.breakpoints() == profile.breakpoints()
+
+
+def test_a_rate_limited_collinear_table_keeps_its_segments_when_scaled():
+    # three knots on one 500 MPa/s line, where the rounding of the knot slopes once split the line for some scales
+    t = P.table([0.0, 3e-3, 6e-3, 9e-3], [1e6, 2.5e6, 4e6, 4e6])
+    assert t.n_segments == 2 and t.breakpoints() == [6e-3]
+    assert {t.scaled(1 + k * 1e-5).n_segments for k in range(16)} == {2}
