@@ -103,17 +103,21 @@ def neighbour_factor(profile: Profile, k: int, n: int, p_max: float, step: float
 
 
 def ensemble(p, profile: Profile, variant: str, options: Options, n: int, step: float = ENSEMBLE_STEP,
-             label: str = "", chamfer: int = +1, workers: int = 1) -> list[Case]:
-    """``n`` engagements with the line pressure scaled by ``1 + k * step``, ``k = 0 .. n-1``
+             label: str = "", chamfer: int = +1, workers: int = 1, first: int = 0,
+             log_members: bool = True) -> list[Case]:
+    """``n`` engagements with the line pressure scaled by ``1 + k * step``, ``k = first .. first+n-1``
     (:func:`neighbour_factor`: downwards for a profile at the pressure limit).
 
-    Member 0 is the nominal run. One simulator serves every member (the profile's
+    Member 0 is the nominal run; ``first > 0`` gives members disjoint from those of
+    a ``first = 0`` ensemble (a search screens on them, so that the reported
+    ensemble is not the one it selected on). One simulator serves every member (the profile's
     values are parameters of its functions); ``workers > 1`` splits the members
     into that many contiguous blocks, one simulator per process. A member's
     ``wall_s`` includes the build for the first member of each block.
     """
-    factors = [neighbour_factor(profile, k, n, p.actuator.p_max, step) for k in range(n)]
-    labels = [f"{label} member {k}" for k in range(n)]
+    members = range(first, first + n)
+    factors = [neighbour_factor(profile, k, first + n, p.actuator.p_max, step) for k in members]
+    labels = [f"{label} member {k}" for k in members]
     workers = max(1, min(workers, n))
     blocks = [slice(i * n // workers, (i + 1) * n // workers) for i in range(workers)]
     jobs = [(p, profile, variant, options, chamfer, factors[b], labels[b]) for b in blocks]
@@ -126,7 +130,7 @@ def ensemble(p, profile: Profile, variant: str, options: Options, n: int, step: 
         # forkserver: the parent holds CasADi state that a plain fork would copy mid-use
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver")) as ex:
             cases = [c for block in ex.map(run_scaled, *zip(*jobs)) for c in block]
-    for c in cases:
+    for c in cases if log_members else ():
         log(f"  {c.label}: engagement {1e3 * c.result.engagement_time_s:.2f} ms, clonk max "
             f"{c.result.clonk().max_rad_s:.4g} rad/s ({c.wall_s:.1f} s)")
     return cases
