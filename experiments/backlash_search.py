@@ -83,14 +83,17 @@ def run(out: Path, quick: bool = False) -> dict:
             if ev is not None:
                 entry[key] = {**ev.row(), "margin_se": S.margin_se(ev, const),
                               "significant": S.margin_se(ev, const) > MARGIN_SE}
+        polished = None
         if srch.best is not None:
             toml = out / "profiles" / f"{name}_bound_{srch.best.name}.toml"
             toml.write_text(f"# backlash_search: the quietest release profile within {1e3 * bound:.2f} ms "
                             f"(the fastest member of {name}), {p.name}\n" + srch.best.profile.to_toml())
             entry["profile"] = str(toml.relative_to(out))
-        results.append((entry, const, optimum, srch))
+            polished, entry["polished"] = _polish(p, srch.best.profile, nb_time, const, opts, n_report, quick, out, name)
+        results.append((entry, const, optimum, srch, polished))
         rows += [{"constant": name, **r} for r in [{"stage": "constant", **const.row()}]
-                 + ([{"stage": "no-backlash optimum", **optimum.row()}] if optimum else []) + srch.rows()]
+                 + ([{"stage": "no-backlash optimum", **optimum.row()}] if optimum else []) + srch.rows()
+                 + ([{"stage": "polished", **polished.row()}] if polished else [])]
     keys = ["constant", "stage", "name", "first_member", "members", "engagement_time_s", "clonk_max_rad_s",
             "clonk_sem_rad_s", "feasible", "times_s", "pressures_pa"]
     report.write_csv(out / "backlash_search.csv", keys, [[_cell(r.get(k)) for k in keys] for r in rows])
@@ -99,6 +102,37 @@ def run(out: Path, quick: bool = False) -> dict:
     (out / "backlash_search.md").write_text(_markdown(entries, p.name, n_report))
     return {"model": p.name, "variant": VARIANT, "quick": quick, "options": studies.options_dict(opts),
             "margin_se": MARGIN_SE, "bounds": entries}
+
+
+def _polish(p, start, max_time_s: float, const: S.Evaluation, opts, n: int, quick: bool, out: Path, name: str):
+    """The no-backlash optimum of ``max_time_s`` [s] from the search's best, verified, and its ensembles.
+
+    The trust region of :mod:`dctctrl.ocp` is a local method: started from the release
+    profile it stays near the engagement time of the start, where the ensemble clonk is low,
+    instead of the fast, phase-cancelling optimum of the front. Its ensembles (members
+    ``0 .. n-1``) with the calibrated and the damped contacts are compared with the constant's.
+    """
+    prob = ocp.EngagementOCP(p, max_time_s, ocp.HybridShooting(knots=6) if quick else ocp.HybridShooting())
+    sol = prob.solve(ocp.Objective("clonk", max_time_s=max_time_s), start, max_iter=2 if quick else 40)
+    ver = ocp.verify(p, sol)
+    ev = S.evaluate(p, sol.profile, VARIANT, opts, n, 0, f"{name} polished")
+    damped_p = params.replace(p, dict(studies.DAMPED_CONTACTS))
+    damped = S.evaluate(damped_p, sol.profile, VARIANT, opts, n, 0, "damped")
+    damped_const = S.evaluate(damped_p, const.profile, VARIANT, opts, n, 0, "damped constant")
+    toml = out / "profiles" / f"{name}_bound_polished.toml"
+    toml.write_text(f"# backlash_search: the no-backlash optimum within {1e3 * max_time_s:.2f} ms started from the "
+                    f"search's best for {name}, {p.name}; verified: {str(ver.verified).lower()}\n"
+                    + sol.profile.to_toml())
+    studies.log(f"polished: no backlash {1e3 * ver.engagement_time_s:.2f} ms, clonk {ver.clonk_max_rad_s:.4f}; "
+                f"backlash {ev.clonk_max_rad_s:.3f} +- {ev.clonk_sem_rad_s:.3f}; damped {damped.clonk_max_rad_s:.3f} "
+                f"+- {damped.clonk_sem_rad_s:.3f} against {damped_const.clonk_max_rad_s:.3f}")
+    return ev, {**ev.row(), "margin_se": S.margin_se(ev, const), "significant": S.margin_se(ev, const) > MARGIN_SE,
+                "no_backlash": {"engagement_time_s": ver.engagement_time_s, "clonk_max_rad_s": ver.clonk_max_rad_s,
+                                "verified": ver.verified, "solver_status": sol.status},
+                "damped": {**damped.row(), "constant": damped_const.row(),
+                           "margin_se": S.margin_se(damped, damped_const),
+                           "significant": S.margin_se(damped, damped_const) > MARGIN_SE},
+                "profile": str(toml.relative_to(out))}
 
 
 def _cell(v):
@@ -119,11 +153,18 @@ def _fmt(ev: dict | None) -> str:
 def _markdown(entries: list, model: str, n: int) -> str:
     rows = [[e["constant"], f"{1e3 * e['bound_s']:.2f}",
              f"{e['constant_eval']['clonk_max_rad_s']:.3f} +- {e['constant_eval']['clonk_sem_rad_s']:.3f}",
-             _fmt(e["no_backlash_optimum"]), _fmt(e["search_best"])] for e in entries]
+             _fmt(e["no_backlash_optimum"]), _fmt(e["search_best"]), _fmt(e.get("polished"))] for e in entries]
+    polished = [[e["constant"], f"{1e3 * q['no_backlash']['engagement_time_s']:.2f}",
+                 f"{q['no_backlash']['clonk_max_rad_s']:.4f}", "yes" if q["no_backlash"]["verified"] else "no",
+                 f"{q['damped']['clonk_max_rad_s']:.3f} +- {q['damped']['clonk_sem_rad_s']:.3f}",
+                 f"{q['damped']['constant']['clonk_max_rad_s']:.3f} +- {q['damped']['constant']['clonk_sem_rad_s']:.3f}",
+                 f"{q['damped']['margin_se']:+.1f}"] for e in entries if (q := e.get("polished"))]
     verdicts = []
     for e in entries:
-        for key, what in (("no_backlash_optimum", "the no-backlash optimum"), ("search_best", "the search's best")):
-            ev = e[key]
+        for key, what in (("no_backlash_optimum", "the front's no-backlash optimum"),
+                          ("search_best", "the search's best"),
+                          ("polished", "the no-backlash optimum from the search's best")):
+            ev = e.get(key)
             if ev is not None:
                 verdicts.append(f"* {e['constant']}: {what} is {'' if ev['significant'] else 'not '}significantly "
                                 f"quieter ({ev['margin_se']:+.1f} SE)")
@@ -133,37 +174,43 @@ def _markdown(entries: list, model: str, n: int) -> str:
             "fastest member's engagement time; the margin is the constant's mean less the profile's, in combined "
             f"standard errors (significant above {MARGIN_SE:g}).\n\n"
             + report.markdown_table(["constant", "bound [ms]", "constant clonk [rad/s]",
-                                     "no-backlash optimum (margin)", "search best (margin)"], rows)
+                                     "front's no-backlash optimum (margin)", "search best (margin)",
+                                     "no-backlash optimum from the search best (margin)"], rows)
+            + "\nThe no-backlash optimum from the search best without backlash, and with the damped contacts "
+            "(`models/reference_damped_contacts.toml`) against the constant:\n\n"
+            + report.markdown_table(["constant", "no backlash [ms]", "no backlash clonk [rad/s]", "verified",
+                                     "damped clonk [rad/s]", "damped constant [rad/s]", "damped margin [SE]"],
+                                    polished)
             + "\n" + "\n".join(verdicts) + "\n\n![engagement time against clonk](backlash_search.png)\n\n"
             "Data: [backlash_search.csv](backlash_search.csv); profiles in [profiles/](profiles/).\n")
 
 
 def _plot(results, path: Path, model: str) -> None:
     fig, (ax, axp) = plt.subplots(1, 2, figsize=(11, 4.4))
-    for i, (entry, const, optimum, srch) in enumerate(results):
+    for i, (entry, const, optimum, srch, polished) in enumerate(results):
         color = f"C{i}"
         screened = [e for e in srch.screened if e.engagement_time_s <= srch.max_time_s]
         ax.plot([1e3 * e.engagement_time_s for e in screened], [e.clonk_max_rad_s for e in screened], ".",
                 color=color, alpha=0.35, label=f"{entry['constant']}: screened (8 members)" if i == 0 else None)
-        for ev, marker, label in ((const, "s", entry["constant"]), (optimum, "^", "no-backlash optimum"),
-                                  (srch.best, "*", "search best")):
+        for ev, marker, label in ((const, "s", entry["constant"]), (optimum, "^", "front's no-backlash optimum"),
+                                  (srch.best, "*", "search best"), (polished, "P", "no-backlash optimum from it")):
             if ev is None:
                 continue
             ax.errorbar(1e3 * ev.engagement_time_s, ev.clonk_max_rad_s, yerr=ev.clonk_sem_rad_s, fmt=marker,
                         color=color, ms=9 if marker == "*" else 6, capsize=3, label=f"{entry['constant']}: {label}")
-        for ev, ls in ((srch.best, "-"), (optimum, ":")):
+        for ev, ls, label in ((srch.best, "-", "search best"), (polished, "--", "no-backlash optimum from it"),
+                              (optimum, ":", "front's no-backlash optimum")):
             if ev is not None:
                 t = [1e-3 * k for k in range(0, int(1e3 * srch.max_time_s) + 2)]
                 axp.plot([1e3 * x for x in t], [v / 1e6 for v in ev.profile.value(t)], ls, color=color,
-                         label=f"{entry['constant']} bound: {'search best' if ls == '-' else 'no-backlash optimum'}")
-        axp.axhline(entry["pressure_pa"] / 1e6, color=color, lw=0.6, ls="--")
-    ax.axvline(0, color="k", lw=0)
+                         label=f"{entry['constant']} bound: {label}")
+        axp.axhline(entry["pressure_pa"] / 1e6, color=color, lw=0.6, ls="-.")
     ax.set_xlabel("engagement time, slowest member [ms]")
     ax.set_ylabel("clonk max, ensemble mean [rad/s]")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6)
     axp.set_xlabel("time since command [ms]")
-    axp.set_ylabel("line pressure command [MPa] (dashed: the constant)")
+    axp.set_ylabel("line pressure command [MPa] (dash-dot: the constant)")
     axp.grid(alpha=0.3)
     axp.legend(fontsize=6)
     fig.suptitle(f"Backlash model (calibrated contacts), {model}: constant, no-backlash optimum and search best")
