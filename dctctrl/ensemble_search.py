@@ -7,13 +7,13 @@ optimiser of :mod:`dctctrl.ocp` works on the no-backlash model only. This module
 searches a small family of profiles directly on the ensemble mean instead.
 
 Why a release family. With the near-elastic contacts of the calibrated model the
-gear-2 mesh, loaded by the cone torque while the synchronizer slips, springs
-back into its lash when the cone sticks and the torque drops to zero; the
-rattle it starts goes on after lock-up, where the dog teeth couple it to the
-propshaft. A profile that synchronises at a high pressure and then lowers it
-before the cone sticks releases a smaller torque. :func:`release_profile` is
-that shape: ``p_high`` held until ``t_high``, then a ramp at a fraction of the
-rate limit down to ``p_end``, which is held.
+ensemble clonk falls with the engagement time, whatever the profile's shape
+(``docs/optimize.md``, "On the backlash model"), and constant pressure lies on or
+above that trend. So the candidates are shapes that are not constant and that use
+the whole time budget. :func:`release_profile` holds ``p_high`` until ``t_high``,
+then ramps at a fraction of the rate limit down to ``p_end``, which is held.
+:func:`fit_release` chooses ``t_high`` so that each shape engages just within the
+bound.
 
 Selection without bias. The search screens every candidate on members
 ``SCREEN_FIRST ..`` of the ensemble, confirms the best :data:`CONFIRM_TOP` on

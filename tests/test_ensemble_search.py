@@ -2,7 +2,7 @@
 
 The release family, the candidates' bounds, the member sets and the margin are
 checked by hand; the study (``dctctrl run backlash_search``) in quick mode, about
-40 s on two cores (sixteen short backlash runs at the quick tolerances).
+a minute on two cores (short backlash runs at the quick tolerances and a two-iteration polish).
 """
 
 from __future__ import annotations
@@ -73,6 +73,7 @@ def test_margin_in_combined_standard_errors():
     assert S.margin_se(b, a) == pytest.approx(-2.0)
 
 
+@pytest.mark.slow
 def test_quick_study(tmp_path):
     s = B.run(tmp_path, quick=True)
     (entry,) = s["bounds"]
@@ -83,11 +84,14 @@ def test_quick_study(tmp_path):
     assert best["margin_se"] == pytest.approx(
         (entry["constant_eval"]["clonk_max_rad_s"] - best["clonk_max_rad_s"])
         / np.hypot(entry["constant_eval"]["clonk_sem_rad_s"], best["clonk_sem_rad_s"]))
+    polished = entry["polished"]  # the no-backlash optimum from the search's best, with both contact models
+    assert polished["no_backlash"]["solver_status"] and polished["damped"]["members"] == 2
+    assert profiles.load_profile(tmp_path / polished["profile"]).kind == "piecewise_linear"
     # the reported profile reruns from its file, and every evaluation is in the CSV
     prof = profiles.load_profile(tmp_path / entry["profile"])
     assert prof.n_segments >= 1
     with open(tmp_path / "backlash_search.csv", newline="") as fh:
         stages = [r["stage"] for r in csv.DictReader(fh)]
-    assert stages.count("screen") >= 2 and "report" in stages and stages[0] == "constant"
+    assert stages.count("screen") >= 2 and "report" in stages and "polished" in stages and stages[0] == "constant"
     assert (tmp_path / "backlash_search.png").stat().st_size > 0
     assert "significantly" in (tmp_path / "backlash_search.md").read_text()
