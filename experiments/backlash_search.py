@@ -81,8 +81,7 @@ def run(out: Path, quick: bool = False) -> dict:
                  "no_backlash_optimum": None, "search_best": None}
         for key, ev in (("no_backlash_optimum", optimum), ("search_best", srch.best)):
             if ev is not None:
-                entry[key] = {**ev.row(), "margin_se": S.margin_se(ev, const),
-                              "significant": S.margin_se(ev, const) > MARGIN_SE}
+                entry[key] = _versus(ev, const)
         polished = None
         if srch.best is not None:
             toml = out / "profiles" / f"{name}_bound_{srch.best.name}.toml"
@@ -126,13 +125,17 @@ def _polish(p, start, max_time_s: float, const: S.Evaluation, opts, n: int, quic
     studies.log(f"polished: no backlash {1e3 * ver.engagement_time_s:.2f} ms, clonk {ver.clonk_max_rad_s:.4f}; "
                 f"backlash {ev.clonk_max_rad_s:.3f} +- {ev.clonk_sem_rad_s:.3f}; damped {damped.clonk_max_rad_s:.3f} "
                 f"+- {damped.clonk_sem_rad_s:.3f} against {damped_const.clonk_max_rad_s:.3f}")
-    return ev, {**ev.row(), "margin_se": S.margin_se(ev, const), "significant": S.margin_se(ev, const) > MARGIN_SE,
+    return ev, {**_versus(ev, const),
                 "no_backlash": {"engagement_time_s": ver.engagement_time_s, "clonk_max_rad_s": ver.clonk_max_rad_s,
                                 "verified": ver.verified, "solver_status": sol.status},
-                "damped": {**damped.row(), "constant": damped_const.row(),
-                           "margin_se": S.margin_se(damped, damped_const),
-                           "significant": S.margin_se(damped, damped_const) > MARGIN_SE},
+                "damped": {**_versus(damped, damped_const), "constant": damped_const.row()},
                 "profile": str(toml.relative_to(out))}
+
+
+def _versus(ev: S.Evaluation, const: S.Evaluation) -> dict:
+    """``ev``'s row with its margin against ``const`` [combined SE] and whether that is significant."""
+    margin = S.margin_se(ev, const)
+    return {**ev.row(), "margin_se": margin, "significant": margin > MARGIN_SE}
 
 
 def _cell(v):
