@@ -168,8 +168,8 @@ class Plan:
         for variant in self.variants:
             model_variant, overrides = MODEL_VARIANTS[variant]
             for e in self.entries:
-                for k in range(self.members(variant)):
-                    n = self.members(variant)
+                n = self.members(variant)
+                for k in range(n):
                     prof = e.profile if k == 0 else e.profile.scaled(
                         studies.neighbour_factor(e.profile, k, n, self.params.actuator.p_max))
                     case = sweep.Case(self.params.name, self.params.source, sha, model_variant, prof.max_pressure(),
@@ -545,10 +545,6 @@ def table_rows(rows: list[dict]) -> list[list[str]]:
     return out
 
 
-#: How many combined standard errors an optimum's ensemble mean must lie below a constant's (issue 9).
-BACKLASH_MARGIN_SE = 2.0
-
-
 def backlash_checks(rows: list[dict]) -> list[dict]:
     """Each optimal profile's backlash ensembles against the constants that engage no faster.
 
@@ -557,7 +553,7 @@ def backlash_checks(rows: list[dict]) -> list[dict]:
     comparison set (engagement time is the no-backlash one for both: with backlash
     it moves by a few percent). The margin against a constant ``c`` is
     ``(mean_c - mean_opt) / sqrt(sem_c**2 + sem_opt**2)`` [standard errors]: positive
-    when the optimum is quieter, and above :data:`BACKLASH_MARGIN_SE` when it is
+    when the optimum is quieter, and above :data:`dctctrl.studies.SIGNIFICANT_SE` when it is
     significantly so.
 
     Returns
@@ -579,18 +575,18 @@ def backlash_checks(rows: list[dict]) -> list[dict]:
                   and nb[c["name"]]["engagement_time_s"] >= t_opt]
 
         def against(c):
-            se = np.hypot(c["clonk_sem_rad_s"], r["clonk_sem_rad_s"])
-            margin = (c["clonk_max_rad_s"] - r["clonk_max_rad_s"]) / se if se > 0 else float("nan")
+            margin = studies.margin_se(r["clonk_max_rad_s"], r["clonk_sem_rad_s"], c["clonk_max_rad_s"],
+                                       c["clonk_sem_rad_s"])
             return {"name": c["name"], "clonk_max_rad_s": c["clonk_max_rad_s"],
-                    "clonk_sem_rad_s": c["clonk_sem_rad_s"], "margin_se": float(margin)}
+                    "clonk_sem_rad_s": c["clonk_sem_rad_s"], "margin_se": margin}
 
         checks = [against(c) for _, c in sorted(slower, key=lambda tc: tc[0])]
         quietest = min(checks, key=lambda c: c["clonk_max_rad_s"]) if checks else None
         out.append({"name": r["name"], "variant": r["variant"], "clonk_max_rad_s": r["clonk_max_rad_s"],
                     "clonk_sem_rad_s": r["clonk_sem_rad_s"], "nearest": checks[0] if checks else None,
                     "quietest": quietest,
-                    "beats_nearest": bool(checks) and checks[0]["margin_se"] > BACKLASH_MARGIN_SE,
-                    "beats_all": bool(checks) and all(c["margin_se"] > BACKLASH_MARGIN_SE for c in checks)})
+                    "beats_nearest": bool(checks) and checks[0]["margin_se"] > studies.SIGNIFICANT_SE,
+                    "beats_all": bool(checks) and all(c["margin_se"] > studies.SIGNIFICANT_SE for c in checks)})
     return out
 
 
@@ -611,7 +607,7 @@ def backlash_section(checks: list[dict]) -> str:
     return ("\n## Optimal profiles on the backlash model\n\nEach optimal profile's ensemble against the constant "
             "pressures of equal or longer engagement time (no backlash). Margin: the constant's mean less the "
             "optimum's, in combined standard errors; the optimum is significantly quieter above "
-            f"{BACKLASH_MARGIN_SE:g}.\n\n" + report.markdown_table(BACKLASH_CHECK_HEADER, backlash_check_rows(checks))
+            f"{studies.SIGNIFICANT_SE:g}.\n\n" + report.markdown_table(BACKLASH_CHECK_HEADER, backlash_check_rows(checks))
             + "\n")
 
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-import numpy as np
 from scipy.stats import qmc
 
 from dctctrl import profiles, studies
@@ -204,9 +203,8 @@ def search(p, max_time_s: float, variant: str = "backlash", options: Options | N
 
 
 def margin_se(a: Evaluation, b: Evaluation) -> float:
-    """``(b - a) / sqrt(sem_a^2 + sem_b^2)``: how many combined standard errors ``a`` is quieter than ``b``."""
-    se = float(np.hypot(a.clonk_sem_rad_s, b.clonk_sem_rad_s))
-    return (b.clonk_max_rad_s - a.clonk_max_rad_s) / se if se > 0 else float("nan")
+    """How many combined standard errors ``a`` is quieter than ``b`` (:func:`dctctrl.studies.margin_se`)."""
+    return studies.margin_se(a.clonk_max_rad_s, a.clonk_sem_rad_s, b.clonk_max_rad_s, b.clonk_sem_rad_s)
 
 
 __all__ = ["CONFIRM_TOP", "Evaluation", "Search", "candidates", "evaluate", "fit_release", "margin_se",

@@ -840,7 +840,7 @@ def constant_of_time(params: PowertrainParams, time_s: float, rtol: float = TIME
     the sleeve only just traps the gear), the faster side: its time is within the bound.
     Raises :class:`InputError` when ``time_s`` is below the time at ``p_max``.
     """
-    to_lockup = Options(**{**(options or Options()).__dict__, "post_lockup": 1e-6})  # no clonk window needed
+    to_lockup = dataclasses.replace(options or Options(), post_lockup=1e-6)  # no clonk window needed
 
     def time_at(p_pa):
         try:

@@ -154,6 +154,17 @@ def spread(values) -> dict:
     return {"n": int(v.size), "mean": float(v.mean()), "std": sd, "sem": float(sd / np.sqrt(v.size))}
 
 
+#: Combined standard errors beyond which one ensemble mean is significantly below another (issue 9).
+SIGNIFICANT_SE = 2.0
+
+
+def margin_se(mean: float, sem: float, other_mean: float, other_sem: float) -> float:
+    """How many combined standard errors ``mean`` lies below ``other_mean``:
+    ``(other_mean - mean) / sqrt(sem**2 + other_sem**2)`` (NaN when both SEMs are zero)."""
+    se = float(np.hypot(sem, other_sem))
+    return (other_mean - mean) / se if se > 0 else float("nan")
+
+
 def predictability(a: Result, b: Result, level_fraction: float = 0.05) -> metrics.Divergence:
     """Separation of two runs' propshaft element speeds (rigid body removed) after ``a``'s lock-up.
 

@@ -42,8 +42,6 @@ from dctctrl.resources import package_dir
 #: The constant pressures searched against [Pa] (the fast end, where the rattle is loudest).
 PRESSURES_PA = (10e6, 5e6, 3e6)
 VARIANT = "backlash"
-#: Significance of a margin, in combined standard errors (issue 9).
-MARGIN_SE = 2.0
 
 
 def shipped_optimum(p, max_time_s: float):
@@ -100,7 +98,7 @@ def run(out: Path, quick: bool = False) -> dict:
     entries = [e for e, *_ in results]
     (out / "backlash_search.md").write_text(_markdown(entries, p.name, n_report))
     return {"model": p.name, "variant": VARIANT, "quick": quick, "options": studies.options_dict(opts),
-            "margin_se": MARGIN_SE, "bounds": entries}
+            "margin_se": studies.SIGNIFICANT_SE, "bounds": entries}
 
 
 def _polish(p, start, max_time_s: float, const: S.Evaluation, opts, n: int, quick: bool, out: Path, name: str):
@@ -135,7 +133,7 @@ def _polish(p, start, max_time_s: float, const: S.Evaluation, opts, n: int, quic
 def _versus(ev: S.Evaluation, const: S.Evaluation) -> dict:
     """``ev``'s row with its margin against ``const`` [combined SE] and whether that is significant."""
     margin = S.margin_se(ev, const)
-    return {**ev.row(), "margin_se": margin, "significant": margin > MARGIN_SE}
+    return {**ev.row(), "margin_se": margin, "significant": margin > studies.SIGNIFICANT_SE}
 
 
 def _cell(v):
@@ -175,7 +173,7 @@ def _markdown(entries: list, model: str, n: int) -> str:
             f"Backlash model, calibrated contacts; every figure is the mean +- SEM over the {n} members 0..{n - 1} "
             "(the ensemble of dctctrl compare), which the search's selection did not see. Bound: the constant's "
             "fastest member's engagement time; the margin is the constant's mean less the profile's, in combined "
-            f"standard errors (significant above {MARGIN_SE:g}).\n\n"
+            f"standard errors (significant above {studies.SIGNIFICANT_SE:g}).\n\n"
             + report.markdown_table(["constant", "bound [ms]", "constant clonk [rad/s]",
                                      "front's no-backlash optimum (margin)", "search best (margin)",
                                      "no-backlash optimum from the search best (margin)"], rows)
