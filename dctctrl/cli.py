@@ -414,10 +414,9 @@ def _optimal_profiles(p: params.PowertrainParams, quick: bool) -> list:
     from dctctrl import ocp, optimize
     from dctctrl.resources import package_dir
 
-    digest = optimize.model_digest(p)
     saved = RESULTS_DIR / "optimize" / f"{p.name}-no-backlash" / "front.json"
     for path in (saved, package_dir("dctctrl.controllers") / "optimal" / p.name / "front.json"):
-        found = _read_front(path, p, digest, quick)
+        found = _read_front(path, p, quick)
         if found is not None:
             return found
     print(f"no saved optimal front for {p.name}: computing one optimum at constant 5 MPa's engagement time "
@@ -428,26 +427,19 @@ def _optimal_profiles(p: params.PowertrainParams, quick: bool) -> list:
     points = ocp.front(p, [five["engagement_time_s"]])
     with report.results_folder(saved.parent) as tmp:
         optimize.write(p, points, bases, tmp, saved.parent)
-    return _read_front(saved, p, digest, quick) or []
+    return _read_front(saved, p, quick) or []
 
 
-def _read_front(path: Path, p: params.PowertrainParams, digest: str, quick: bool) -> list | None:
+def _read_front(path: Path, p: params.PowertrainParams, quick: bool) -> list | None:
     """The optimal profiles of the front file ``path``, or None if it is absent or of other parameter values."""
     from dctctrl import optimize
     from dctctrl.compare import OptimalProfile
 
-    if not path.is_file():
+    points = optimize.current_front(path, p)
+    if points is None:
         return None
-    data = optimize.read_front(path, p)
-    if data.get("model_sha256", digest) != digest:
-        return None  # computed for other parameter values of this model name: stale
-    out = []
-    for point in data["front"][:1] if quick else data["front"]:
-        toml = Path(point["profile"])
-        if not toml.is_absolute() and (path.parent / toml).is_file():
-            toml = path.parent / toml
-        out.append(OptimalProfile(f"optimal_{toml.stem}", toml, point["verified"]))
-    return out
+    return [OptimalProfile(f"optimal_{pt['profile'].stem}", pt["profile"], pt["verified"])
+            for pt in (points[:1] if quick else points)]
 
 
 def cmd_optimize(args) -> None:

@@ -134,12 +134,17 @@ def integrate_chunk(fns, x, params, t: float, t_stop: float, grid: OutputGrid, l
     """
     nb = grid.samples(t, t_stop, fns.chunk)
     p_t = np.concatenate([params, [t]])
-    X, Q = fns.integ.grid(x, p_t, nb)
     tg = t + grid.dt_out * np.arange(1, nb + 1)
     brk = grid.next_break(t)
-    if brk is not None and brk < tg[-1] - 1e-15:
+    k = int(np.searchsorted(tg, brk)) if brk is not None and brk < tg[-1] - 1e-15 else nb
+    # a stage without guards takes its whole horizon as one chunk (the engaged stage: the
+    # post-lockup window), so its grid stops at the breakpoint instead of running past it
+    if k == 0 and not fns.has_guards:
+        X, Q = np.empty((x.size, 0)), np.empty((3, 0))
+    else:
+        X, Q = fns.integ.grid(x, p_t, nb if fns.has_guards else k)
+    if k < nb:
         # stop the chunk exactly at a profile breakpoint
-        k = int(np.searchsorted(tg, brk))
         xb, qb = fns.integ.advance(x, p_t, brk - t)
         X, Q = np.column_stack([X[:, :k], xb]), np.column_stack([Q[:, :k], qb])
         tg = np.concatenate([tg[:k], [brk]])

@@ -201,19 +201,20 @@ def compiled(*fns: ca.Function) -> list[ca.Function]:
     return [ca.external(f.name(), lib) for f in fns]
 
 
-def _compiled_integrator(F: ca.Function, name: str, t0: float, grid, opts: dict) -> ca.Function:
-    """CVODES as ``F`` but on compiled ``dae``, ``daeF``, ``jacF`` and ``quadF``.
+def _compiled_dae(F: ca.Function) -> ca.Function | None:
+    """A compiled DAE for CVODES integrators like ``F``: its ``dae``, ``daeF``, ``jacF`` and ``quadF`` as C.
 
     CasADi's integrator asks its DAE function for those by name; an external
     function serves them from its library, so the compiled ones are used.
+    ``None`` (with a warning) when there is no compiler or compiling fails.
     """
     fns = [F.get_function(n) for n in ("dae", "daeF", "jacF", "quadF")]
     try:
         lib = compiled_library(fns)
     except SolverError as exc:
-        warnings.warn(f"{exc}; CVODES runs on CasADi's virtual machine", RuntimeWarning, stacklevel=3)
-        return F
-    return ca.integrator(name, "cvodes", ca.external("dae", str(lib)), t0, grid, opts)
+        warnings.warn(f"{exc}; CVODES runs on CasADi's virtual machine", RuntimeWarning, stacklevel=4)
+        return None
+    return ca.external("dae", str(lib))
 
 
 #: (our key, CasADi statistic) of the statistics CasADi accumulates over all calls of one buffer
@@ -263,29 +264,53 @@ class _Call:
             self._seen[name] = s[name]
 
 
+#: Output grids one stage integrator keeps (its full chunk and the shorter ones it was asked for).
+MAX_GRIDS = 32
+
+
 class _CvodesStage:
     def __init__(self, ode, dt_out, chunk, opts, compiled=False):
-        grid = dt_out * np.arange(1, chunk + 1)
-        F = ca.integrator(f"F_{ode.name}", "cvodes", {"x": ode.x, "p": ode.p, "t": ode.t, "ode": ode.ode,
-                                                      "quad": ode.quad}, 0.0, grid, opts)
+        self.dt_out, self.chunk, self.opts = dt_out, chunk, opts
+        dae = {"x": ode.x, "p": ode.p, "t": ode.t, "ode": ode.ode, "quad": ode.quad}
         tau, h = ca.SX.sym("tau"), ca.SX.sym("h")
         scaled = {"x": ode.x, "p": ca.vertcat(ode.p, h), "t": tau,
                   "ode": h * ca.substitute(ode.ode, ode.t, h * tau), "quad": h * ca.substitute(ode.quad, ode.t, h * tau)}
+        self.name, self._dae = ode.name, dae
+        F = self._integrator(chunk)
         Fh = ca.integrator(f"Fh_{ode.name}", "cvodes", scaled, 0.0, 1.0, opts)
         if compiled:
-            F = _compiled_integrator(F, f"F_{ode.name}", 0.0, grid, opts)
-            Fh = _compiled_integrator(Fh, f"Fh_{ode.name}", 0.0, 1.0, opts)
+            self._dae = _compiled_dae(F) or dae
+            F = self._integrator(chunk)
+            Fh = ca.integrator(f"Fh_{ode.name}", "cvodes", _compiled_dae(Fh) or scaled, 0.0, 1.0, opts)
         self.F, self.Fh = F, Fh
-        self._grid, self._advance = _Call(F), _Call(Fh)
+        self._grids, self._advance = {chunk: _Call(F)}, _Call(Fh)
         self.stats = new_stats()
+
+    def _integrator(self, nb: int) -> ca.Function:
+        """CVODES on the stage's DAE with output samples ``dt_out, 2 dt_out, .., nb dt_out``."""
+        return ca.integrator(f"F{'' if nb == self.chunk else nb}_{self.name}", "cvodes", self._dae, 0.0,
+                             self.dt_out * np.arange(1, nb + 1), self.opts)
 
     def reset(self):
         """Zero the counters in ``stats``."""
         self.stats = new_stats()
 
     def grid(self, x, p, nb):
-        self._grid(x, p, self.stats)
-        return self._grid.xf[:, :nb].copy(), self._grid.qf[:, :nb].copy()
+        """The states and quadratures on the first ``nb`` samples, integrated to the last of them only.
+
+        A grid of ``chunk`` samples serves a full chunk; a shorter one (a stage that ends
+        at a profile breakpoint or at the horizon) has its own integrator, built once:
+        CVODES integrates to the end of its grid, and the engaged stage's grid is the
+        whole post-lockup window, so integrating it to serve a few milliseconds before a
+        breakpoint multiplied that stage's cost by the breakpoints after lock-up.
+        """
+        call = self._grids.get(nb)
+        if call is None:
+            if len(self._grids) >= MAX_GRIDS:
+                self._grids = {self.chunk: self._grids[self.chunk]}
+            call = self._grids[nb] = _Call(self._integrator(nb))
+        call(x, p, self.stats)
+        return call.xf.copy(), call.qf.copy()
 
     def advance(self, x, p, h):
         self._advance(x, np.concatenate([p, [h]]), self.stats)

@@ -71,6 +71,32 @@ def read_front(path: Path, p: params.PowertrainParams) -> dict:
     return data
 
 
+def point_profile(path: Path, point: dict) -> Path:
+    """The profile TOML of a point of the front file ``path``: a relative path is taken from the file's folder."""
+    toml = Path(point["profile"])
+    return toml if toml.is_absolute() else path.parent / toml
+
+
+def current_front(path: Path, p: params.PowertrainParams) -> list[dict] | None:
+    """The points of the saved front ``path`` of model ``p``, each ``profile`` resolved (:func:`point_profile`).
+
+    ``None`` when the file is absent or was computed for other parameter values of the
+    model (its ``model_sha256`` differs from :func:`model_digest`; a file without one is
+    taken as current).
+
+    Raises
+    ------
+    InputError
+        As :func:`read_front`.
+    """
+    if not path.is_file():
+        return None
+    data = read_front(path, p)
+    if data.get("model_sha256", model_digest(p)) != model_digest(p):
+        return None
+    return [{**point, "profile": point_profile(path, point)} for point in data["front"]]
+
+
 def profile_name(point: ocp.FrontPoint) -> str:
     return f"T{point.max_time_s * 1e3:.2f}ms"
 

@@ -45,17 +45,13 @@ VARIANT = "backlash"
 
 
 def shipped_optimum(p, max_time_s: float):
-    """The shipped front's optimal profile for the bound closest to ``max_time_s`` [s], or None."""
-    path = package_dir("dctctrl.controllers") / "optimal" / p.name / "front.json"
-    if not path.is_file():
+    """``(name, profile)`` of the shipped front's verified optimum for the bound within 1% of ``max_time_s`` [s],
+    or None (no such point, or a front of other parameter values)."""
+    points = optimize.current_front(package_dir("dctctrl.controllers") / "optimal" / p.name / "front.json", p)
+    point = min(points or [], key=lambda q: abs(q["max_time_s"] - max_time_s), default=None)
+    if point is None or abs(point["max_time_s"] - max_time_s) > 0.01 * max_time_s or not point["verified"]:
         return None
-    data = optimize.read_front(path, p)
-    if data.get("model_sha256") != optimize.model_digest(p) or not data["front"]:
-        return None
-    point = min(data["front"], key=lambda q: abs(q["max_time_s"] - max_time_s))
-    if abs(point["max_time_s"] - max_time_s) > 0.01 * max_time_s or not point["verified"]:
-        return None
-    return f"optimal_T{1e3 * point['max_time_s']:.2f}ms", profiles.load_profile(path.parent / point["profile"])
+    return f"optimal_T{1e3 * point['max_time_s']:.2f}ms", profiles.load_profile(point["profile"])
 
 
 def run(out: Path, quick: bool = False) -> dict:

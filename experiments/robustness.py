@@ -69,7 +69,7 @@ from dctctrl.profiles import Profile
 from dctctrl.resources import package_dir
 from dctctrl.simulate import Options, Simulator
 from dctctrl.ocp import TIME_RTOL, Bisection, bisect_pressure, dominates
-from dctctrl.optimize import read_front as front_reader
+from dctctrl.optimize import point_profile, read_front
 
 #: The optimum is a no-backlash result (its clonk is the Gramian's), so it is judged on that model.
 VARIANT = "no-backlash"
@@ -207,7 +207,7 @@ def front_optimum(p: params.PowertrainParams, front_path: Path, reference_time_s
     if not front_path.is_file():
         raise InputError(f"{front_path}: no saved front for model {p.name!r}; run dctctrl optimize first or "
                          "pass the optimum's profile TOML")
-    data = front_reader(front_path, p)
+    data = read_front(front_path, p)
     if data.get("variant") != VARIANT:
         raise InputError(f"{front_path}: variant = {data.get('variant')!r}, expected {VARIANT!r}")
     for i, point in enumerate(data["front"]):
@@ -218,8 +218,7 @@ def front_optimum(p: params.PowertrainParams, front_path: Path, reference_time_s
     if not verified:
         raise InputError(f"{front_path}: no verified point in the front")
     point = min(verified, key=lambda q: abs(q["engagement_time_s"] - reference_time_s))
-    toml = Path(point["profile"])
-    return (toml if toml.is_absolute() else front_path.parent / toml), point
+    return point_profile(front_path, point), point
 
 
 def _rel(x: float, x0: float) -> float:

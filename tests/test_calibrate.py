@@ -72,7 +72,8 @@ def test_reference_fit_is_recovered_from_the_literature_start(ref):
 
 def test_backlash_step_reproduces_the_committed_reference(ref, tmp_path):
     """Step 2 of models/README.md from step 1's file: the backlash column with the no-backlash column kept
-    reproduces every committed value, 16+ of the 20 modes within 5% and the no-backlash column within 0.1%.
+    reproduces every committed value (a gear pair's two bearing masses up to their order), 16+ of the 20 modes
+    within 5% and the no-backlash column within 0.1%.
 
     Step 1's file holds 6 significant digits, as ``--save-model`` writes it; the bearing masses of a gear
     pair are nearly interchangeable in the backlash modes, so the start must be that file, not the
@@ -92,7 +93,14 @@ def test_backlash_step_reproduces_the_committed_reference(ref, tmp_path):
     assert all(abs(r["deviation"]) <= 1e-3 for r in res.keep_table)
     ref_flat = params.flat(ref)
     for n in BACKLASH_FIT:
+        if ".bearing_mass_" in n:
+            continue
         assert res.final[n] == pytest.approx(ref_flat[n], rel=1e-3), n
+    # a gear pair's two bearing masses are interchangeable in the modes: which one takes which value
+    # depends on the rounding of the fit (scipy 1.17 lands gear 2 on the mirror of the committed pair)
+    for g in {n.split(".")[0] for n in BACKLASH_FIT if ".bearing_mass_" in n}:
+        pair = [f"{g}.bearing_mass_gear", f"{g}.bearing_mass_pinion"]
+        assert sorted(res.final[n] for n in pair) == pytest.approx(sorted(ref_flat[n] for n in pair), rel=1e-3), g
 
 
 def test_fitted_values_stay_within_bounds(ref):

@@ -105,7 +105,7 @@ def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
 
 def test_shipped_front_is_of_the_reference_model_and_reproduces():
     """controllers/optimal/reference/: computed for the reference parameter values (digest), and every optimum
-    re-simulated from its TOML engages exactly when the front says; the verified flags follow the 2%/10% rule."""
+    re-simulated from its TOML engages when the front says (to 1e-6); the verified flags follow the 2%/10% rule."""
     from dctctrl import optimize
     from dctctrl.resources import package_dir
 
@@ -116,7 +116,9 @@ def test_shipped_front_is_of_the_reference_model_and_reproduces():
     for pt in data["front"]:
         prof = profiles.load_profile(folder / pt["profile"])
         res = Simulator(REF, prof).run(+1)
-        assert res.engagement_time_s == pt["engagement_time_s"]
+        # not to the bit: on another platform (libm, BLAS) the same run locates lock-up up to 2e-7
+        # relative away (measured: 18.753652 against 18.753649 ms), far inside verification's 2%
+        assert res.engagement_time_s == pytest.approx(pt["engagement_time_s"], rel=1e-6, abs=0)
         assert res.engagement_time_s <= pt["max_time_s"] * (1 + 1e-4)
         pred = pt["predicted"]
         ok = (abs(pt["engagement_time_s"] / pred["engagement_time_s"] - 1) <= ocp.TIME_TOL

@@ -230,3 +230,41 @@ def test_one_simulator_runs_other_profiles_bit_for_bit(ref):
         sim.run(+1, profile=ramp)
     with pytest.raises(InputError, match="p_max"):
         sim.run(+1, profile=profiles.constant(ref.actuator.p_max * 1.01))
+
+
+def test_a_short_grid_integrates_to_its_last_sample_only():
+    """``grid(x, p, nb)`` of CVODES: the exact damped oscillator on ``nb`` samples, at a fraction of the steps
+    of the stage's full chunk (it must not integrate the rest of the chunk and drop it)."""
+    x, p, t = ca.SX.sym("x", 2), ca.SX.sym("p", 1), ca.SX.sym("t")
+    w, zeta = 2 * np.pi * 2000.0, 0.05  # [rad/s], [-]
+    ode = integrators.StageODE("osc", x, p, t, ca.vertcat(x[1], -w ** 2 * x[0] - 2 * zeta * w * x[1]),
+                               ca.vertcat(x[0] ** 2, 0, 0))
+    stage = integrators.Cvodes().build(ode, 1e-5, 1000, 1e-10, 1e-12)
+    X_full, _ = stage.grid(np.array([1.0, 0.0]), np.zeros(1), 1000)
+    full_steps = stage.stats["steps"]
+    stage.reset()
+    X, _ = stage.grid(np.array([1.0, 0.0]), np.zeros(1), 50)
+    tt = 1e-5 * np.arange(1, 51)
+    wd = w * np.sqrt(1 - zeta ** 2)
+    exact = np.exp(-zeta * w * tt) * (np.cos(wd * tt) + zeta * w / wd * np.sin(wd * tt))
+    assert X.shape == (2, 50)
+    assert np.max(np.abs(X[0] - exact)) < 1e-8
+    assert np.max(np.abs(X - X_full[:, :50])) < 1e-8
+    assert stage.stats["steps"] < 0.2 * full_steps
+
+
+def test_breakpoints_after_lockup_do_not_multiply_the_engaged_stage(ref):
+    """A command that ramps down in five segments after lock-up: the engaged stage integrates the window once
+    (its steps within 2x of the same command with one segment there), with the same clonk to the tolerance
+    (CVODES restarts at every breakpoint: 5e-5 apart at rtol 1e-7)."""
+    t_lock = Simulator(ref, profiles.constant(5e6), options=FAST).run(+1).engagement_time_s
+    one = profiles.piecewise_linear([0.0, t_lock + 1e-3, t_lock + 0.03], [5e6, 5e6, 1e6])
+    knots = np.linspace(t_lock + 1e-3, t_lock + 0.03, 6)
+    five = profiles.piecewise_linear([0.0, *knots], [5e6, *np.linspace(5e6, 1e6, 6)])
+    assert five.n_segments == one.n_segments + 4
+    res = {}
+    for name, prof in (("one", one), ("five", five)):
+        r = Simulator(ref, prof, options=FAST).run(+1)
+        res[name] = (r.solver_stats["stages"]["engaged"]["steps"], r.clonk().max_rad_s)
+    assert res["five"][0] < 2 * res["one"][0], res
+    assert res["five"][1] == pytest.approx(res["one"][1], rel=1e-3)
