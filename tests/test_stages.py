@@ -1,6 +1,7 @@
 """The stage table: guards, resets and transfers as CasADi functions, and profiles that stick and slip."""
 
 import itertools
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -113,8 +114,9 @@ def _grid_profiles(levels: int):
 def _engages(ref, variant, profs) -> set:
     """Run each profile; assert it engages with a closed energy audit; return the stages visited."""
     visited, sims = set(), {}
+    to_lockup = replace(FAST, post_lockup=2e-3)  # the subject is the cone phases, not the clonk window
     for prof in profs:
-        sim = sims.setdefault(prof.n_segments, Simulator(ref, prof, variant, FAST))
+        sim = sims.setdefault(prof.n_segments, Simulator(ref, prof, variant, to_lockup))
         r = sim.run(+1, profile=prof)
         assert r.stages[-1]["name"] == "engaged", prof.describe()
         a = r.audit
