@@ -467,7 +467,8 @@ def cmd_optimize(args) -> None:
 
         points = ocp.front(p, bounds, tc, progress=progress, verbose=args.verbose, max_iter=args.max_iter,
                            constants={b["engagement_time_s"]: b["pressure_pa"] for b in bases},
-                           workers=args.workers)
+                           workers=args.workers, max_second_bump=args.max_second_bump,
+                           max_sleeve_force_n=args.max_sleeve_force)
         bar.n = bar.total
         bar.refresh()
     with report.results_folder(out) as tmp:
@@ -632,6 +633,11 @@ def make_parser() -> argparse.ArgumentParser:
                     help="N bounds spaced between constant 10 MPa's and 1 MPa's engagement times (default: the "
                     "engagement times of constant 1, 2, 3, 4, 5 and 10 MPa)")
     sp.add_argument("--knots", type=_positive_int, default=20, help="knots of the piecewise-linear command (default 20)")
+    sp.add_argument("--max-second-bump", type=_positive_float, default=None, metavar="R",
+                    help="also bound the second-bump ratio (peak sleeve force in dog indexing over the peak in "
+                    "blocking) by R, e.g. 0.333 (the industry's target)")
+    sp.add_argument("--max-sleeve-force", type=_positive_float, default=None, metavar="N",
+                    help="also bound the peak sleeve axial force up to lock-up [N]")
     sp.add_argument("--max-iter", type=_positive_int, default=40,
                     help="trust-region iterations per start (default 40)")
     sp.add_argument("--workers", type=_positive_int, default=2,

@@ -49,7 +49,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import minimize
 
-from dctctrl import measures, profiles
+from dctctrl import measures, metrics, profiles
 from dctctrl.errors import InputError, SolverError
 from dctctrl.gramian import ClonkGramian, clonk_gramian
 from dctctrl.params import PowertrainParams
@@ -77,12 +77,20 @@ class Objective:
         [rad/s]
     weight : float
         [rad/s per s]
+    max_second_bump : float or None
+        Optional bound on the second-bump ratio [-]: the peak sleeve axial force in dog
+        indexing at most this times the peak in blocking (:func:`dctctrl.measures.second_bump_ratio`;
+        the industry's target is 1/3).
+    max_sleeve_force_n : float or None
+        Optional bound on the peak sleeve axial force from the command to lock-up [N].
     """
 
     kind: str = "clonk"
     max_time_s: float | None = None
     max_clonk_rad_s: float | None = None
     weight: float = 0.0
+    max_second_bump: float | None = None
+    max_sleeve_force_n: float | None = None
 
     def __post_init__(self):
         if self.kind not in ("clonk", "time", "weighted"):
@@ -90,6 +98,31 @@ class Objective:
         need = {"clonk": "max_time_s", "time": "max_clonk_rad_s"}.get(self.kind)
         if need and not (isinstance(getattr(self, need), (int, float)) and getattr(self, need) > 0):
             raise InputError(f"objective {self.kind!r} needs {need} > 0, got {getattr(self, need)!r}")
+        for name in ("max_second_bump", "max_sleeve_force_n"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InputError(f"objective bound {name} must be a finite number > 0, got {v!r}")
+
+    @property
+    def force_bounds(self) -> bool:
+        """Whether the objective bounds the sleeve force (second-bump ratio or peak)."""
+        return self.max_second_bump is not None or self.max_sleeve_force_n is not None
+
+    def force_excess_n(self, forces: dict | None) -> list:
+        """``[(name, excess [N])]`` of each force bound, positive where it is violated.
+
+        ``forces`` maps :data:`FORCE_WINDOWS` names to their :class:`_Peak` (:func:`force_peaks`).
+        The second bump reads ``F_dog - r F_blocking`` (no excess without both stages).
+        """
+        out = []
+        if self.max_second_bump is not None:
+            f_b, f_d = (forces or {}).get("blocking"), (forces or {}).get("dog_indexing")
+            out.append(("second_bump", 0.0 if f_b is None or f_d is None
+                        else f_d.value_n - self.max_second_bump * f_b.value_n))
+        if self.max_sleeve_force_n is not None:
+            f = (forces or {}).get("engagement")
+            out.append(("sleeve_force", 0.0 if f is None else f.value_n - self.max_sleeve_force_n))
+        return out
 
 
 # ----------------------------------------------------------------- transcription
@@ -215,6 +248,44 @@ class _Shot:
     z: np.ndarray | None = field(default=None, repr=False)  # [dx; dp; 1] of the Gramian at lock-up
     dz: np.ndarray | None = field(default=None, repr=False)  # (nz, n)
     result: Result | None = field(default=None, repr=False)  # the simulation, for the sensitivities
+    forces: dict | None = None  # FORCE_WINDOWS name -> _Peak
+    d_forces: dict | None = None  # FORCE_WINDOWS name -> (n,) [N per unit of scaled knot]
+
+
+#: Windows of the sleeve-force bounds: name -> the stages whose span (:func:`dctctrl.metrics.stage_window`)
+#: it covers; ``None``: the whole engagement, from the command to lock-up.
+FORCE_WINDOWS = {"blocking": ("blocking",), "dog_indexing": ("dog_indexing",), "engagement": None}
+
+
+@dataclass(frozen=True)
+class _Peak:
+    """The peak ``|F_axial|`` of one window: its value [N], the sign of ``F_axial`` there, its sample time [s]."""
+
+    value_n: float
+    sign: float
+    t_s: float
+
+
+def force_peaks(res: Result) -> dict:
+    """The peak sleeve axial force of every :data:`FORCE_WINDOWS` window of ``res`` that took time.
+
+    Peaks over the recorded samples, which include the states at every event, so the
+    values are those :func:`dctctrl.measures.second_bump_ratio` divides.
+    """
+    t, F = res.t, np.asarray(res.signals["F_axial"])
+    took_time = {s["name"] for s in res.stages if s["end_s"] > s["start_s"]}
+    out = {}
+    for name, stages in FORCE_WINDOWS.items():
+        if stages is None:
+            a, b = 0.0, res.lockup["t_s"]
+        elif all(st in took_time for st in stages):
+            a, b = metrics.stage_window(res.stages, *stages)
+        else:
+            continue
+        idx = np.flatnonzero((t >= a) & (t <= b))
+        i = idx[np.argmax(np.abs(F[idx]))]
+        out[name] = _Peak(float(abs(F[i])), float(np.sign(F[i]) or 1.0), float(t[i]))
+    return out
 
 
 class EngagementOCP:
@@ -260,6 +331,7 @@ class EngagementOCP:
         self._sens_args = (flat, throttle)
         self._sens_tight: dict = {}  # built when CVODES fails at the transcription's tolerances
         self._jac = {}
+        self._force_fns: dict = {}
         self._cache: dict = {}
         self._stage_index = [i for i, name in enumerate(self.table.p_names) if name.startswith("stage.")]
         self.gramian: ClonkGramian | None = None
@@ -309,11 +381,25 @@ class EngagementOCP:
     def _f(self, stage: str, x, u, p) -> np.ndarray:
         return np.asarray(self.table.stages[stage].model.f(x, u, p)).ravel()
 
-    def shoot(self, P: np.ndarray, derivatives: bool = True) -> _Shot:
+    def _force(self, stage: str, x, u, p, dx, du, dp) -> tuple[float, np.ndarray]:
+        """``F_axial`` of ``stage`` at ``(x, u, p)`` [N] and its derivative for the seeds ``dx, du, dp``."""
+        if stage not in self._force_fns:
+            st = self.table.stages[stage]
+            m = st.model
+            F = st.output_expr[st.output_names.index("F_axial")]
+            self._force_fns[stage] = ca.Function(f"force_{stage}", [m.x_sym, m.u_sym, m.p_sym],
+                                                 [F, ca.jacobian(F, m.x_sym), ca.jacobian(F, m.u_sym),
+                                                  ca.jacobian(F, m.p_sym)])
+        F, F_x, F_u, F_p = (np.asarray(v) for v in self._force_fns[stage](x, u, p))
+        return float(F.ravel()[0]), (F_x @ dx + F_u @ du + F_p @ dp).ravel()
+
+    def shoot(self, P: np.ndarray, derivatives: bool = True, forces: bool = False) -> _Shot:
         """Shoot the phases for the scaled knots ``P``: lock-up time and clonk^2, and their derivatives.
 
         One simulation per knot vector: IPOPT asks for the values and then the Jacobian at
-        the same point, and the sensitivities reuse the run kept with the values.
+        the same point, and the sensitivities reuse the run kept with the values. The
+        sleeve-force peaks (:func:`force_peaks`) come with every shot; ``forces`` adds
+        their derivatives to the others.
         """
         key = np.asarray(P, float).tobytes()
         shot = self._cache.get(key)
@@ -323,23 +409,33 @@ class EngagementOCP:
             tr = res.transitions
             z = G.z(tr[-1]["x_next"], tr[-1]["p_next"])
             csq = np.einsum("i,kij,j->k", z, G.W, z) / G.window
-            shot = _Shot(tr[-1]["t_s"], csq, [(e["source"], e["guard"]) for e in tr], z=z, result=res)
+            shot = _Shot(tr[-1]["t_s"], csq, [(e["source"], e["guard"]) for e in tr], z=z, result=res,
+                         forces=force_peaks(res))
             if len(self._cache) > 16:
                 self._cache.clear()
             self._cache[key] = shot
-        if derivatives and shot.d_t_lock is None:
+        if derivatives and (shot.d_t_lock is None or (forces and shot.d_forces is None)):
             G = self.gramian
-            dx_lock, dp_lock, dt_lock = self._sensitivities(P, shot.result)
+            probes = sorted({pk.t_s for pk in shot.forces.values()}) if forces else []
+            dx_lock, dp_lock, dt_lock, found = self._sensitivities(P, shot.result, probes)
             dz = np.vstack([dx_lock, dp_lock[self._stage_index], np.zeros((1, self.n))])
             shot.d_t_lock, shot.dz = dt_lock, dz
             shot.d_clonk_sq = 2.0 * np.einsum("i,kij,jn->kn", shot.z, G.W, dz) / G.window
+            if forces:
+                # at an event time several states share the sample time (before and after each transition):
+                # the derivative is that of the one whose force is the sample's
+                none = [(0.0, np.zeros(self.n))]  # a window without force: nothing to move
+                shot.d_forces = {name: pk.sign * min(found[pk.t_s] or none,
+                                                     key=lambda c: abs(abs(c[0]) - pk.value_n))[1]
+                                 for name, pk in shot.forces.items()}
         return shot
 
-    def _advance(self, stage: str, t0: float, args) -> np.ndarray:
-        """One phase's sensitivities; at 100x tighter tolerances where CVODES fails at the transcription's."""
+    def _advance(self, stage: str, t0: float, args) -> tuple[np.ndarray, np.ndarray]:
+        """One phase's end state and sensitivities; at 100x tighter tolerances where CVODES fails at the
+        transcription's."""
         try:
             with _native_stderr_muted():
-                return np.asarray(self._sens[stage].F(*args)[1])
+                return tuple(np.asarray(v) for v in self._sens[stage].F(*args))
         except RuntimeError:
             pass
         if stage not in self._sens_tight:
@@ -347,15 +443,22 @@ class EngagementOCP:
                                                         1e-2 * self.tc.rtol, 1e-2 * self.tc.atol)
         try:
             with _native_stderr_muted():
-                return np.asarray(self._sens_tight[stage].F(*args)[1])
+                return tuple(np.asarray(v) for v in self._sens_tight[stage].F(*args))
         except RuntimeError:
             raise SolverError(f"the sensitivities of stage {stage} (from t = {t0:.6f} s) failed in CVODES at "
                               f"rtol {self.tc.rtol:g} and {1e-2 * self.tc.rtol:g}; try another warm start or "
                               "--knots") from None
 
-    def _sensitivities(self, P: np.ndarray, res: Result) -> tuple[np.ndarray, np.ndarray]:
-        """d(state after lock-up)/dP (nx, n), d(its parameter vector)/dP and d(lock-up time)/dP (n,)."""
+    def _sensitivities(self, P: np.ndarray, res: Result, probes=()) -> tuple:
+        """d(state after lock-up)/dP (nx, n), d(its parameter vector)/dP, d(lock-up time)/dP (n,), and the
+        sleeve force at the ``probes`` times.
+
+        The last is ``{t: [(F_axial [N], dF/dP (n,)), ...]}``: inside a phase the force at that
+        fixed time, from the phase's sensitivities integrated to it; at an event time the
+        force before and after each transition there, with the event time moving.
+        """
         q = np.asarray(self._q(P)).ravel()
+        found = {t: [] for t in probes}
         prof = self.profile(P)
         n = self.n
         dq = self._dq  # (nq, n)
@@ -366,14 +469,27 @@ class EngagementOCP:
         t0, stage = 0.0, st0
         for e in res.transitions:
             H = e["t_s"] - t0
+            iu = self.table.stages[stage].model.input_names.index("p_L")
+            for tp in probes:
+                if t0 < tp < e["t_s"]:
+                    # a sample inside the phase: the output grid restarts at every event and at every knot, so
+                    # the sample sits a fixed delay after the phase start (and moves with it, as the transient
+                    # it samples does) unless a knot came in between (then at a fixed time)
+                    fixed = bool(np.any((self.times > t0) & (self.times <= tp)))
+                    dt_p = np.zeros(n) if fixed else dt
+                    par = np.concatenate([p, q, [t0, tp - t0]])
+                    seed = np.vstack([dp, dq, dt[None, :], (dt_p - dt)[None, :]])
+                    x_p, dx_p = self._advance(stage, t0, (x, par, dx, seed))
+                    du_p = np.zeros((e["u"].size, n))
+                    du_p[iu] = _hat_weights(self.times, tp) * P_SCALE + _slope(prof, tp) * dt_p
+                    found[tp].append(self._force(stage, x_p, self.sim.stages[stage].inputs(tp, q), p, dx_p, du_p, dp))
             if H > 0:
                 par = np.concatenate([p, q, [t0, H]])
                 seed = np.vstack([dp, dq, dt[None, :], np.zeros((1, n))])
-                dx = self._advance(stage, t0, (x, par, dx, seed))
+                dx = self._advance(stage, t0, (x, par, dx, seed))[1]
             x_end, u = e["x"], e["u"]
             (R_x, R_u, R_p, T_x, T_p, T_pn, g_x, g_u, g_p, f_end) = (np.asarray(v) for v in
                                                                       self._edge_jacobians(stage, e["guard"])(x_end, u, p))
-            iu = self.table.stages[stage].model.input_names.index("p_L")
             # d p_L at the event: knot weights at the event time (du/dP), slope in time (du/dt)
             slope = _slope(prof, e["t_s"])
             du_P = np.zeros((u.size, n))
@@ -393,8 +509,11 @@ class EngagementOCP:
             du = du_P + np.outer(du_t, dt)
             dp_next = R_x @ dx + R_u @ du + R_p @ dp
             dx_next = T_x @ dx + T_p @ dp + T_pn @ dp_next
+            if e["t_s"] in found:
+                found[e["t_s"]] += [self._force(stage, x_end, u, p, dx, du, dp),
+                                    self._force(e["target"], e["x_next"], u, e["p_next"], dx_next, du, dp_next)]
             x, p, t0, stage, dx, dp = e["x_next"], e["p_next"], e["t_s"], e["target"], dx_next, dp_next
-        return dx, dp, dt
+        return dx, dp, dt, found
 
     # ------------------------------------------------------------------ solve
     def solve(self, objective: Objective, warm: np.ndarray | profiles.Profile, verbose: bool = False,
@@ -495,6 +614,11 @@ class EngagementOCP:
 #: bound, and ms per (rad/s)^2 of clonk^2 beyond the bound. Both exceed the front's trade-off
 #: (about 0.04 rad/s per ms, i.e. 0.02 (rad/s)^2 per ms at 0.25 rad/s) by far.
 TIME_PENALTY, CLONK_PENALTY = 1.0, 1e3
+#: Exact penalty of a sleeve-force bound's excess, in the merit's units per :data:`FORCE_SCALE_N` (large
+#: against the clonk^2 a kN of force trades for on the front).
+FORCE_PENALTY, FORCE_SCALE_N = 10.0, 1e3
+#: Excess of a sleeve-force bound [N] that an optimum may keep (the force's event-located samples).
+FORCE_TOL_N = 1.0
 #: Trust-region radii in scaled knot units (P_SCALE = 10 MPa): start 0.5 MPa, largest 5 MPa; the solve
 #: stops below 10 kPa, where the simulator's event location makes the merit rough.
 RADIUS_START, RADIUS_MAX, RADIUS_MIN = 0.05, 0.5, 1e-3
@@ -510,23 +634,51 @@ class TrustRegionResult:
     status: str
 
 
-def _merit(objective: Objective, clonk_sq: float, t_lock: float) -> float:
-    """The exact-penalty merit of an iterate (or of the model) for ``objective``."""
+def _merit(objective: Objective, clonk_sq: float, t_lock: float, force_excess=()) -> float:
+    """The exact-penalty merit of an iterate (or of the model) for ``objective``.
+
+    ``force_excess``: the excess [N] of each sleeve-force bound (:meth:`Objective.force_excess_n`).
+    """
+    forces = FORCE_PENALTY * sum(max(0.0, e) for e in force_excess) / FORCE_SCALE_N
     if objective.kind == "clonk":
-        return clonk_sq + TIME_PENALTY * 1e3 * max(0.0, t_lock - objective.max_time_s)
+        return clonk_sq + TIME_PENALTY * 1e3 * max(0.0, t_lock - objective.max_time_s) + forces
     if objective.kind == "time":
-        return 1e3 * t_lock + CLONK_PENALTY * max(0.0, clonk_sq - objective.max_clonk_rad_s ** 2)
-    return math.sqrt(max(clonk_sq, 0.0)) + objective.weight * t_lock
+        return 1e3 * t_lock + CLONK_PENALTY * max(0.0, clonk_sq - objective.max_clonk_rad_s ** 2) + forces
+    return math.sqrt(max(clonk_sq, 0.0)) + objective.weight * t_lock + forces
+
+
+def _force_rows(objective: Objective, shot: _Shot) -> list:
+    """``[(excess [N], its derivative (n,))]`` of each sleeve-force bound at ``shot`` (with ``d_forces``)."""
+    rows = []
+    for name, excess in objective.force_excess_n(shot.forces):
+        d = shot.d_forces
+        if name == "second_bump":
+            grad = (d["dog_indexing"] - objective.max_second_bump * d["blocking"]
+                    if "blocking" in d and "dog_indexing" in d else np.zeros_like(shot.d_t_lock))
+        else:
+            grad = d.get("engagement", np.zeros_like(shot.d_t_lock))
+        rows.append((excess, grad))
+    return rows
+
+
+def _shot_merit(objective: Objective, shot: _Shot) -> float:
+    return _merit(objective, float(shot.clonk_sq.max()), shot.t_lock,
+                  [e for _, e in objective.force_excess_n(shot.forces)])
 
 
 def _subproblem(ocp: EngagementOCP, objective: Objective, shot: _Shot, P: np.ndarray, radius: float):
     """The trust-region step: minimise the Gauss-Newton model of the merit within the box ``|d| <= radius``.
 
-    Variables ``[d, a, s]``: the knot step, an epigraph of the largest clonk^2 and a
-    penalty slack. SLSQP solves it (a small, dense QCQP with convex quadratic constraints;
-    IPOPT stalls on it, measured). Returns the step and the model's merit of it.
+    Variables ``[d, a, s, f]``: the knot step, an epigraph of the largest clonk^2, a
+    penalty slack, and one slack per sleeve-force bound (its linearised excess in
+    :data:`FORCE_SCALE_N`). SLSQP solves it (a small, dense QCQP with convex quadratic
+    constraints; IPOPT stalls on it, measured). Returns the step and the model's merit of it.
     """
     n, k, pmax = ocp.n, shot.clonk_sq.size, ocp.p_max / P_SCALE
+    rows = _force_rows(objective, shot)
+    m = len(rows)
+    C = np.array([c for c, _ in rows]) / FORCE_SCALE_N
+    Gf = np.array([g for _, g in rows]).reshape(m, n) / FORCE_SCALE_N
     D = (np.eye(n, k=1) - np.eye(n))[:-1] * P_SCALE / np.diff(ocp.times)[:, None] / ocp.p_rate_max
     DP = D @ P
     kind = objective.kind
@@ -534,14 +686,16 @@ def _subproblem(ocp: EngagementOCP, objective: Objective, shot: _Shot, P: np.nda
     def f(x):
         d, a, s = x[:n], x[n], x[n + 1]
         t = shot.t_lock + shot.d_t_lock @ d
+        forces = FORCE_PENALTY * np.sum(x[n + 2:])
         if kind == "clonk":
-            return a + TIME_PENALTY * s
+            return a + TIME_PENALTY * s + forces
         if kind == "time":
-            return 1e3 * t + CLONK_PENALTY * s
-        return math.sqrt(max(a, 1e-12)) + objective.weight * t
+            return 1e3 * t + CLONK_PENALTY * s + forces
+        return math.sqrt(max(a, 1e-12)) + objective.weight * t + forces
 
     def f_x(x):
-        g = np.zeros(n + 2)
+        g = np.zeros(n + 2 + m)
+        g[n + 2:] = FORCE_PENALTY
         if kind == "clonk":
             g[n], g[n + 1] = 1.0, TIME_PENALTY
         elif kind == "time":
@@ -554,36 +708,41 @@ def _subproblem(ocp: EngagementOCP, objective: Objective, shot: _Shot, P: np.nda
         return x[n] - ocp.model(shot, x[:n])[0]
 
     def epigraph_x(x):
-        J = np.zeros((k, n + 2))
+        J = np.zeros((k, n + 2 + m))
         J[:, :n], J[:, n] = -ocp.model(shot, x[:n])[1], 1.0
         return J
 
+    # f >= (excess + its derivative d) / FORCE_SCALE_N for each force bound
+    Jf = np.hstack([-Gf, np.zeros((m, 2)), np.eye(m)])
+
     # the penalised bound as a linear (time) or epigraph (clonk) inequality on the slack
-    A = np.zeros(n + 2)
+    A = np.zeros(n + 2 + m)
     if kind == "clonk":
         A[:n], A[n + 1] = -1e3 * shot.d_t_lock, 1.0
         b = 1e3 * (shot.t_lock - objective.max_time_s)  # s >= 1e3 (t + dt d - T)
     else:
         A[n], A[n + 1] = -1.0, 1.0
         b = -objective.max_clonk_rad_s ** 2 if kind == "time" else 0.0  # s >= a - C^2
-    R = np.zeros((2 * (n - 1), n + 2))
+    R = np.zeros((2 * (n - 1), n + 2 + m))
     R[:n - 1, :n], R[n - 1:, :n] = -D, D
     cons = [{"type": "ineq", "fun": epigraph, "jac": epigraph_x},
             {"type": "ineq", "fun": lambda x: R @ x + np.concatenate([1 - DP, 1 + DP]), "jac": lambda x: R}]
     if kind != "weighted":
         cons.append({"type": "ineq", "fun": lambda x: np.array([A @ x - b]), "jac": lambda x: A[None, :]})
+    if m:
+        cons.append({"type": "ineq", "fun": lambda x: Jf @ x - C, "jac": lambda x: Jf})
     bounds = ([(max(-radius, -Pi), min(radius, pmax - Pi)) for Pi in P]
-              + [(0.0, None), (0.0, None if kind != "weighted" else 0.0)])
+              + [(0.0, None), (0.0, None if kind != "weighted" else 0.0)] + [(0.0, None)] * m)
     a0 = float(shot.clonk_sq.max())
     s0 = {"clonk": 1e3 * max(0.0, shot.t_lock - (objective.max_time_s or 0.0)),
           "time": max(0.0, a0 - (objective.max_clonk_rad_s or 0.0) ** 2)}.get(kind, 0.0)
-    x0 = np.concatenate([np.zeros(n), [a0, s0]])
+    x0 = np.concatenate([np.zeros(n), [a0, s0], np.maximum(C, 0.0)])
     r = minimize(f, x0, jac=f_x, bounds=bounds, constraints=cons, method="SLSQP",
                  options={"maxiter": 200, "ftol": 1e-12})
     d = np.clip(r.x[:n], [lo for lo, _ in bounds[:n]], [hi for _, hi in bounds[:n]]) if np.all(np.isfinite(r.x)) \
         else np.zeros(n)
     clonk_sq, _, t_lock = ocp.model(shot, d)  # the model's merit of the step SLSQP returned, met or not
-    return d, _merit(objective, float(clonk_sq.max()), t_lock)
+    return d, _merit(objective, float(clonk_sq.max()), t_lock, FORCE_SCALE_N * (C + Gf @ d))
 
 
 def trust_region(ocp: EngagementOCP, objective: Objective, P0: np.ndarray, max_iter: int = 40, progress=None,
@@ -612,8 +771,9 @@ def trust_region(ocp: EngagementOCP, objective: Objective, P0: np.ndarray, max_i
         One line per iteration on stderr.
     """
     P = np.clip(np.asarray(P0, float), 0.0, ocp.p_max / P_SCALE)
-    shot = ocp.shoot(P)
-    phi, radius = _merit(objective, float(shot.clonk_sq.max()), shot.t_lock), RADIUS_START
+    forces = objective.force_bounds
+    shot = ocp.shoot(P, forces=forces)
+    phi, radius = _shot_merit(objective, shot), RADIUS_START
     status, converged = "maximum iterations", False
     for it in range(1, max_iter + 1):
         d, model = _subproblem(ocp, objective, shot, P, radius)
@@ -624,7 +784,7 @@ def trust_region(ocp: EngagementOCP, objective: Objective, P0: np.ndarray, max_i
         trial = np.clip(P + d, 0.0, ocp.p_max / P_SCALE)
         try:
             new = ocp.shoot(trial, derivatives=False)
-            phi_new = _merit(objective, float(new.clonk_sq.max()), new.t_lock)
+            phi_new = _shot_merit(objective, new)
         except SolverError:  # a step that does not engage within t_max
             new, phi_new = None, math.inf
         ratio, step = (phi - phi_new) / predicted, float(np.max(np.abs(d)))
@@ -633,7 +793,7 @@ def trust_region(ocp: EngagementOCP, objective: Objective, P0: np.ndarray, max_i
                   f"ratio {ratio:.2f}, radius {radius * P_SCALE / 1e6:.3g} MPa", file=sys.stderr)
         if ratio > 0.1:
             try:
-                shot = ocp.shoot(trial)
+                shot = ocp.shoot(trial, forces=forces)
             except SolverError:  # no sensitivities there: refuse the step
                 radius = 0.5 * step
                 continue
@@ -653,8 +813,11 @@ def trust_region(ocp: EngagementOCP, objective: Objective, P0: np.ndarray, max_i
 
 
 def _feasibility(objective: Objective):
-    """``shot -> cost`` of an iterate that meets the objective's bound (1e-4 relative slack), else None."""
+    """``shot -> cost`` of an iterate that meets the objective's bounds (1e-4 relative slack on time and
+    clonk, :data:`FORCE_TOL_N` on a sleeve-force bound), else None."""
     def cost(shot: _Shot):
+        if any(e > FORCE_TOL_N for _, e in objective.force_excess_n(shot.forces)):
+            return None
         clonk = float(np.sqrt(max(shot.clonk_sq.max(), 0.0)))
         if objective.kind == "clonk":
             return clonk if shot.t_lock <= objective.max_time_s * (1 + 1e-4) else None
@@ -768,6 +931,8 @@ class Verification:
     sequence_changed: bool
     verified: bool
     result: Result = field(repr=False)
+    peak_sleeve_force_n: float | None = None  # peak |F_axial| from the command to lock-up [N]
+    force_bounds_met: bool = True  # the objective's sleeve-force bounds hold in the simulation (FORCE_TOL_N)
 
 
 #: Agreement that makes an optimum verified (issue 9 item 3): relative errors.
@@ -783,8 +948,12 @@ def verify(params: PowertrainParams, sol: Solution, profile: profiles.Profile | 
     te = abs(m.engagement_time_s / sol.engagement_time_s - 1.0)
     ce = abs(m.clonk.max_rad_s / sol.clonk_max_rad_s - 1.0) if sol.clonk_max_rad_s > 0 else math.inf
     changed = warm_sequence is not None and seq != list(warm_sequence)
+    peaks = force_peaks(res)
+    excess = sol.objective.force_excess_n(peaks) if sol.objective is not None else []
     return Verification(m.engagement_time_s, float(m.clonk.max_rad_s), m.second_bump_ratio, m.lockup_impulse_nms,
-                        te, ce, changed, bool(te <= TIME_TOL and ce <= CLONK_TOL), res)
+                        te, ce, changed, bool(te <= TIME_TOL and ce <= CLONK_TOL), res,
+                        peaks["engagement"].value_n if "engagement" in peaks else None,
+                        all(e <= FORCE_TOL_N for _, e in excess))
 
 
 # ------------------------------------------------------------------------- front
@@ -1013,7 +1182,8 @@ def _solve_starts(engine, ocp, problem, objective, starts, max_iter, verbose) ->
 
 def front(params: PowertrainParams, max_times, transcription: HybridShooting | None = None, progress=None,
           verbose: bool = False, max_iter: int = 40, options: Options | None = None,
-          constants: dict | None = None, workers: int = 2) -> list[FrontPoint]:
+          constants: dict | None = None, workers: int = 2, max_second_bump: float | None = None,
+          max_sleeve_force_n: float | None = None) -> list[FrontPoint]:
     """The epsilon-constraint sweep: minimum clonk for every engagement-time bound in ``max_times`` [s].
 
     Bounds are solved shortest first, each from several warm starts, and the best optimum is kept:
@@ -1030,7 +1200,9 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
     (the scan and every start). ``progress(i, n, bound, phase)`` reports. ``constants`` maps a
     bound [s] to a constant pressure [Pa] known to engage in that time (the baselines'), which
     spares its bisection. ``workers`` > 1 solves a bound's starts in that many processes at once
-    (the sweep's local engine); 1 solves them one after the other here.
+    (the sweep's local engine); 1 solves them one after the other here. ``max_second_bump`` [-] and
+    ``max_sleeve_force_n`` [N] bound the sleeve force at every point (:class:`Objective`); a point whose
+    simulation breaks them is kept and reported (``Verification.force_bounds_met``), never dropped.
 
     Raises
     ------
@@ -1038,6 +1210,8 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
         A bound below the fastest engagement the actuator allows (one line with that time).
     """
     bounds = sorted(float(t) for t in max_times)
+    forces = {"max_second_bump": max_second_bump, "max_sleeve_force_n": max_sleeve_force_n}
+    Objective("clonk", max_time_s=1.0, **forces)  # a bad force bound stops before any work
     t_min = minimum_time(params, options)
     if bounds[0] < t_min:
         raise InputError(f"--max-time {bounds[0] * 1e3:.4g} ms is below the fastest engagement the actuator "
@@ -1048,7 +1222,7 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
 
         engine = LocalEngine(workers)
     try:
-        return _front(params, bounds, transcription, progress, verbose, max_iter, options, constants, engine)
+        return _front(params, bounds, transcription, progress, verbose, max_iter, options, constants, engine, forces)
     except BaseException:
         if engine is not None:
             engine.abort()
@@ -1059,11 +1233,11 @@ def front(params: PowertrainParams, max_times, transcription: HybridShooting | N
             engine.close()
 
 
-def _front(params, bounds, transcription, progress, verbose, max_iter, options, constants, engine):
+def _front(params, bounds, transcription, progress, verbose, max_iter, options, constants, engine, forces):
     points, previous = [], None
     for i, T in enumerate(bounds):
         t0 = time.perf_counter()
-        objective = Objective("clonk", max_time_s=T)
+        objective = Objective("clonk", max_time_s=T, **forces)
         if progress:
             progress(i, len(bounds), T, "warm starts")
         ocp = EngagementOCP(params, T, transcription, options=options)
@@ -1082,7 +1256,7 @@ def _front(params, bounds, transcription, progress, verbose, max_iter, options, 
             # evaluated on this OCP, so that every start is judged by the same Gramian
             sol = ocp._solution(np.asarray(sol.profile.pressures) / P_SCALE, sol.success, sol.status, sol.iterations,
                                 0.0, objective)
-            if best is None or sol.clonk_max_rad_s < best[0].clonk_max_rad_s:
+            if best is None or _better(objective, ocp, sol, best[0]):
                 best = (sol, name, sequence)
         if best is None:
             raise failure
@@ -1093,14 +1267,14 @@ def _front(params, bounds, transcription, progress, verbose, max_iter, options, 
                 c1 = _feasibility(objective)(ocp.shoot(P1, derivatives=False))
             except SolverError:
                 c1 = None
-            if c1 is not None and c1 < best[0].clonk_max_rad_s:
+            if c1 is not None and (c1 < best[0].clonk_max_rad_s or not _meets(objective, ocp, best[0])):
                 if progress:
                     progress(i, len(bounds), T, "solving from the previous optimum")
                 try:
                     alt = ocp.solve(objective, P1, verbose=verbose, max_iter=max_iter)
                 except SolverError:
                     alt = best[0]
-                if alt.engagement_time_s <= T * (1 + 1e-4) and alt.clonk_max_rad_s < best[0].clonk_max_rad_s:
+                if alt.engagement_time_s <= T * (1 + 1e-4) and _better(objective, ocp, alt, best[0]):
                     best = (alt, "previous optimum", list(ocp.warm_sequence))
         if progress:
             progress(i, len(bounds), T, "verifying")
@@ -1109,11 +1283,27 @@ def _front(params, bounds, transcription, progress, verbose, max_iter, options, 
         ver = verify(params, sol, warm_sequence=warm_sequence)
         # a shorter bound's optimum meets this bound too: where it is quieter, it is this bound's optimum
         # (the starts above are local; the clonk of a profile is rugged, so resampling it loses it)
-        shorter = min((pt for pt in points if pt.verification.verified), default=None,
-                      key=lambda pt: pt.verification.clonk_max_rad_s)
-        if shorter is not None and shorter.verification.clonk_max_rad_s < ver.clonk_max_rad_s:
+        shorter = min((pt for pt in points if pt.verification.verified and pt.verification.force_bounds_met),
+                      default=None, key=lambda pt: pt.verification.clonk_max_rad_s)
+        if shorter is not None and (shorter.verification.clonk_max_rad_s < ver.clonk_max_rad_s
+                                    or not ver.force_bounds_met):
             sol = dataclasses.replace(shorter.solution, objective=objective, solve_time_s=sol.solve_time_s)
             ver, warm_name = shorter.verification, f"optimum of {shorter.max_time_s * 1e3:.2f} ms"
         points.append(FrontPoint(T, sol, ver, warm_name))
         previous = points[-1]
     return points
+
+
+def _meets(objective: Objective, ocp: EngagementOCP, sol: Solution) -> bool:
+    """Whether ``sol`` meets the objective's sleeve-force bounds on the OCP's shooting."""
+    shot = ocp.shoot(np.asarray(sol.profile.pressures) / P_SCALE, derivatives=False)
+    return all(e <= FORCE_TOL_N for _, e in objective.force_excess_n(shot.forces))
+
+
+def _better(objective: Objective, ocp: EngagementOCP, a: Solution, b: Solution) -> bool:
+    """Whether optimum ``a`` beats ``b``: meeting the force bounds first, then quieter."""
+    if objective.force_bounds:
+        ma, mb = _meets(objective, ocp, a), _meets(objective, ocp, b)
+        if ma != mb:
+            return ma
+    return a.clonk_max_rad_s < b.clonk_max_rad_s

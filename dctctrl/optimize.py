@@ -31,8 +31,8 @@ from dctctrl.simulate import Result
 
 FRONT_HEADER = ["max_time_ms", "engagement_time_ms", "clonk_max_rad_s", "predicted_engagement_time_ms",
                 "predicted_clonk_max_rad_s", "verified", "time_error_pct", "clonk_error_pct", "sequence_changed",
-                "second_bump_ratio", "lockup_impulse_nms", "solve_time_s", "iterations", "solver_status", "warm_start",
-                "profile"]
+                "second_bump_ratio", "peak_sleeve_force_n", "force_bounds_met", "lockup_impulse_nms", "solve_time_s",
+                "iterations", "solver_status", "warm_start", "profile"]
 
 
 def model_digest(p: params.PowertrainParams) -> str:
@@ -134,11 +134,15 @@ def summary(p: params.PowertrainParams, points: list[ocp.FrontPoint], folder: Pa
             "predicted": {"engagement_time_s": s.engagement_time_s, "clonk_max_rad_s": s.clonk_max_rad_s},
             "verified": v.verified, "time_error": v.time_error, "clonk_error": v.clonk_error,
             "sequence_changed": v.sequence_changed, "second_bump_ratio": v.second_bump_ratio,
+            "peak_sleeve_force_n": v.peak_sleeve_force_n, "force_bounds_met": v.force_bounds_met,
             "lockup_impulse_nms": v.lockup_impulse_nms, "solver_status": s.status, "iterations": s.iterations,
             "warm_start": pt.warm, "profile": str(folder / "profiles" / f"{profile_name(pt)}.toml"),
         })
+    objective = points[0].solution.objective if points else None
     return {
         "model": p.name, "variant": "no-backlash", "model_sha256": model_digest(p), "front": front,
+        "max_second_bump": getattr(objective, "max_second_bump", None),
+        "max_sleeve_force_n": getattr(objective, "max_sleeve_force_n", None),
         "solve_time_s": [pt.solution.solve_time_s for pt in points],
         "baselines": [{k: v for k, v in b.items() if k != "result"} | {"dominated_by": dominated_by(b, points)}
                       for b in bases],
@@ -153,7 +157,7 @@ def write(p: params.PowertrainParams, points: list[ocp.FrontPoint], bases: list[
     for pt, row in zip(points, data["front"]):
         v, s = pt.verification, pt.solution
         head = (f"# Optimal line-pressure command of {p.name} (no backlash), written by dctctrl optimize.\n"
-                f"# Minimum post-lockup clonk for engagement time <= {pt.max_time_s * 1e3:.3f} ms.\n"
+                f"# Minimum post-lockup clonk for engagement time <= {pt.max_time_s * 1e3:.3f} ms{_force_text(data)}.\n"
                 f"# Simulated: {v.engagement_time_s * 1e3:.3f} ms, clonk {v.clonk_max_rad_s:.4f} rad/s; "
                 f"predicted {s.engagement_time_s * 1e3:.3f} ms, {s.clonk_max_rad_s:.4f} rad/s; "
                 f"verified: {str(v.verified).lower()}.\n# model sha256 {data['model_sha256']}\n")
@@ -162,6 +166,7 @@ def write(p: params.PowertrainParams, points: list[ocp.FrontPoint], bases: list[
              f"{r['predicted']['engagement_time_s'] * 1e3:.3f}", f"{r['predicted']['clonk_max_rad_s']:.5g}",
              r["verified"], f"{100 * r['time_error']:.2f}", f"{100 * r['clonk_error']:.2f}", r["sequence_changed"],
              "" if r["second_bump_ratio"] is None else f"{r['second_bump_ratio']:.3f}",
+             "" if r["peak_sleeve_force_n"] is None else f"{r['peak_sleeve_force_n']:.1f}", r["force_bounds_met"],
              f"{r['lockup_impulse_nms']:.4g}", f"{pt.solution.solve_time_s:.1f}", r["iterations"], r["solver_status"],
              r["warm_start"], f"profiles/{profile_name(pt)}.toml"] for pt, r in zip(points, data["front"])]
     report.write_csv(tmp / "front.csv", FRONT_HEADER, rows)
@@ -284,22 +289,35 @@ def _plot_profiles(points, path: Path) -> None:
     plt.close(fig)
 
 
+def _force_text(data: dict) -> str:
+    """The sleeve-force bounds of a front, as a clause (empty without bounds)."""
+    parts = ([f"second-bump ratio <= {data['max_second_bump']:.4g}"] if data.get("max_second_bump") else []) + \
+        ([f"peak sleeve force <= {data['max_sleeve_force_n']:.4g} N"] if data.get("max_sleeve_force_n") else [])
+    return (", " + " and ".join(parts)) if parts else ""
+
+
 def _markdown(p, points, bases, data, chosen) -> str:
+    def bump(r):
+        text = "-" if r["second_bump_ratio"] is None else f"{r['second_bump_ratio']:.3f}"
+        return text if r["force_bounds_met"] else f"**{text}** (bound not met)"
+
     rows = [[f"{r['max_time_s'] * 1e3:.2f}", f"{r['engagement_time_s'] * 1e3:.2f}", f"{r['clonk_max_rad_s']:.4f}",
              f"{r['predicted']['engagement_time_s'] * 1e3:.2f}", f"{r['predicted']['clonk_max_rad_s']:.4f}",
-             "yes" if r["verified"] else "**no**", f"{pt.solution.solve_time_s:.0f}", r["solver_status"],
+             "yes" if r["verified"] else "**no**", bump(r), f"{r['peak_sleeve_force_n']:.0f}",
+             f"{pt.solution.solve_time_s:.0f}", r["solver_status"],
              f"[{profile_name(pt)}](profiles/{profile_name(pt)}.toml)"] for pt, r in zip(points, data["front"])]
     brows = [[f"{b['pressure_pa'] / 1e6:g}", f"{b['engagement_time_s'] * 1e3:.2f}", f"{b['clonk_max_rad_s']:.4f}",
               ", ".join(b["dominated_by"]) or "**none**"] for b in data["baselines"]]
     text = (f"# Optimal line-pressure profiles: {p.name}, no backlash\n\n"
-            "Minimum post-lockup propshaft clonk subject to an engagement-time bound (epsilon constraint), "
+            f"Minimum post-lockup propshaft clonk subject to an engagement-time bound (epsilon constraint){_force_text(data)}, "
             f"line pressure within [0, {p.actuator.p_max / 1e6:g}] MPa and slopes within "
             f"{p.actuator.p_rate_max / 1e6:g} MPa/s. Engagement time and clonk are the full simulator's "
             "(the optimum re-run from its TOML); a point is verified when they agree with the OCP's prediction "
             f"within {100 * ocp.TIME_TOL:g}% and {100 * ocp.CLONK_TOL:g}%.\n\n"
             "![front](front.png)\n\n"
             + report.markdown_table(["bound [ms]", "time [ms]", "clonk [rad/s]", "predicted time [ms]",
-                                     "predicted clonk [rad/s]", "verified", "solve [s]", "solver", "profile"], rows)
+                                     "predicted clonk [rad/s]", "verified", "second bump", "peak sleeve force [N]",
+                                     "solve [s]", "solver", "profile"], rows)
             + "\n## Constant-pressure baselines\n\n"
             + report.markdown_table(["p [MPa]", "time [ms]", "clonk [rad/s]", "dominated by"], brows)
             + "\n![profiles](profiles.png)\n")

@@ -60,6 +60,32 @@ def test_objective_needs_its_bound():
         ocp.Objective("clonk")
     with pytest.raises(InputError, match="kind"):
         ocp.Objective("fast")
+    with pytest.raises(InputError, match="max_second_bump"):
+        ocp.Objective("clonk", max_time_s=0.03, max_second_bump=-1.0)
+
+
+def test_sleeve_force_peaks_and_their_sensitivities_match_central_differences():
+    """The peak sleeve force in blocking, in dog indexing and up to lock-up (the second bump's numerator and
+    denominator) and their derivatives: inside a phase (the sample moves with the phase start, or stays
+    fixed after a knot) and at an event, against central differences of the simulated peaks."""
+    prob = ocp.EngagementOCP(REF, 0.03177)
+    P0 = np.full(prob.n, 0.5)
+    P0[3:8], P0[10:] = 0.8, 0.2
+    shot = prob.shoot(P0, forces=True)
+    res = shot.result
+    assert set(shot.forces) == {"blocking", "dog_indexing", "engagement"}
+    ratio = shot.forces["dog_indexing"].value_n / shot.forces["blocking"].value_n
+    assert ratio == pytest.approx(res.second_bump_ratio(), rel=1e-12)
+    assert shot.forces["engagement"].value_n >= max(shot.forces["blocking"].value_n,
+                                                     shot.forces["dog_indexing"].value_n)
+    h = 1e-4
+    for j in (1, 2, 6, 12):
+        d = np.zeros(prob.n)
+        d[j] = h
+        up, down = prob.shoot(P0 + d, False).forces, prob.shoot(P0 - d, False).forces
+        for name, g in shot.d_forces.items():
+            fd = (up[name].value_n - down[name].value_n) / (2 * h)
+            assert g[j] == pytest.approx(fd, rel=0.1, abs=5.0), (name, j, g[j], fd)
 
 
 def test_bound_below_the_fastest_engagement_is_exit_2_and_one_line(capsys, tmp_path):
@@ -133,6 +159,8 @@ def test_shipped_front_is_of_the_reference_model_and_reproduces():
     (["--knots", "0"], "--knots"),
     (["--max-iter", "x"], "--max-iter"),
     (["--workers", "0"], "--workers"),
+    (["--max-second-bump", "0"], "--max-second-bump"),
+    (["--max-sleeve-force", "nan"], "--max-sleeve-force"),
 ])
 def test_bad_optimize_options_are_exit_2_and_one_line(capsys, tmp_path, argv, needle):
     code = cli.main(["optimize", *argv, "--out", str(tmp_path / "o")])
