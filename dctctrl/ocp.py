@@ -454,8 +454,9 @@ class EngagementOCP:
         sleeve force at the ``probes`` times.
 
         The last is ``{t: [(F_axial [N], dF/dP (n,)), ...]}``: inside a phase the force at that
-        fixed time, from the phase's sensitivities integrated to it; at an event time the
-        force before and after each transition there, with the event time moving.
+        sample (which moves with the phase start unless a knot lies between), from the phase's
+        sensitivities integrated to it; at an event time the force before and after each
+        transition there, with the event time moving.
         """
         q = np.asarray(self._q(P)).ravel()
         found = {t: [] for t in probes}
@@ -532,6 +533,8 @@ class EngagementOCP:
         """
         if method not in ("trust-region", "ipopt"):
             raise InputError(f"method must be trust-region or ipopt, got {method!r}")
+        if method == "ipopt" and objective.force_bounds:
+            raise InputError("the sleeve-force bounds are solved by the trust region only (method='trust-region')")
         P0 = (np.array([warm.value(t) for t in self.times]) / P_SCALE if isinstance(warm, profiles.Profile)
               else np.asarray(warm, float))
         P0 = np.clip(P0, 0.0, self.p_max / P_SCALE)
