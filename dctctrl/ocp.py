@@ -124,6 +124,10 @@ class Objective:
             out.append(("sleeve_force", 0.0 if f is None else f.value_n - self.max_sleeve_force_n))
         return out
 
+    def meets_force_bounds(self, forces: dict | None) -> bool:
+        """Whether every sleeve-force bound holds within :data:`FORCE_TOL_N` (True without bounds)."""
+        return all(e <= FORCE_TOL_N for _, e in self.force_excess_n(forces))
+
 
 # ----------------------------------------------------------------- transcription
 @dataclass(frozen=True)
@@ -819,7 +823,7 @@ def _feasibility(objective: Objective):
     """``shot -> cost`` of an iterate that meets the objective's bounds (1e-4 relative slack on time and
     clonk, :data:`FORCE_TOL_N` on a sleeve-force bound), else None."""
     def cost(shot: _Shot):
-        if any(e > FORCE_TOL_N for _, e in objective.force_excess_n(shot.forces)):
+        if not objective.meets_force_bounds(shot.forces):
             return None
         clonk = float(np.sqrt(max(shot.clonk_sq.max(), 0.0)))
         if objective.kind == "clonk":
@@ -952,11 +956,10 @@ def verify(params: PowertrainParams, sol: Solution, profile: profiles.Profile | 
     ce = abs(m.clonk.max_rad_s / sol.clonk_max_rad_s - 1.0) if sol.clonk_max_rad_s > 0 else math.inf
     changed = warm_sequence is not None and seq != list(warm_sequence)
     peaks = force_peaks(res)
-    excess = sol.objective.force_excess_n(peaks) if sol.objective is not None else []
     return Verification(m.engagement_time_s, float(m.clonk.max_rad_s), m.second_bump_ratio, m.lockup_impulse_nms,
                         te, ce, changed, bool(te <= TIME_TOL and ce <= CLONK_TOL), res,
                         peaks["engagement"].value_n if "engagement" in peaks else None,
-                        all(e <= FORCE_TOL_N for _, e in excess))
+                        sol.objective is None or sol.objective.meets_force_bounds(peaks))
 
 
 # ------------------------------------------------------------------------- front
@@ -1298,15 +1301,15 @@ def _front(params, bounds, transcription, progress, verbose, max_iter, options, 
 
 
 def _meets(objective: Objective, ocp: EngagementOCP, sol: Solution) -> bool:
-    """Whether ``sol`` meets the objective's sleeve-force bounds on the OCP's shooting."""
-    shot = ocp.shoot(np.asarray(sol.profile.pressures) / P_SCALE, derivatives=False)
-    return all(e <= FORCE_TOL_N for _, e in objective.force_excess_n(shot.forces))
+    """Whether ``sol`` meets the objective's sleeve-force bounds on the OCP's shooting (no shooting without
+    bounds)."""
+    if not objective.force_bounds:
+        return True
+    return objective.meets_force_bounds(ocp.shoot(np.asarray(sol.profile.pressures) / P_SCALE,
+                                                  derivatives=False).forces)
 
 
 def _better(objective: Objective, ocp: EngagementOCP, a: Solution, b: Solution) -> bool:
     """Whether optimum ``a`` beats ``b``: meeting the force bounds first, then quieter."""
-    if objective.force_bounds:
-        ma, mb = _meets(objective, ocp, a), _meets(objective, ocp, b)
-        if ma != mb:
-            return ma
-    return a.clonk_max_rad_s < b.clonk_max_rad_s
+    ma, mb = _meets(objective, ocp, a), _meets(objective, ocp, b)
+    return ma if ma != mb else a.clonk_max_rad_s < b.clonk_max_rad_s

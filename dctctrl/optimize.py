@@ -297,13 +297,16 @@ def _force_text(data: dict) -> str:
 
 
 def _markdown(p, points, bases, data, chosen) -> str:
-    def bump(r):
-        text = "-" if r["second_bump_ratio"] is None else f"{r['second_bump_ratio']:.3f}"
-        return text if r["force_bounds_met"] else f"**{text}** (bound not met)"
+    bounded = bool(_force_text(data))
+
+    def met(r):
+        return "-" if not bounded else "yes" if r["force_bounds_met"] else "**no**"
 
     rows = [[f"{r['max_time_s'] * 1e3:.2f}", f"{r['engagement_time_s'] * 1e3:.2f}", f"{r['clonk_max_rad_s']:.4f}",
              f"{r['predicted']['engagement_time_s'] * 1e3:.2f}", f"{r['predicted']['clonk_max_rad_s']:.4f}",
-             "yes" if r["verified"] else "**no**", bump(r), f"{r['peak_sleeve_force_n']:.0f}",
+             "yes" if r["verified"] else "**no**",
+             "-" if r["second_bump_ratio"] is None else f"{r['second_bump_ratio']:.3f}",
+             "-" if r["peak_sleeve_force_n"] is None else f"{r['peak_sleeve_force_n']:.0f}", met(r),
              f"{pt.solution.solve_time_s:.0f}", r["solver_status"],
              f"[{profile_name(pt)}](profiles/{profile_name(pt)}.toml)"] for pt, r in zip(points, data["front"])]
     brows = [[f"{b['pressure_pa'] / 1e6:g}", f"{b['engagement_time_s'] * 1e3:.2f}", f"{b['clonk_max_rad_s']:.4f}",
@@ -317,7 +320,7 @@ def _markdown(p, points, bases, data, chosen) -> str:
             "![front](front.png)\n\n"
             + report.markdown_table(["bound [ms]", "time [ms]", "clonk [rad/s]", "predicted time [ms]",
                                      "predicted clonk [rad/s]", "verified", "second bump", "peak sleeve force [N]",
-                                     "solve [s]", "solver", "profile"], rows)
+                                     "force bounds met", "solve [s]", "solver", "profile"], rows)
             + "\n## Constant-pressure baselines\n\n"
             + report.markdown_table(["p [MPa]", "time [ms]", "clonk [rad/s]", "dominated by"], brows)
             + "\n![profiles](profiles.png)\n")
