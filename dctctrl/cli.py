@@ -1,4 +1,4 @@
-"""Command line: ``dctctrl simulate | modes | bode | calibrate | sweep | optimize | compare | bench | run EXPERIMENT``.
+"""Command line: ``dctctrl simulate | modes | bode | calibrate | sweep | spread | optimize | compare | bench | run EXPERIMENT``.
 
 The only module that parses arguments, prints and sets exit codes:
 
@@ -389,6 +389,41 @@ def cmd_sweep(args) -> None:
                          f"{summary['workers']} workers{rate}; results: {out}")
 
 
+def _front_profiles(p: params.PowertrainParams) -> list[tuple[str, profiles.Profile]]:
+    """``(name, profile)`` of every point of the first current front (:func:`_optimal_profiles`' order), none computed."""
+    from dctctrl.resources import package_dir
+
+    saved = RESULTS_DIR / "optimize" / f"{p.name}-no-backlash" / "front.json"
+    for path in (saved, package_dir("dctctrl.controllers") / "optimal" / p.name / "front.json"):
+        found = _read_front(path, p, False)
+        if found is not None:
+            return [(o.name, profiles.load_profile(o.profile_path)) for o in found]
+    raise InputError(f"--front: no saved optimal front for {p.name} (run dctctrl optimize {p.source})")
+
+
+def cmd_spread(args) -> None:
+    """Profiles over a verification sample of the production spread; Ctrl-C keeps the finished runs."""
+    from dctctrl import spread, studies, sweep
+
+    p = _load(args.model)
+    dist = spread.load(spread.resolve(args.spread), p)
+    named = spread.parse_profiles(args.profiles, p) + (_front_profiles(p) if args.front else [])
+    evaluations = sweep.split_list(args.model_variant, "--model-variant")
+    out = _out(args, RESULTS_DIR / "spread" / p.name)
+    plan = spread.make_plan(p, named, dist, n=args.n, seed=args.seed, evaluations=evaluations,
+                            baseline=args.baseline, compiled=args.compiled, log=studies.log)
+    try:
+        summary = spread.run(plan, out, workers=args.workers, scheduler=args.scheduler)
+    except sweep.SweepStopped as exc:
+        print(exc, file=sys.stderr)
+        raise SystemExit(exc.exit_code) from None
+    text = "\n".join(f"{ev}:\n" + report.markdown_table(spread.TABLE_HEADER, spread.table_rows(summary["statistics"], ev))
+                     for ev in plan.evaluations)
+    c = summary["counts"]
+    _emit(args, summary, f"{text}{c['ok']} of {c['total']} runs ok ({c['computed']} computed, {c['resumed']} "
+                         f"resumed) in {summary['wall_s']:.1f} s; results: {out}")
+
+
 def _optimal_profiles(p: params.PowertrainParams, quick: bool) -> list:
     """The optimal profiles ``dctctrl compare`` adds, computed or reused when saved for the same model.
 
@@ -623,6 +658,28 @@ def make_parser() -> argparse.ArgumentParser:
                     help="also run N-1 neighbours, the line pressure scaled by 1 + k*1e-5, and report the clonk's "
                     "spread and the runs' separation (the backlash rattle after lock-up is chaotic)")
     sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("spread", help="profiles judged over a sample of the production spread (friction, oil "
+                        "temperature, alignment, regulator, timing, lash)")
+    sp.add_argument("profiles", nargs="*", metavar="PROFILE",
+                    help="constant pressures (5MPa), names in controllers/ or profile files")
+    sp.add_argument("--model", help="parameter file or name in models/ (default: reference)")
+    sp.add_argument("--front", action="store_true", help="add every profile of the model's saved optimal front")
+    sp.add_argument("--spread", help="distribution file or name in models/ (default: spread)")
+    sp.add_argument("--model-variant", default=",".join(("no-backlash", "backlash-damped")),
+                    help="evaluations, comma-separated, of no-backlash, backlash (calibrated contacts) and "
+                    "backlash-damped (default no-backlash,backlash-damped)")
+    sp.add_argument("--n", type=_neighbour_count, default=64, help="members of the sample (default 64)")
+    sp.add_argument("--seed", type=int, default=1, help="seed of the sample (default 1)")
+    sp.add_argument("--baseline", default="equal-time",
+                    help="what each profile is set against member by member: equal-time (default: the constant "
+                    "of equal nominal engagement time), none, or a pressure such as 5MPa")
+    sp.add_argument("--workers", type=_positive_int, help="local worker processes (default 2)")
+    sp.add_argument("--scheduler", help="run on a Dask distributed cluster: scheduler address tcp://host:port")
+    _compiled_option(sp)
+    sp.add_argument("--out", help="results folder (default results/spread/<model>; resumed when it holds a run)")
+    sp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    sp.set_defaults(func=cmd_spread)
 
     sp = sub.add_parser("optimize", help="optimal line-pressure profiles: the verified front of engagement time "
                         "against post-lockup clonk (no backlash)")

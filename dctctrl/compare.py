@@ -268,7 +268,7 @@ def run_job(job: Job) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     out = {"entry": job.entry, "variant": job.variant, "member": job.member}
     try:
-        res = sweep.simulator_for(job.case).run(+1, profile=job.case.run_profile)
+        res = sweep.simulator_for(job.case).run(+1, profile=job.case.run_profile, params=sweep.params_for(job.case))
         out.update(sweep.result_columns(res), status="ok")
         if job.traces:
             out["result"] = _trim(res)

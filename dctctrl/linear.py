@@ -38,9 +38,9 @@ class OperatingPoint:
     p: np.ndarray  # parameters the point belongs to (lash widths zero: every lash in contact)
 
 
-def lash_free_parameters(model: Model) -> np.ndarray:
-    """The nominal parameters with every lash width set to zero (every contact closed)."""
-    p = model.p0.copy()
+def lash_free_parameters(model: Model, p: np.ndarray | None = None) -> np.ndarray:
+    """The parameters ``p`` (default: the nominal ones) with every lash width set to zero (every contact closed)."""
+    p = (model.p0 if p is None else np.asarray(p, float)).copy()
     for i, name in enumerate(model.p_names):
         if name.endswith(".lash"):
             p[i] = 0.0

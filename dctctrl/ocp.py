@@ -487,7 +487,7 @@ class EngagementOCP:
                     x_p, dx_p = self._advance(stage, t0, (x, par, dx, seed))
                     du_p = np.zeros((e["u"].size, n))
                     du_p[iu] = _hat_weights(self.times, tp) * P_SCALE + _slope(prof, tp) * dt_p
-                    found[tp].append(self._force(stage, x_p, self.sim.stages[stage].inputs(tp, q), p, dx_p, du_p, dp))
+                    found[tp].append(self._force(stage, x_p, self.sim.stages[stage].inputs(tp, q, p), p, dx_p, du_p, dp))
             if H > 0:
                 par = np.concatenate([p, q, [t0, H]])
                 seed = np.vstack([dp, dq, dt[None, :], np.zeros((1, n))])

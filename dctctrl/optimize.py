@@ -36,8 +36,8 @@ FRONT_HEADER = ["max_time_ms", "engagement_time_ms", "clonk_max_rad_s", "predict
 
 
 def model_digest(p: params.PowertrainParams) -> str:
-    """SHA-256 of the model's parameter values (not its comments or file name)."""
-    return hashlib.sha256(json.dumps(params.flat(p), sort_keys=True).encode()).hexdigest()
+    """SHA-256 of the model's parameter values (not its comments or file name; :func:`dctctrl.params.defining`)."""
+    return hashlib.sha256(json.dumps(params.defining(p), sort_keys=True).encode()).hexdigest()
 
 
 def read_front(path: Path, p: params.PowertrainParams) -> dict:

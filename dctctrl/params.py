@@ -29,13 +29,15 @@ MODELS_DIR = package_dir("dctctrl.models")
 REFERENCE_MODEL = MODELS_DIR / "reference.toml"
 
 
-def spec(unit: str, lo: float, hi: float, doc: str, positive: bool = False):
+def spec(unit: str, lo: float, hi: float, doc: str, positive: bool = False, default: float | None = None):
     """Field metadata: SI unit, plausible range [lo, hi], description.
 
     ``positive=True`` makes the lower bound exclusive of zero (inertias,
-    stiffnesses), even when ``lo`` is 0.
+    stiffnesses), even when ``lo`` is 0. A field with a ``default`` may be left
+    out of a parameter file: it then takes that value (the fields that describe an
+    ideal device by default, such as a pressure regulator without error).
     """
-    return field(metadata=dict(unit=unit, lo=lo, hi=hi, doc=doc, positive=positive))
+    return field(metadata=dict(unit=unit, lo=lo, hi=hi, doc=doc, positive=positive, default=default))
 
 
 @dataclass(frozen=True)
@@ -212,6 +214,14 @@ class ActuatorParams:
                                 positive=True)
     stop_k: float = spec("N/m", 1e5, 1e10, "end-stop contact stiffness", positive=True)
     stop_c: float = spec("N s/m", 0.0, 1e5, "end-stop contact damping")
+    # The regulator and the command's timing: ideal by default; a parameter spread (dctctrl.spread) varies them.
+    regulator_gain: float = spec("-", 0.5, 1.5, "line pressure delivered per unit of commanded pressure",
+                                 positive=True, default=1.0)
+    regulator_offset: float = spec("Pa", -1e6, 1e6, "line pressure delivered at zero command (added to "
+                                   "gain x command; the line pressure never falls below 0 Pa)", default=0.0)
+    command_delay: float = spec("s", 0.0, 0.05, "lag of the executed command behind its schedule (the "
+                                "controller's timing error); the command's clock reads t - command_delay",
+                                default=0.0)
 
 
 @dataclass(frozen=True)
@@ -275,6 +285,10 @@ SECTIONS = {
 }
 
 
+#: ``"section.field"`` of every scalar float field (the model parameters; :func:`flat` gives their values).
+SCALAR_NAMES = frozenset(f"{s}.{f.name}" for s, cls in SECTIONS.items() for f in fields(cls) if f.type in ("float", float))
+
+
 def _check_number(value: Any, where: str, meta: dict, integer: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"{where} must be a number, got {type(value).__name__} {value!r}")
@@ -310,6 +324,9 @@ def _build_section(cls, table: Any, section: str, source: str):
     values = {}
     for name, f in known.items():
         where = f"{source}: {section}.{name}"
+        if name not in table and f.metadata.get("default") is not None:
+            values[name] = f.metadata["default"]
+            continue
         if name not in table:
             raise InputError(f"{source}: missing parameter '{section}.{name}' [{f.metadata['unit']}]")
         if f.type in ("tuple", tuple):
@@ -426,6 +443,12 @@ def scalar_fields(p: PowertrainParams):
 def flat(p: PowertrainParams) -> dict[str, float]:
     """All scalar float parameters as ``{"section.field": value}``, in file order."""
     return {name: value for name, value, _ in scalar_fields(p)}
+
+
+def defining(p: PowertrainParams) -> dict[str, float]:
+    """:func:`flat` without the fields that sit at their ``default`` (an ideal device): the values
+    that tell two models apart, so that a file written before such a field existed has the same ones."""
+    return {name: value for name, value, m in scalar_fields(p) if m.get("default") is None or value != m["default"]}
 
 
 def bounds(p: PowertrainParams) -> dict[str, tuple[float, float, str]]:

@@ -604,6 +604,203 @@ class PiecewiseLinear(Table):
         )
 
 
+#: The signals an event-scheduled segment may start on: name -> (stage output, unit, the sensor it stands for).
+#: Each is what a transmission controller measures; no hidden model state (ring angle, cone film) is one.
+SENSED_SIGNALS = {
+    "fork_position": ("x_sleeve", "m", "shift-fork position sensor: sleeve travel from neutral"),
+    "slip": ("slip_sensed", "rad/s", "the two speed sensors: |input shaft 2 speed / gear-2 ratio - output "
+                                     "shaft 2 speed|, the synchronizer slip as the controller sees it"),
+    "line_pressure": ("p_L", "Pa", "line-pressure sensor: the regulated line pressure"),
+}
+#: Segment start that is the pressure command itself (the first segment's).
+COMMAND_START = "command"
+#: Start time of a segment whose event has not been detected [s]: later than any run.
+NOT_YET_S = 1.0e6
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One segment of an :class:`EventScheduled` command.
+
+    Attributes
+    ----------
+    start : str
+        ``"command"`` (the first segment only) or a key of :data:`SENSED_SIGNALS`.
+    direction : str
+        ``"above"`` or ``"below"``: the segment starts once the sensed signal is at or
+        beyond ``threshold`` ("" for the command).
+    threshold : float
+        In the signal's SI unit (m, rad/s, Pa); 0 for the command.
+    times : tuple of float
+        Knot times since the segment's start [s]: the first is 0, strictly increasing.
+    pressures : tuple of float
+        Line pressure at each knot [Pa]; linear between them, the last held.
+    """
+
+    start: str
+    direction: str
+    threshold: float
+    times: tuple
+    pressures: tuple
+
+    def describe(self) -> str:
+        if self.start == COMMAND_START:
+            return "at the command"
+        unit = SENSED_SIGNALS[self.start][1]
+        return f"when {self.start} is {self.direction} {self.threshold:g} {unit}"
+
+    def to_dict(self) -> dict:
+        out: dict[str, Any] = {"start": self.start}
+        if self.start != COMMAND_START:
+            out[self.direction] = self.threshold
+        return {**out, "times": list(self.times), "pressures": list(self.pressures)}
+
+
+@dataclass(frozen=True)
+class EventScheduled(Profile):
+    """A command whose segments start at events that a transmission controller senses.
+
+    The controller samples its sensors every ``sample_period`` [s]. A segment after
+    the first starts ``delay_samples`` sample periods after the first sample at which
+    its signal (:data:`SENSED_SIGNALS`) is at or beyond its threshold, and only
+    once the segment before it has started; within a segment the command is
+    piecewise linear in the time since that start, its last value held until the
+    next segment. The first segment starts at the command (``t = 0``). The detection
+    itself runs in the simulator (:class:`dctctrl.schedule.Detector`).
+
+    As a :class:`Profile` (``value``, ``expr``, ``values``) it is the command before
+    any event: the first segment held for ever. Its ``values`` keep one entry per
+    knot of every segment, so one simulator built for it runs it through every event
+    (``fixed_shape``).
+    """
+
+    kind: ClassVar[str] = "event_scheduled"
+    fixed_shape: ClassVar[bool] = True
+    sample_period: float = _spec("s", "controller sample period (the detection grid)")
+    delay_samples: int = _spec("-", "sample periods between the detecting sample and the segment start")
+    segments: tuple = _spec("segments", "the segments, in order")
+
+    def __post_init__(self):
+        src = self.source
+        object.__setattr__(self, "sample_period", _check_time(self.sample_period, f"{src}: profile.sample_period"))
+        if not self.sample_period > 0:
+            raise InputError(f"{src}: profile.sample_period = {self.sample_period:g} s must be positive")
+        d = self.delay_samples
+        if isinstance(d, bool) or not isinstance(d, numbers.Integral) or not 0 <= d <= 100:
+            raise InputError(f"{src}: profile.delay_samples = {d!r} must be an integer from 0 to 100")
+        segs = self.segments
+        if isinstance(segs, (list, tuple)) and segs and all(isinstance(g, Segment) for g in segs):
+            segs = [g.to_dict() for g in segs]
+        if not isinstance(segs, (list, tuple)) or not segs:
+            raise InputError(f"{src}: profile.segments must be a non-empty array of tables ([[profile.segments]])")
+        object.__setattr__(self, "segments", tuple(_segment(g, i, src) for i, g in enumerate(segs)))
+        self._realise([0.0] + [None] * (len(self.segments) - 1))
+
+    def _realise(self, starts) -> None:
+        v = self.realised_values(starts)
+        n = len(v) // 3
+        object.__setattr__(self, "_starts", v[:n])
+        object.__setattr__(self, "_p", v[n:2 * n])
+        object.__setattr__(self, "_slopes", v[2 * n:])
+        object.__setattr__(self, "_breaks", tuple(float(s) for s in v[1:n] if s < NOT_YET_S))
+
+    def realised_values(self, starts) -> np.ndarray:
+        """:meth:`values` with the segments started at ``starts`` [s] (None: not yet).
+
+        Knots of a segment that lie at or after the start of the next one are cut
+        there (zero width), so the starts stay sorted and the structure is fixed.
+        """
+        S, P, G = [], [], []
+        for k, (seg, s0) in enumerate(zip(self.segments, starts)):
+            s0 = NOT_YET_S if s0 is None else float(s0)
+            nxt = starts[k + 1] if k + 1 < len(starts) and starts[k + 1] is not None else math.inf
+            for j, (tj, pj) in enumerate(zip(seg.times, seg.pressures)):
+                last = j + 1 == len(seg.times)
+                S.append(min(s0 + tj, nxt) if s0 < NOT_YET_S else NOT_YET_S)
+                P.append(pj)
+                G.append(0.0 if last else (seg.pressures[j + 1] - pj) / (seg.times[j + 1] - tj))
+        return np.array(S + P + G, dtype=float)
+
+    def _levels(self):
+        return [(f"profile.segments[{k}].pressures[{j}]", p, t)
+                for k, g in enumerate(self.segments) for j, (t, p) in enumerate(zip(g.times, g.pressures))]
+
+    def scaled(self, factor: float) -> "EventScheduled":
+        if not (math.isfinite(factor) and factor > 0):
+            raise InputError(f"{self.source}: pressure scale factor must be positive and finite, got {factor!r}")
+        segs = tuple(replace(g, pressures=tuple(p * factor for p in g.pressures)) for g in self.segments)
+        return replace(self, segments=segs)
+
+    def describe(self) -> str:
+        return (f"event-scheduled, {len(self.segments)} segments ({', '.join(g.describe() for g in self.segments)}),"
+                f" sampled every {_ms(self.sample_period)}")
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "sample_period": self.sample_period, "delay_samples": self.delay_samples,
+                "segments": [g.to_dict() for g in self.segments]}
+
+    def to_toml(self) -> str:
+        lines = ["[profile]", f'kind = "{self.kind}"', f"sample_period = {self.sample_period!r}  # s",
+                 f"delay_samples = {self.delay_samples}"]
+        for g in self.segments:
+            lines += ["", "[[profile.segments]]", f'start = "{g.start}"']
+            if g.start != COMMAND_START:
+                lines.append(f"{g.direction} = {g.threshold!r}  # {SENSED_SIGNALS[g.start][1]}")
+            lines.append(f"times = [{', '.join(repr(x) for x in g.times)}]  # s")
+            lines.append(f"pressures = [{', '.join(repr(x) for x in g.pressures)}]  # Pa")
+        return "\n".join(lines) + "\n"
+
+
+def _segment(data: Any, k: int, src: str) -> Segment:
+    """Validate one ``[[profile.segments]]`` table."""
+    where = f"{src}: profile.segments[{k}]"
+    if not isinstance(data, dict):
+        raise InputError(f"{where} must be a table")
+    start = data.get("start", COMMAND_START if k == 0 else None)
+    allowed = [COMMAND_START] if k == 0 else list(SENSED_SIGNALS)
+    if start not in allowed:
+        raise InputError(f"{where}.start = {start!r} must be {' or '.join(repr(a) for a in allowed)}"
+                         + (" (the first segment starts at the command)" if k == 0 else ""))
+    keys = {"start", "times", "pressures"} | ({"above", "below"} if start != COMMAND_START else set())
+    for key in data:
+        if key not in keys:
+            raise InputError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(keys))})")
+    direction, threshold = "", 0.0
+    if start != COMMAND_START:
+        given = [d for d in ("above", "below") if d in data]
+        if len(given) != 1:
+            raise InputError(f"{where}: give exactly one of 'above' or 'below' (the threshold of {start}, "
+                             f"{SENSED_SIGNALS[start][1]})")
+        direction = given[0]
+        threshold = data[direction]
+        if start == "line_pressure" and isinstance(threshold, str):
+            threshold = parse_pressure(threshold, f"{where}.{direction}")
+        if isinstance(threshold, bool) or not isinstance(threshold, numbers.Real) or not math.isfinite(threshold):
+            raise InputError(f"{where}.{direction} = {threshold!r} must be a finite number "
+                             f"[{SENSED_SIGNALS[start][1]}]")
+        threshold = float(threshold)
+        if start == "slip" and threshold < 0:
+            raise InputError(f"{where}.{direction} = {threshold:g} rad/s: the sensed slip is a magnitude, >= 0")
+    for key in ("times", "pressures"):
+        if key not in data:
+            raise InputError(f"{where}: missing '{key}'")
+    times = tuple(_check_time(v, f"{where}.times[{i}]") for i, v in enumerate(_check_list(data["times"],
+                                                                                          f"{where}.times", "s")))
+    pressures = tuple(_check_pressure(v, f"{where}.pressures[{i}]")
+                      for i, v in enumerate(_check_list(data["pressures"], f"{where}.pressures", "Pa")))
+    _check_knots(_Knots(times, pressures, where), "the segment", linear=True)
+    return Segment(start, direction, threshold, times, pressures)
+
+
+@dataclass(frozen=True)
+class _Knots:
+    """The knots of one segment, for :func:`_check_knots` (which names ``source: profile.times``)."""
+
+    times: tuple
+    pressures: tuple
+    source: str
+
+
 def _check_knots(prof, first: str, linear: bool) -> None:
     """``times`` from 0, strictly increasing, one pressure each; with ``linear``, finite slopes between them."""
     src, t, p = prof.source, prof.times, prof.pressures
@@ -671,7 +868,8 @@ def _normalise(segs):
 
 #: kind -> class.
 KINDS: dict[str, type[Profile]] = {
-    cls.kind: cls for cls in (Constant, Step, Ramp, TwoLevel, Table, PiecewiseConstant, PiecewiseLinear)
+    cls.kind: cls for cls in (Constant, Step, Ramp, TwoLevel, Table, PiecewiseConstant, PiecewiseLinear,
+                              EventScheduled)
 }
 
 
@@ -831,6 +1029,7 @@ __all__ = [
     "KINDS",
     "PRESSURE_UNITS",
     "Constant",
+    "EventScheduled",
     "PiecewiseConstant",
     "PiecewiseLinear",
     "Profile",

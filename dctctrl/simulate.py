@@ -29,13 +29,15 @@ import numpy as np
 
 from dctctrl import integrators, measures, metrics
 from dctctrl.assembly import Model
+from dctctrl.components.hydraulics import regulated_line_pressure
 from dctctrl.errors import InputError, SolverError
 from dctctrl.events import EventLocator, OutputGrid, integrate_chunk
 from dctctrl.integrators import STAT_KEYS, Cvodes, StageODE
 from dctctrl.linear import lash_free_parameters, rigid_body_pattern, stiffness_jacobian
-from dctctrl.params import PowertrainParams
+from dctctrl.params import PowertrainParams, to_dict
 from dctctrl.powertrain import VARIANTS, build, propshaft_bodies
-from dctctrl.profiles import Profile, check_limit
+from dctctrl.profiles import EventScheduled, Profile, check_limit
+from dctctrl.schedule import Detector
 from dctctrl.stages import Stage, StageTable
 
 
@@ -107,6 +109,8 @@ class Result:
     #: "p_next"}``, the states and stage parameter vectors either side of the transfer (the
     #: optimiser's warm start and the lock-up state of the clonk Gramian)
     transitions: list = field(default_factory=list)
+    #: an event-scheduled command's detections (:attr:`dctctrl.schedule.Detector.log`); empty for any other
+    schedule: list = field(default_factory=list)
 
     @property
     def engagement_time_s(self) -> float:
@@ -148,6 +152,7 @@ class Result:
             "jerk_peak_m_s3": m.jerk_peak_m_s3,
             "clonk": {"elements_rad_s": [float(v) for v in m.clonk.elements_rad_s],
                       "max_rad_s": float(m.clonk.max_rad_s)},
+            "schedule": [dict(d) for d in self.schedule],
             "energy_audit": {k: float(v) for k, v in self.audit.items()},
             "solver": {"rtol": self.options.rtol, "atol": self.options.atol, "dt_out_s": self.options.dt_out},
         }
@@ -168,9 +173,9 @@ class _StageFunctions:
         # the profile's values are parameters: one build serves every profile with as many segments
         q = ca.SX.sym("q", profile.n_values)
         pv = ca.vertcat(m.p_sym, q)
-        u_of = {"throttle": throttle, "T_e": 0.0, "p_L": profile.expr(t0 + t, q)}
+        u_of = {"throttle": throttle, "T_e": 0.0, "p_L": line_pressure(m, profile, t0 + t, q)}
         u = ca.vertcat(*[u_of[n] for n in m.input_names])
-        self.u_fn = ca.Function("u", [t, t0, q], [u])
+        self.u_fn = ca.Function("u", [t, t0, q, m.p_sym], [u])
         xdot = ca.substitute(m.xdot_expr, m.u_sym, u)
         _, _, diss, pin = (ca.substitute(e, m.u_sym, u) for e in m.energy(m.x_sym, m.u_sym, m.p_sym))
         stored = ca.substitute(m.stored_power(m.x_sym, m.u_sym, m.p_sym), m.u_sym, u)
@@ -232,9 +237,33 @@ class _StageFunctions:
             Y[self._nonlinear] = self.nonlinear(X, pv, tau, t0)
         return Y
 
-    def inputs(self, t: float, q: np.ndarray) -> np.ndarray:
-        """The input vector ``u`` at time ``t`` [s] of the profile with values ``q``."""
-        return np.asarray(self.u_fn(0.0, t, q)).ravel()
+    def inputs(self, t: float, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The input vector ``u`` at time ``t`` [s] of the profile with values ``q``, stage parameters ``p``."""
+        return np.asarray(self.u_fn(0.0, t, q, p)).ravel()
+
+
+def line_pressure(m: Model, profile: Profile, t, q):
+    """The line pressure ``p_L`` [Pa] the actuator receives at time ``t`` [s] since the command.
+
+    The profile with values ``q`` on the command's clock ``t - actuator.command_delay``,
+    through the regulator's static error (:func:`dctctrl.components.hydraulics.regulated_line_pressure`);
+    all three are parameters of ``m``, so one build serves every regulator and timing.
+    """
+    P = dict(zip(m.p_names, ca.vertsplit(m.p_sym)))
+    command = profile.expr(t - P["actuator.command_delay"], q)
+    return regulated_line_pressure(command, P["actuator.regulator_gain"], P["actuator.regulator_offset"])
+
+
+#: Parameters whose values a build takes as numbers, not symbols: a simulator runs other parameter sets
+#: (:meth:`Simulator.run` with ``params``) only where these and every non-scalar field agree.
+BUILT_IN = ("operating_point.throttle", "gear1.ratio", "gear2.ratio", "final_drive.ratio_1", "final_drive.ratio_2")
+
+
+def _structure(params: PowertrainParams) -> dict:
+    """What a build fixes: every field but the scalar floats, and the :data:`BUILT_IN` values."""
+    data = to_dict(params)
+    out = {f"{s}.{k}": v for s, sec in data.items() for k, v in sec.items() if not isinstance(v, float)}
+    return {**out, **{n: data[n.split(".")[0]][n.split(".")[1]] for n in BUILT_IN}}
 
 
 def _state_term(e: ca.SX, x: ca.SX, free: ca.SX):
@@ -451,7 +480,8 @@ class Simulator:
         ref = build(params, variant)
         r = rigid_body_pattern(ref)
         self.rigid_ratios = {b: ref.coordinate_of(b)[1] * r[ref.coordinate_of(b)[0]] for b in propshaft_bodies(params)}
-        self._x0 = None  # the steady initial state, once solved
+        self._structure = _structure(params)
+        self._x0 = {}  # the steady initial state of each parameter vector run so far (a few)
 
     def accepts(self, profile: Profile) -> bool:
         """Whether ``profile`` runs on this simulator's built functions (as many segments)."""
@@ -467,14 +497,28 @@ class Simulator:
         return np.concatenate([self.table.parameters(values), (profile or self.profile).values()])
 
     # ------------------------------------------------------------- state maps
-    def initial_state(self) -> np.ndarray:
+    def initial_state(self, params: PowertrainParams | None = None) -> np.ndarray:
         """Steady state before the command: rigid driveline motion, the free gear dragged by clutch 2.
 
-        Solved once per simulator (it depends only on the parameters); each call returns a copy.
+        Solved once per parameter set (it depends only on the parameters: ``params``, default
+        the simulator's); each call returns a copy.
         """
-        if self._x0 is None:
-            self._x0 = _steady_state(self.stages[self.table.initial], self.params, self.profile)
-        return self._x0.copy()
+        params = self.params if params is None else params
+        base = self.table.vector_of(params)
+        key = base.tobytes()
+        if key not in self._x0:
+            if len(self._x0) >= 8:
+                self._x0.pop(next(iter(self._x0)))
+            self._x0[key] = _steady_state(self.stages[self.table.initial], params, self.profile, base)
+        return self._x0[key].copy()
+
+    def check_structure(self, params: PowertrainParams) -> None:
+        """Raise :class:`InputError` unless ``params`` runs on this simulator's build (:data:`BUILT_IN`)."""
+        other = _structure(params)
+        for name, value in self._structure.items():
+            if other[name] != value:
+                raise InputError(f"{params.source}: {name} differs from the simulator's parameter set "
+                                 f"{self.params.source}; a different {name} needs its own simulator")
 
     def transfer(self, source: str, guard: str, x, params: np.ndarray, u=None) -> tuple[np.ndarray, np.ndarray]:
         """Follow the edge ``(source, guard)`` of the stage table: ``(x_next, params_next)``."""
@@ -484,7 +528,8 @@ class Simulator:
         return np.asarray(edge.transfer(x, params, p_next)).ravel(), p_next
 
     # --------------------------------------------------------------- running
-    def run(self, chamfer: int = +1, progress=None, profile: Profile | None = None) -> Result:
+    def run(self, chamfer: int = +1, progress=None, profile: Profile | None = None,
+            params: PowertrainParams | None = None) -> Result:
         """Simulate one engagement from the pressure command (t = 0) to ``post_lockup`` after lock-up.
 
         Parameters
@@ -497,6 +542,10 @@ class Simulator:
             Another line-pressure profile for this run (default: the simulator's). Its
             values are parameters of the built stage functions, so any profile with as
             many segments runs without a rebuild (:meth:`accepts`).
+        params : PowertrainParams, optional
+            Another parameter set for this run (default: the simulator's). Every scalar
+            parameter is a symbol of the built functions, so any set of the same structure
+            runs without a rebuild (:meth:`check_structure`).
         """
         if chamfer not in (+1, -1):
             raise InputError(f"chamfer alignment must be + or -, got {chamfer!r}")
@@ -504,18 +553,27 @@ class Simulator:
         if not self.accepts(profile):
             raise InputError(f"{profile.source}: a profile of {profile.n_segments} segment(s) needs its own simulator;"
                              f" this one was built for {self.profile.n_segments}")
-        check_limit(profile, self.params.actuator.p_max)
+        if params is None:
+            params = self.params
+        elif params is not self.params:
+            self.check_structure(params)
+        check_limit(profile, params.actuator.p_max)
         for each in self.stages.values():
             each.integ.reset()
-        q = profile.values()
-        run = _Run(self.table.initial, self.initial_state(), self.table.initial_parameters(chamfer), 0.0, self.opts.t_max)
+        delay = params.actuator.command_delay
+        detector = Detector(profile, delay) if isinstance(profile, EventScheduled) else None
+        q = profile.values() if detector is None else detector.values()
+        run = _Run(self.table.initial, self.initial_state(params),
+                   self.table.initial_parameters(chamfer, self.table.vector_of(params)), 0.0, self.opts.t_max)
         fns = self.stages[run.stage]
         audit = EnergyAudit(fns.model, run.x, run.params)
         recorder = Recorder(fns.out_names)
         recorder.add(fns, run.x.reshape(-1, 1), np.concatenate([run.params, q]), np.zeros(1), 0.0)
-        grid = OutputGrid(self.opts.dt_out, tuple(profile.breakpoints()))
+        grid = OutputGrid(self.opts.dt_out, tuple(b + delay for b in profile.breakpoints()))
         while run.t_end - run.t > 1e-15:
             fns = self.stages[run.stage]
+            if detector is not None:
+                grid = OutputGrid(self.opts.dt_out, detector.breaks(run.t))
             pv = np.concatenate([run.params, q])
             try:
                 chunk = integrate_chunk(fns, run.x, pv, run.t, run.t_end, grid, self.locator)
@@ -530,8 +588,16 @@ class Simulator:
                 self._switch(run, chunk.guard, q, audit)
                 fns = self.stages[run.stage]
                 recorder.add(fns, run.x.reshape(-1, 1), np.concatenate([run.params, q]), np.array([run.t]), run.t)
+            if detector is not None and detector.pending is not None and detector.is_sample(run.t):
+                pv = np.concatenate([run.params, q])
+                value = fns.outputs(run.x.reshape(-1, 1), pv, np.zeros(1), run.t)[fns.out_names.index(
+                    detector.signal), 0]
+                if detector.observe(run.t, float(value)):
+                    q = detector.values()
             if progress:
                 progress(run.t, run.stage)
+        if detector is not None:
+            detector.check_complete()
         if not run.lockup:
             raise SolverError(f"no full engagement within t_max = {self.opts.t_max:g} s (last stage {run.stage}); "
                               "raise the line pressure or check the synchronizer geometry")
@@ -540,11 +606,11 @@ class Simulator:
         units = self.stages[run.stage].stage.output_units
         per_stage = {n: dict(s.integ.stats) for n, s in self.stages.items()}
         total = {k: sum(v[k] for v in per_stage.values()) for k in STAT_KEYS}
-        return Result(self.params.name, self.variant, profile, chamfer, t, signals,
+        return Result(params.name, self.variant, profile, chamfer, t, signals,
                       {n: units[n] for n in recorder.names}, run.stages, run.events, run.lockup,
                       audit.close(self.stages[run.stage].model, run.x, run.params), self.opts,
-                      propshaft_bodies(self.params), self.rigid_ratios, {"stages": per_stage, "total": total},
-                      self.params.vehicle.wheel_radius, run.transitions)
+                      propshaft_bodies(params), self.rigid_ratios, {"stages": per_stage, "total": total},
+                      params.vehicle.wheel_radius, run.transitions, [] if detector is None else detector.log)
 
     def _switch(self, run: _Run, guard_index: int, q: np.ndarray, audit: EnergyAudit) -> None:
         """Follow the edge of the guard that fired: record the event, reset, transfer, audit."""
@@ -553,7 +619,7 @@ class Simulator:
         self._check_chatter(run.events)
         run.stages.append({"name": run.stage, "start_s": run.stage_start, "end_s": run.t})
         old, new = self.table.stages[edge.source].model, self.table.stages[edge.target].model
-        u = self.stages[edge.source].inputs(run.t, q)
+        u = self.stages[edge.source].inputs(run.t, q, run.params)
         x_new, p_new = self.transfer(edge.source, edge.guard, run.x, run.params, u)
         ke_loss = audit.transition(old, run.x, run.params, new, x_new, p_new)
         run.transitions.append({"source": edge.source, "guard": edge.guard, "target": edge.target, "t_s": run.t,
@@ -594,12 +660,15 @@ def _impulse(old: Model, x_old, p_old, new: Model, x_new, p_new, ke_loss) -> dic
             "impact_energy_loss_j": ke_loss}
 
 
-def _steady_state(fns: _StageFunctions, params: PowertrainParams, profile: Profile) -> np.ndarray:
-    """The state before the command: rigid driveline motion, the free gear branch turned by clutch drag."""
+def _steady_state(fns: _StageFunctions, params: PowertrainParams, profile: Profile, p: np.ndarray) -> np.ndarray:
+    """The state before the command: rigid driveline motion, the free gear branch turned by clutch drag.
+
+    ``p`` is the stage parameter vector of ``params``.
+    """
     m = fns.model
     n = len(m.coordinates)
     op = params.operating_point
-    lash_free = lash_free_parameters(m)
+    lash_free = lash_free_parameters(m, p)
     K = np.asarray(stiffness_jacobian(m)(np.zeros(m.nx), np.zeros(m.nu), lash_free))
     i_sleeve = m.coordinate_of("sleeve")[0]
     rot = [i for i in range(n) if i != i_sleeve]  # the sleeve rests on its detent, apart from the rotation
@@ -615,7 +684,7 @@ def _steady_state(fns: _StageFunctions, params: PowertrainParams, profile: Profi
     z_init = {"valve_apply.opening": 0.0, "chamber_A.pressure": 0.0, "chamber_B.pressure": 0.0,
               "cone.film": params.synchronizer.film_contact}
     zi = np.array([z_init[s.name] for s in m.internal])
-    u0 = np.asarray(fns.u_fn(0.0, 0.0, profile.values())).ravel()
+    u0 = np.asarray(fns.u_fn(0.0, 0.0, profile.values(), p)).ravel()
     u0[m.input_names.index("p_L")] = 0.0
     # unknowns: positions (n), branch speed, driveline acceleration; gauges theta_T = theta_C2 = 0
     zsym = ca.SX.sym("z", n + 2)
@@ -627,11 +696,11 @@ def _steady_state(fns: _StageFunctions, params: PowertrainParams, profile: Profi
     zk = np.zeros(n + 2)
     zk[n] = op.vehicle_speed * r_drive[m.coordinate_of("D")[0]]
     zk = _newton(newton, lash_free, zk, [i for i in range(n + 2) if i != i_sleeve])
-    if np.any(lash_free != m.p0):
+    if np.any(lash_free != p):
         # scale the twists until every lash is closed on its loaded side, then solve on that branch
         zk = zk.copy()
         zk[:n] *= 1e4
-        zk = _newton(newton, m.p0, zk, [i for i in range(n + 2) if i != i_sleeve])
+        zk = _newton(newton, p, zk, [i for i in range(n + 2) if i != i_sleeve])
     x0 = np.concatenate([zk[:n], op.vehicle_speed * r_drive + zk[n] * r_branch, zi])
     x0[i_sleeve] = 0.0
     return x0

@@ -52,7 +52,7 @@ import numpy as np
 
 from dctctrl.assembly import Model
 from dctctrl.components import LashedSynchronizer
-from dctctrl.params import PowertrainParams
+from dctctrl.params import PowertrainParams, flat
 from dctctrl.powertrain import STAGE_PARAMETERS, STAGES, VARIANTS, build
 
 #: The stage a run starts in and the one that ends it (full engagement, lock-up).
@@ -71,7 +71,7 @@ LUG_MARGIN = 1e-7
 #: Output signals besides the body speeds and angles, with their units.
 SIGNAL_UNITS = {
     "p_L": "Pa", "valve_opening": "-", "p_A": "Pa", "p_B": "Pa", "x_sleeve": "m", "v_sleeve": "m/s",
-    "F_piston": "N", "F_axial": "N", "T_cone": "N m", "slip": "rad/s", "T_dog": "N m", "film": "m",
+    "F_piston": "N", "F_axial": "N", "T_cone": "N m", "slip": "rad/s", "slip_sensed": "rad/s", "T_dog": "N m", "film": "m",
 }
 
 
@@ -221,6 +221,9 @@ class Stage:
         # cone torque on the ring: the friction law while it slides, the constraint torque while stuck
         add("T_cone", cone.torque(s)[0] if cone is not None else -self.cone_torque)
         add("slip", s.omega["P2"] - s.omega["S2"])
+        # what the speed sensors see (input shaft 2 at G2, output shaft 2 at FD2): the slip through the shaft
+        # twists, magnitude only; it stands in for the true slip in an event-scheduled command
+        add("slip_sensed", ca.fabs(s.omega["G2"] / self._P["gear2.ratio"] - s.omega["FD2"]))
         teeth = self.component("sync2")
         if teeth is None:
             add("T_dog", 0.0)
@@ -274,16 +277,22 @@ class StageTable:
                     transfers[key] = self._transfer(st.model, self.stages[g.target].model)
                 self.edges[(st.name, g.name)] = Edge(st.name, g.name, g.target, self._reset(st, g), transfers[key])
 
-    def parameters(self, values: dict | None = None) -> np.ndarray:
-        """The nominal parameter vector with the entries ``values`` (``"section.field" -> value``) set."""
-        p = self._p0.copy()
+    def parameters(self, values: dict | None = None, base: np.ndarray | None = None) -> np.ndarray:
+        """The parameter vector ``base`` (default: the nominal one) with the entries ``values``
+        (``"section.field" -> value``) set."""
+        p = (self._p0 if base is None else np.asarray(base, float)).copy()
         for name, v in (values or {}).items():
             p[self.p_names.index(name)] = v
         return p
 
-    def initial_parameters(self, chamfer: int) -> np.ndarray:
+    def vector_of(self, params: PowertrainParams) -> np.ndarray:
+        """The parameter vector of another parameter set of the same structure (stage parameters at rest)."""
+        values = {**flat(params), **STAGE_PARAMETERS}
+        return np.array([values[n] for n in self.p_names], dtype=float)
+
+    def initial_parameters(self, chamfer: int, base: np.ndarray | None = None) -> np.ndarray:
         """The parameter vector at the start of a run with chamfer alignment ``chamfer`` (+1 or -1)."""
-        return self.parameters({**STAGE_PARAMETERS, "stage.dog_side": float(chamfer)})
+        return self.parameters({**STAGE_PARAMETERS, "stage.dog_side": float(chamfer)}, base)
 
     def edge(self, stage: str, guard_index: int) -> Edge:
         """The edge that guard number ``guard_index`` of ``stage`` fires."""

@@ -160,8 +160,12 @@ class Case:
     @property
     def build_key(self) -> tuple:
         """What the stage functions are built for: a :class:`~dctctrl.simulate.Simulator` runs any profile
-        with as many segments (any pressure)."""
-        return (self.model_sha, self.overrides, self.variant, self.rtol, self.atol, self.compiled,
+        with as many segments (any pressure), and any parameter set of its structure (the overrides of
+        fields in :data:`dctctrl.simulate.BUILT_IN` and of non-scalar fields are part of the key)."""
+        from dctctrl.simulate import BUILT_IN
+
+        structural = tuple((n, v) for n, v in self.overrides if n in BUILT_IN or n not in params_mod.SCALAR_NAMES)
+        return (self.model_sha, structural, self.variant, self.rtol, self.atol, self.compiled,
                 self.run_profile.n_segments)
 
     def fields(self) -> dict:
@@ -231,7 +235,7 @@ def _clean(x: float) -> float:
     return float(f"{x:.12g}") + 0.0
 
 
-def _split(text: str, option: str) -> list[str]:
+def split_list(text: str, option: str) -> list[str]:
     items = [s.strip() for s in str(text).split(",")]
     if not items or any(not s for s in items):
         raise InputError(f"{option}: empty item in {text!r}; write a comma-separated list")
@@ -258,7 +262,7 @@ def _range_or_list(text: str, option: str, read) -> list[float]:
             raise InputError(f"{option}: the range {text!r} must go from low to high")
         values = [_clean(v) for v in np.linspace(lo, hi, n)]
     else:
-        values = [_clean(read(s)) for s in _split(text, option)]
+        values = [_clean(read(s)) for s in split_list(text, option)]
     if len(set(values)) != len(values):
         raise InputError(f"{option}: repeated value in {text!r}")
     return values
@@ -291,7 +295,7 @@ def parse_profiles(text: str, option: str = "--profile") -> list[tuple[str, prof
     if not str(text).strip():
         raise InputError(f"{option}: empty; give profile names in controllers/ or TOML files, e.g. two_level,ramp")
     out: list[tuple[str, profiles.Profile]] = []
-    for name in _split(text, option):
+    for name in split_list(text, option):
         prof = profiles.load_profile(profiles.resolve_profile(name))
         if prof.max_pressure() <= 0:
             raise InputError(f"{prof.source}: the profile never rises above 0 Pa; an engagement needs a pressure")
@@ -304,7 +308,7 @@ def parse_profiles(text: str, option: str = "--profile") -> list[tuple[str, prof
 
 def parse_chamfers(text: str, option: str = "--chamfer") -> list[str]:
     """``"+,-"`` -> ``["+", "-"]``."""
-    items = _split(text, option)
+    items = split_list(text, option)
     for s in items:
         if s not in ("+", "-"):
             raise InputError(f"{option}: chamfer alignment must be + or -, got {s!r}")
@@ -313,7 +317,7 @@ def parse_chamfers(text: str, option: str = "--chamfer") -> list[str]:
 
 def parse_variants(text: str, option: str = "--variant") -> list[str]:
     """``"no-backlash,backlash"`` -> a list of model variants."""
-    items = _split(text, option)
+    items = split_list(text, option)
     for s in items:
         if s not in VARIANTS:
             raise InputError(f"{option}: unknown variant {s!r} (known: {', '.join(VARIANTS)})")
@@ -410,11 +414,33 @@ def make_grid(model: str | Path | None = None, pressure: str | None = None, cham
 # ----------------------------------------------------------------------------- worker
 
 _SIMULATORS: OrderedDict = OrderedDict()
-_PARAMS: dict = {}
+_PARAMS: OrderedDict = OrderedDict()
+
+
+def _params(model_sha: str, overrides: tuple, model_toml: str, model: str, source: str):
+    """The parameter set of a model text with ``overrides``, validated once per process (a few kept)."""
+    pkey = (model_sha, overrides)
+    if pkey not in _PARAMS:
+        if len(_PARAMS) >= 4 * CACHE_SIZE:
+            _PARAMS.pop(next(iter(_PARAMS)))
+        base = (model_sha, ())
+        if base not in _PARAMS:
+            _PARAMS[base] = params_mod.from_dict(tomllib.loads(model_toml), name=model, source=source)
+        _PARAMS[pkey] = params_mod.replace(_PARAMS[base], dict(overrides)) if overrides else _PARAMS[base]
+    return _PARAMS[pkey]
+
+
+def params_for(case: Case):
+    """The parameter set ``case`` runs: its model with its overrides."""
+    return _params(case.model_sha, case.overrides, case.model_toml, case.model, case.source)
 
 
 def simulator_for(case: Case):
-    """A simulator for ``case``: the cached one of its :attr:`Case.build_key` if it accepts the case's profile."""
+    """A simulator for ``case``: the cached one of its :attr:`Case.build_key` if it accepts the case's profile.
+
+    It may have been built for another parameter set of the same structure; run it with
+    ``params=params_for(case)`` (:func:`run_case` does).
+    """
     from dctctrl.simulate import Options, Simulator
 
     key = case.build_key
@@ -422,11 +448,8 @@ def simulator_for(case: Case):
     if key in _SIMULATORS and _SIMULATORS[key].accepts(prof):
         _SIMULATORS.move_to_end(key)
         return _SIMULATORS[key]
-    pkey = (case.model_sha, case.overrides)
-    if pkey not in _PARAMS:
-        p = params_mod.from_dict(tomllib.loads(case.model_toml), name=case.model, source=case.source)
-        _PARAMS[pkey] = params_mod.replace(p, dict(case.overrides)) if case.overrides else p
-    sim = Simulator(_PARAMS[pkey], prof, case.variant, Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled))
+    sim = Simulator(params_for(case), prof, case.variant,
+                    Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled))
     _SIMULATORS[key] = sim
     _SIMULATORS.move_to_end(key)
     while len(_SIMULATORS) > CACHE_SIZE:
@@ -466,7 +489,8 @@ def run_case(case: Case) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     row = case.fields()
     try:
-        res = simulator_for(case).run(+1 if case.chamfer == "+" else -1, profile=case.run_profile)
+        res = simulator_for(case).run(+1 if case.chamfer == "+" else -1, profile=case.run_profile,
+                                      params=params_for(case))
         row.update(result_columns(res), status="ok")
     except Exception as exc:  # a failing case is a row, not the end of the sweep
         row["status"] = failure_message(exc)
@@ -726,6 +750,20 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
     SweepStopped
         Ctrl-C (``exit_code`` 130) or a dead local worker (3); the finished rows are in ``sweep.csv``.
     """
+    return run_cases(grid.cases(), grid.header(), out, lambda *a: _finish(grid, *a), workers, scheduler, progress)
+
+
+def run_cases(cases: list[Case], header: list[str], out: str | Path, finish, workers: int | None = None,
+              scheduler: str | None = None, progress: bool | None = None, desc: str = "sweep",
+              table_name: str = SWEEP_CSV, summary_files: tuple = SUMMARY_FILES, order=None) -> dict:
+    """The engine of :func:`run_sweep` for any list of cases (a sweep's grid, a spread's sample).
+
+    Runs every case not yet in ``out/<table_name>`` (columns ``header``), streaming rows as
+    they finish; ``finish(out, table_path, ids, resumed, new_rows, wall, engine)`` writes the
+    summary files once all are done and returns the summary; ``order(cases, workers)`` is the
+    order they are submitted in (default :func:`_order`). Arguments and exceptions as
+    :func:`run_sweep`.
+    """
     if scheduler is not None and workers is not None:
         raise InputError("--workers sets the local pool; a Dask cluster (--scheduler) brings its own workers")
     workers = 2 if workers is None else int(workers)
@@ -733,19 +771,19 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
         raise InputError(f"--workers must be a positive integer, got {workers}")
     out = Path(out)
     check_target(out)
-    table_path = out / SWEEP_CSV
+    table_path = out / table_name
     if table_path.exists():
-        header = read_rows(table_path)[0]
-        if header and ("case_id" not in header or "status" not in header):
+        old = read_rows(table_path)[0]
+        if old and ("case_id" not in old or "status" not in old):
             raise InputError(f"{table_path}: not a dctctrl sweep table (no case_id/status columns)")
-    cases = grid.cases()
     ids = {c.case_id for c in cases}
     todo_count = len(ids - _done_ids(table_path, ids))
     engine = None
     if todo_count:  # connect first: an unreachable scheduler is bad input, reported before anything is written
         engine = _DaskEngine(scheduler) if scheduler else LocalEngine(min(workers, todo_count))
     try:
-        return _execute(grid, cases, ids, out, table_path, engine, progress)
+        return _execute(cases, header, finish, ids, out, table_path, engine, progress, desc, summary_files,
+                        order or _order)
     except KeyboardInterrupt:  # outside the run loop: while preparing the table or writing the summary
         kept = len(_done_ids(table_path, ids))
         raise SweepStopped(f"interrupted: {kept} of {len(cases)} runs are kept in {table_path}; "
@@ -755,27 +793,27 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
             engine.abort()
 
 
-def _execute(grid, cases, ids, out, table_path, engine, progress) -> dict:
+def _execute(cases, header, finish, ids, out, table_path, engine, progress, desc, summary_files, order) -> dict:
     from tqdm import tqdm
 
     total = len(cases)
     out.mkdir(parents=True, exist_ok=True)
     mark(out)
-    table = _Table(table_path, grid.header(), ids)
+    table = _Table(table_path, header, ids)
     resumed = set(table.done)
     todo = [c for c in cases if c.case_id not in resumed]
     if todo:
-        for name in SUMMARY_FILES:  # stale until this sweep completes
+        for name in summary_files:  # stale until this sweep completes
             (out / name).unlink(missing_ok=True)
     new_rows: list[dict] = []
     failed = 0
     t_start = time.perf_counter()
-    bar = tqdm(total=total, initial=len(resumed), unit="run", desc="sweep", file=sys.stderr,
+    bar = tqdm(total=total, initial=len(resumed), unit="run", desc=desc, file=sys.stderr,
                disable=(None if progress is None else not progress), dynamic_ncols=True)
     try:
         if todo:
             with _hold_sigint():  # the first submits start the workers: let them start before stopping them
-                futures = {engine.submit(c): c for c in _order(todo, engine.workers)}
+                futures = {engine.submit(c): c for c in order(todo, engine.workers)}
             for fut in engine.as_completed(list(futures)):
                 case = futures[fut]
                 try:
@@ -803,7 +841,7 @@ def _execute(grid, cases, ids, out, table_path, engine, progress) -> dict:
     table.close()
     if engine is not None:
         engine.close()
-    return _finish(grid, out, table_path, ids, resumed, new_rows, wall, engine)
+    return finish(out, table_path, ids, resumed, new_rows, wall, engine)
 
 
 def _done_ids(table_path: Path, ids: set) -> set:

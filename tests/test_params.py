@@ -173,6 +173,8 @@ def _meta(section, f) -> dict:
 SCALARS = [(s, f.name, _meta(s, f), f.type in ("int", int)) for s, f in _fields() if f.type not in ("tuple", tuple)]
 ARRAYS = [(s, f.name) for s, f in _fields() if f.type in ("tuple", tuple)]
 ALL_FIELDS = [(s, f.name) for s, f in _fields()]
+#: Fields a file may leave out: they describe an ideal device by default.
+DEFAULTED = [(s, f.name, f.metadata["default"]) for s, f in _fields() if f.metadata.get("default") is not None]
 POSITIVE = [(s, k, m, i) for s, k, m, i in SCALARS if m["positive"]]
 #: Fields that enter the operating-point consistency rule (a change may trip it instead).
 COUPLED = {"gear1.ratio", "final_drive.ratio_1", "operating_point.engine_speed", "operating_point.vehicle_speed",
@@ -242,7 +244,26 @@ def test_unknown_table(tmp_path):
 
 
 def test_missing_key(tmp_path):
-    sweep(tmp_path, ((f"{s}.{k}", delete_key(REF_TEXT, s, k)) for s, k in ALL_FIELDS))
+    optional = {(s, k) for s, k, _ in DEFAULTED}
+    sweep(tmp_path, ((f"{s}.{k}", delete_key(REF_TEXT, s, k)) for s, k in ALL_FIELDS if (s, k) not in optional))
+
+
+def test_a_left_out_optional_field_takes_its_default(tmp_path):
+    """A file without the regulator and timing fields is the ideal device: same values, same digest."""
+    from dctctrl.optimize import model_digest
+
+    assert {(s, k) for s, k, _ in DEFAULTED} == {("actuator", "regulator_gain"), ("actuator", "regulator_offset"),
+                                                 ("actuator", "command_delay")}
+    text = REF_TEXT
+    for s, k, _ in DEFAULTED:
+        text = delete_key(text, s, k)
+    p = P.load(write(tmp_path, text))
+    for s, k, default in DEFAULTED:
+        assert getattr(getattr(p, s), k) == default
+    assert P.flat(p) == P.flat(P.reference())
+    assert model_digest(p) == model_digest(P.reference())
+    changed = P.replace(p, {"actuator.regulator_gain": 1.02})
+    assert model_digest(changed) != model_digest(p)
 
 
 def test_missing_table(tmp_path):

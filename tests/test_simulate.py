@@ -122,7 +122,7 @@ def test_first_stage_agrees_with_scipy_radau(ref):
     t_end = 200 * 1e-5
     xf = st.integ.grid(x0, np.concatenate([pp, [0.0]]), 200)[0][:, -1]
     t = ca.SX.sym("t")
-    u = st.u_fn(t, 0.0, q)
+    u = st.u_fn(t, 0.0, q, p)
     f = ca.Function("rhs", [t, st.model.x_sym], [st.model.f(st.model.x_sym, u, p)])
     jac = ca.Function("rhs_jac", [t, st.model.x_sym], [ca.jacobian(f(t, st.model.x_sym), st.model.x_sym)])
     sol = solve_ivp(lambda tt, x: np.asarray(f(tt, x)).ravel(), (0, t_end), x0, method="Radau", rtol=1e-10,

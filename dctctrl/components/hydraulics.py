@@ -131,3 +131,13 @@ class Piston(Component):
 
     def dissipation(self, s):
         return self._seal(s) * s.omega[self.sleeve]
+
+
+def regulated_line_pressure(command, gain, offset):
+    """The line pressure [Pa] the pressure regulator delivers for a ``command`` [Pa].
+
+    ``gain * command + offset``, never below the tank's 0 Pa: a regulator's static
+    error (``gain`` [-], ``offset`` [Pa]; 1 and 0 for an ideal one). With the ideal
+    values it returns ``command`` bit for bit.
+    """
+    return ca.fmax(gain * command + offset, 0.0)
