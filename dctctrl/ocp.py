@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import math
 import os
 import sys
@@ -988,7 +989,13 @@ BASELINE_PRESSURES = (1e6, 2e6, 3e6, 4e6, 5e6, 10e6)
 
 def constant_run(params: PowertrainParams, pressure_pa: float, options: Options | None = None) -> Result:
     """The no-backlash engagement at constant line pressure ``pressure_pa`` [Pa]."""
-    return Simulator(params, profiles.constant(pressure_pa), "no-backlash", options).run(+1)
+    return _constant_simulator(params, options or Options()).run(+1, profile=profiles.constant(pressure_pa))
+
+
+@functools.lru_cache(maxsize=4)
+def _constant_simulator(params: PowertrainParams, options: Options) -> Simulator:
+    """One build for every constant pressure of a bisection (a simulator runs any of them as a fresh one would)."""
+    return Simulator(params, profiles.constant(1e6), "no-backlash", options)
 
 
 def minimum_time(params: PowertrainParams, options: Options | None = None) -> float:
