@@ -518,13 +518,17 @@ def cmd_optimize(args) -> None:
 def cmd_compare(args) -> None:
     from dctctrl import compare
 
+    from dctctrl import spread
+
     p = _load(args.model)
     out = _out(args, RESULTS_DIR / "compare" / p.name)
     opts = simulate.Options(compiled=args.compiled)
     # the open-loop set is checked first: bad input stops before any optimum is computed
-    compare.make_plan(p, [], quick=args.quick, neighbours=args.neighbours, options=opts)
+    dist = spread.load(spread.resolve(args.spread_file), p) if args.spread else None
+    compare.make_plan(p, [], quick=args.quick, neighbours=args.neighbours, options=opts, spread_n=args.spread,
+                      seed=args.seed, distribution=dist)
     plan = compare.make_plan(p, _optimal_profiles(p, args.quick), quick=args.quick, neighbours=args.neighbours,
-                             options=opts)
+                             options=opts, spread_n=args.spread, seed=args.seed, distribution=dist)
     cmp = compare.run(plan, workers=args.workers)
     with report.results_folder(out) as tmp:
         summary = compare.write_report(cmp, tmp, out)
@@ -582,6 +586,16 @@ def _compiled_option(sp) -> None:
     sp.add_argument("--compiled", action="store_true",
                     help="run the stage functions as C, compiled once per machine (same results, about 2x faster "
                     "after a first compile of 15-20 s)")
+
+
+def _spread_count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v != 0 and v < 2:
+        raise argparse.ArgumentTypeError(f"{text!r}: a spread needs at least 2 members (0: none)")
+    return v
 
 
 def _neighbour_count(text: str) -> int:
@@ -713,6 +727,11 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--neighbours", type=_neighbour_count, default=None, metavar="N",
                     help="runs per backlash ensemble (default 16, with --quick 4)")
     sp.add_argument("--workers", type=_positive_int, default=2, help="local worker processes (default 2)")
+    sp.add_argument("--spread", type=_spread_count, default=0, metavar="N",
+                    help="also run every row on N members of the production spread (models/spread.toml) and add "
+                    "their mean, median and 90th percentile (default 0: none)")
+    sp.add_argument("--spread-file", help="distribution file for --spread (default: spread)")
+    sp.add_argument("--seed", type=int, default=1, help="seed of the --spread sample (default 1)")
     _compiled_option(sp)
     sp.set_defaults(func=cmd_compare)
 

@@ -45,20 +45,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dctctrl import params as params_mod
-from dctctrl import contacts, profiles, report, studies, sweep
+from dctctrl import contacts, profiles, report, spread, studies, sweep
 from dctctrl.errors import InputError, SolverError
 from dctctrl.profiles import Profile
 from dctctrl.simulate import Options, Result
 
-#: The three evaluations of every profile, in report order.
-VARIANTS = ("no-backlash", "backlash", "backlash-damped")
-#: The model variant and parameter overrides (``section.field``, value) of each evaluation.
-MODEL_VARIANTS = {
-    "no-backlash": ("no-backlash", ()),
-    "backlash": ("backlash", ()),
-    # the contact dampings of models/reference_damped_contacts.toml (dctctrl.contacts)
-    "backlash-damped": ("backlash", tuple(sorted(studies.DAMPED_CONTACTS.items()))),
-}
+#: The three evaluations of every profile, in report order, and the model variant and parameter overrides
+#: (``section.field``, value) of each (:data:`dctctrl.spread.MODEL_VARIANTS`).
+VARIANTS = spread.EVALUATIONS
+MODEL_VARIANTS = spread.MODEL_VARIANTS
 #: Constant line pressures of the default set [Pa] (BRIEF section 5's baselines).
 DEFAULT_PRESSURES_PA = (1e6, 2e6, 3e6, 4e6, 5e6, 10e6)
 #: Profiles shipped in ``controllers/`` that the default set evaluates.
@@ -140,6 +135,7 @@ class Job:
     member: int
     case: sweep.Case
     traces: bool = False
+    sample: bool = False  # a member of the spread sample, not of the neighbour ensemble
 
 
 @dataclass(frozen=True)
@@ -152,6 +148,10 @@ class Plan:
     options: Options
     variants: tuple = VARIANTS
     model_toml: str = field(default="", repr=False)
+    #: the spread sample every profile and variant also runs on (:mod:`dctctrl.spread`), and its distribution
+    sample: tuple = ()
+    distribution: spread.Distribution | None = None
+    seed: int = spread.DEFAULT_SEED
 
     def members(self, variant: str) -> int:
         """Runs of one evaluation: 1 without backlash (deterministic), else the ensemble size."""
@@ -176,8 +176,19 @@ class Plan:
                                       "+", overrides, self.options.rtol, self.options.atol, self.model_toml,
                                       self.options.compiled, prof, e.name)
                     out.append(Job(e.name, variant, k, case, traces=(variant == "no-backlash" and k == 0)))
+            base = params_mod.replace(self.params, dict(overrides)) if overrides else self.params
+            for m in self.sample:
+                over = tuple(sorted({**dict(overrides), **self.distribution.overrides(base, m)}.items()))
+                for e in self.entries:
+                    case = spread.SpreadCase(self.params.name, self.params.source, sha, model_variant,
+                                             e.profile.max_pressure(), "+" if m.chamfer > 0 else "-", over,
+                                             self.options.rtol, self.options.atol, self.model_toml,
+                                             self.options.compiled, e.profile, e.name, label=e.name,
+                                             evaluation=variant, member=m.index)
+                    out.append(Job(e.name, variant, m.index, case, sample=True))
         rank = {v: i for i, v in enumerate(("backlash", "backlash-damped", "no-backlash"))}
-        return sorted(out, key=lambda j: (rank[j.variant], j.case.run_profile.n_segments, j.entry, j.member))
+        return sorted(out, key=lambda j: (rank[j.variant], j.case.run_profile.n_segments, j.sample, j.entry,
+                                          j.member))
 
 
 def constant_name(p_pa: float) -> str:
@@ -196,7 +207,8 @@ def _entry(name: str, kind: str, prof: Profile, p: params_mod.PowertrainParams, 
 
 
 def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, neighbours: int | None = None,
-              options: Options | None = None) -> Plan:
+              options: Options | None = None, spread_n: int = 0, seed: int = spread.DEFAULT_SEED,
+              distribution: spread.Distribution | None = None) -> Plan:
     """The default (or ``quick``) set of profiles, plus ``optimal``, checked before anything runs.
 
     Parameters
@@ -213,6 +225,9 @@ def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, n
         or :data:`QUICK_NEIGHBOURS` with ``quick``).
     options : Options, optional
         Solver settings of every run (default: the simulator defaults).
+    spread_n, seed, distribution :
+        Also run every profile and variant on members ``0 .. spread_n - 1`` of ``seed`` drawn
+        from ``distribution`` (default ``models/spread.toml``); 0: no spread figures.
 
     Raises
     ------
@@ -241,8 +256,18 @@ def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, n
         if e.name in seen:
             raise InputError(f"{e.source}: profile name {e.name!r} is used twice; give each profile its own name")
         seen.add(e.name)
+    sample = ()
+    if spread_n:
+        if spread_n < 2:
+            raise InputError(f"--spread {spread_n}: a spread needs at least 2 members")
+        distribution = distribution or spread.load(spread.DEFAULT_SPREAD, p)
+        sample = tuple(distribution.sample(spread_n, seed))
+        for v in (QUICK_VARIANTS if quick else VARIANTS):  # refuse a bad member before anything runs
+            fixed = dict(MODEL_VARIANTS[v][1])
+            for m in sample:
+                distribution.member_params(params_mod.replace(p, fixed) if fixed else p, m)
     return Plan(p, tuple(entries), neighbours, options or Options(), QUICK_VARIANTS if quick else VARIANTS,
-                model_toml=text)
+                model_toml=text, sample=sample, distribution=distribution, seed=seed)
 
 
 # ----------------------------------------------------------------------------- running
@@ -266,7 +291,7 @@ def run_job(job: Job) -> dict:
         with :data:`TRACE_SIGNALS` as ``result``.
     """
     t0, c0 = time.perf_counter(), time.process_time()
-    out = {"entry": job.entry, "variant": job.variant, "member": job.member}
+    out = {"entry": job.entry, "variant": job.variant, "member": job.member, "sample": job.sample}
     try:
         res = sweep.simulator_for(job.case).run(+1, profile=job.case.run_profile, params=sweep.params_for(job.case))
         out.update(sweep.result_columns(res), status="ok")
@@ -304,6 +329,39 @@ class Comparison:
     wall_s: float
     workers: int
     cpu_s: float = 0.0
+
+
+def spread_figures(rows: list[dict], runs: list[dict], members: int) -> None:
+    """Add each row's figures over the spread sample (``row["spread"]``) from the sample's runs.
+
+    The baseline of a row that is not a constant is the constant of the same variant with
+    the shortest no-backlash nominal engagement time at or above the row's own (the
+    nearest constant that engages no faster); the share counts the members in which the
+    row's clonk is below that constant's.
+    """
+    by = {}
+    for r in runs:
+        by.setdefault((r["entry"], r["variant"]), {})[r["member"]] = r
+    nominal = {r["name"]: r["engagement_time_s"] for r in _ok(rows, "no-backlash")}
+    for row in rows:
+        mine = by.get((row["name"], row["variant"]), {})
+        ok = {k: r for k, r in mine.items() if r["status"] == "ok"}
+        fig = {"members": members, "ok": len(ok), "clonk_max_rad_s": spread.describe(
+            r["clonk_max_rad_s"] for r in ok.values()), "engagement_time_s": spread.describe(
+            r["engagement_time_s"] for r in ok.values()), "baseline": None, "beats_baseline_share": None,
+            "paired": 0}
+        t = nominal.get(row["name"])
+        if row["kind"] != "constant" and t is not None:
+            slower = sorted((nominal[c["name"]], c["name"]) for c in rows if c["kind"] == "constant"
+                            and c["variant"] == row["variant"] and nominal.get(c["name"], -1.0) >= t)
+            if slower:
+                fig["baseline"] = slower[0][1]
+                theirs = {k: r for k, r in by.get((slower[0][1], row["variant"]), {}).items() if r["status"] == "ok"}
+                both = sorted(set(ok) & set(theirs))
+                if both:
+                    fig.update(paired=len(both), beats_baseline_share=float(np.mean(
+                        [ok[k]["clonk_max_rad_s"] < theirs[k]["clonk_max_rad_s"] for k in both])))
+        row["spread"] = fig
 
 
 def _mean(values) -> float | None:
@@ -396,8 +454,11 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
     wall = time.perf_counter() - t0
     by_key: dict = {}
     for r in done:
-        by_key.setdefault((r["entry"], r["variant"]), []).append(r)
+        if not r.get("sample"):
+            by_key.setdefault((r["entry"], r["variant"]), []).append(r)
     rows = [aggregate(e, v, by_key[(e.name, v)]) for e in plan.entries for v in plan.variants]
+    if plan.sample:
+        spread_figures(rows, [r for r in done if r.get("sample")], len(plan.sample))
     results = {r["entry"]: r["result"] for r in done if "result" in r}
     return Comparison(plan, rows, results, wall, workers, float(sum(r["cpu_s"] for r in done)))
 
@@ -415,6 +476,39 @@ CSV_COLUMNS = [("name", "name"), ("kind", "kind"), ("variant", "variant"), ("pre
                ("clonk_max [rad/s]", "clonk_max_rad_s"), ("clonk_sem [rad/s]", "clonk_sem_rad_s"),
                ("clonk_std [rad/s]", "clonk_std_rad_s"), ("second_bump_ratio [-]", "second_bump_ratio"),
                ("lockup_impulse [N m s]", "lockup_impulse_nms"), ("profile", "profile"), ("status", "status")]
+#: The columns a comparison with a spread sample adds: ``(header, figure, statistic)`` of ``row["spread"]``.
+SPREAD_COLUMNS = [("spread_runs", "ok", None), ("spread_clonk_mean [rad/s]", "clonk_max_rad_s", "mean"),
+                  ("spread_clonk_median [rad/s]", "clonk_max_rad_s", "median"),
+                  ("spread_clonk_p90 [rad/s]", "clonk_max_rad_s", "p90"),
+                  ("spread_engagement_time_mean [s]", "engagement_time_s", "mean"),
+                  ("spread_engagement_time_p90 [s]", "engagement_time_s", "p90"),
+                  ("spread_baseline", "baseline", None), ("spread_quieter_share [-]", "beats_baseline_share", None)]
+
+
+def _spread_value(row: dict, figure: str, stat: str | None):
+    fig = row.get("spread") or {}
+    v = fig.get(figure)
+    return v.get(stat) if stat and isinstance(v, dict) else v
+
+
+def spread_rows(rows: list[dict]) -> list[list[str]]:
+    """Markdown rows of the spread figures: clonk mean, median, p90 [rad/s], time mean, p90 [ms], share."""
+    out = []
+    for r in rows:
+        f = r.get("spread")
+        if not f:
+            continue
+        c, t = f["clonk_max_rad_s"], f["engagement_time_s"]
+        share = "-" if f["beats_baseline_share"] is None else f"{100 * f['beats_baseline_share']:.0f}% of {f['paired']}"
+        out.append([r["name"], r["variant"], f"{f['ok']}/{f['members']}", _fmt(c["mean"], ".4g"),
+                    _fmt(c["median"], ".4g"), _fmt(c["p90"], ".4g"),
+                    "-" if t["mean"] is None else f"{1e3 * t['mean']:.2f}",
+                    "-" if t["p90"] is None else f"{1e3 * t['p90']:.2f}", f["baseline"] or "-", share])
+    return out
+
+
+SPREAD_HEADER = ["profile", "variant", "runs", "clonk mean [rad/s]", "median", "p90", "time mean [ms]", "p90 [ms]",
+                 "baseline (nearest slower constant)", "quieter than baseline"]
 
 
 def _cell(v) -> str:
@@ -619,6 +713,18 @@ TABLE_HEADER = ["profile", "kind", "variant", "engagement [ms]", "clonk max [rad
                 "lock-up impulse [N m s]", "verified", "runs", "status"]
 
 
+def spread_section(cmp: Comparison, rows: list[dict]) -> str:
+    """The report's section on the spread figures (empty without a sample)."""
+    if not cmp.plan.sample:
+        return ""
+    d = cmp.plan.distribution
+    return (f"\n## Over the production spread\n\nEvery profile and variant on members 0..{len(cmp.plan.sample) - 1} "
+            f"of seed {cmp.plan.seed} drawn from `{d.source}` ({', '.join(e.name for e in d.entries)}); one run "
+            "per member (with the calibrated contacts a member's clonk is one draw of a chaotic rattle). "
+            "`dctctrl spread` gives the full statistics.\n\n" + report.markdown_table(SPREAD_HEADER, spread_rows(rows))
+            + "\n")
+
+
 def summary(cmp: Comparison, out: Path) -> dict:
     """The JSON contract of ``dctctrl compare --json`` (``profile``: the row's TOML in ``out``)."""
     rows = [{**r, "profile": str(Path(out) / PROFILES_DIR / f"{r['name']}.toml")} for r in cmp.rows]
@@ -629,6 +735,8 @@ def summary(cmp: Comparison, out: Path) -> dict:
             "neighbours": cmp.plan.neighbours, "pressure_step_rel": studies.ENSEMBLE_STEP,
             "damped_contacts": dict(studies.DAMPED_CONTACTS), "options": studies.options_dict(cmp.plan.options),
             "compiled": cmp.plan.options.compiled, "counts": counts, "wall_s": cmp.wall_s, "cpu_s": cmp.cpu_s,
+            "spread": None if not cmp.plan.sample else {"members": len(cmp.plan.sample), "seed": cmp.plan.seed,
+                                                         "distribution": cmp.plan.distribution.source},
             "workers": cmp.workers,
             "results_dir": str(out)}
 
@@ -647,8 +755,10 @@ def write_report(cmp: Comparison, folder: Path, out: Path) -> dict:
         (folder / PROFILES_DIR / f"{e.name}.toml").write_text(
             f"# {e.kind} profile {e.name!r} of dctctrl compare ({cmp.plan.params.name}), from {e.source}\n"
             + e.profile.to_toml())
-    report.write_csv(folder / "compare.csv", [c for c, _ in CSV_COLUMNS],
-                     [[_cell(r[k]) for _, k in CSV_COLUMNS] for r in s["profiles"]])
+    extra = SPREAD_COLUMNS if cmp.plan.sample else []
+    report.write_csv(folder / "compare.csv", [c for c, _ in CSV_COLUMNS] + [c for c, _, _ in extra],
+                     [[_cell(r[k]) for _, k in CSV_COLUMNS] + [_cell(_spread_value(r, f, st)) for _, f, st in extra]
+                      for r in s["profiles"]])
     plot_plane(cmp, folder / "plane.png")
     plot_pressures(cmp, folder / "pressures.png")
     pair = speeds_pair(cmp)
@@ -678,6 +788,7 @@ def write_report(cmp: Comparison, folder: Path, out: Path) -> dict:
         + "\nClonk: RMS of the band-passed (300-5000 Hz) propshaft element speeds over 100 ms after lock-up, the "
         "largest element. Second bump: peak sleeve force in dog indexing over that in blocking (target <= 1/3).\n\n"
         + backlash_section(s["backlash_checks"])
+        + spread_section(cmp, s["profiles"])
         + "![pressure traces](pressures.png)\n\n" + speeds
         + f"\nEvery profile is in [{PROFILES_DIR}/]({PROFILES_DIR}/): `dctctrl simulate --profile "
         f"{PROFILES_DIR}/NAME.toml [--backlash --neighbours {cmp.plan.neighbours}]` reruns a row (the damped rows "
