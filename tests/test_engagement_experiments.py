@@ -129,3 +129,22 @@ def test_optimizer_benchmark_quick(tmp_path):
     assert len(s["solves"]) == 1 and s["median_solve_s"] > 0
     assert set(s["methods"]) == {"trust-region", "ipopt"}
     assert all(m["clonk_max_rad_s"] > 0 and m["solve_s"] > 0 for m in s["methods"].values())
+
+
+@slow
+def test_spread_study(tmp_path):
+    s = _run("spread_study", tmp_path)
+    _files(tmp_path, "spread_study.md", "damped/spread.csv", "damped/members.csv", "damped/spread.png",
+           "damped/report.md")
+    st = {x["profile"]: x for x in s["studies"]["damped"]["statistics"]}
+    assert set(st) >= {"constant_5MPa", "event_scheduled"}
+    ev = st["event_scheduled"]
+    assert ev["ok"] == 2 and ev["baseline"] in st and ev["paired"] == 2
+    assert 0.02 < ev["engagement_time_s"]["mean"] < 0.08 and ev["clonk_max_rad_s"]["mean"] > 0
+
+
+@slow
+def test_spread_cost(tmp_path):
+    s = _run("spread_cost", tmp_path)
+    _files(tmp_path, "spread_cost.md", "spread/spread.csv")
+    assert s["runs"] == 2 and s["cpu_s"] > 0 and s["cpu_per_run_s"] > 0
