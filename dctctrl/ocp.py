@@ -315,6 +315,12 @@ class EngagementOCP:
                  chamfer: int = +1, options: Options | None = None):
         if not (isinstance(horizon_s, (int, float)) and horizon_s > 0):
             raise InputError(f"horizon_s must be a time > 0 s, got {horizon_s!r}")
+        a = params.actuator
+        if (a.regulator_gain, a.regulator_offset, a.command_delay) != (1.0, 0.0, 0.0):
+            # the phases' sensitivities take p_L as the profile itself: design on the ideal device
+            raise InputError(f"{params.source}: the optimiser designs for the ideal regulator and timing "
+                             "(actuator.regulator_gain = 1, regulator_offset = 0, command_delay = 0); judge the "
+                             "optimum over their spread with dctctrl spread")
         self.params, self.chamfer = params, chamfer
         self.tc = transcription or HybridShooting()
         self.times = self.tc.times(horizon_s)

@@ -148,3 +148,10 @@ def test_shipped_event_scheduled_profile_round_trips_and_scales():
     assert half.n_segments == prof.n_segments and half.max_pressure() == 0.5 * prof.max_pressure()
     # before any event the command is the first segment, held
     assert prof.value(0.2) == 8e6 and prof.breakpoints() == []
+
+
+def test_the_optimiser_refuses_a_regulator_it_does_not_model(ref):
+    from dctctrl import ocp
+
+    with pytest.raises(InputError, match=r"actuator\.regulator_gain = 1.*dctctrl spread"):
+        ocp.EngagementOCP(params.replace(ref, {"actuator.regulator_gain": 1.02}), 0.03)
