@@ -385,7 +385,8 @@ class Plan:
     model_toml: str = field(default="", repr=False)
 
     def cases(self) -> list[SpreadCase]:
-        """Every run, one model variant and profile shape together (a worker's simulator serves them all)."""
+        """Every run, member by member (so that the finished runs of an interrupted study are a prefix sample),
+        one model variant at a time; a worker keeps a simulator per profile shape (:data:`dctctrl.sweep.CACHE_SIZE`)."""
         sha = hashlib.sha256(self.model_toml.encode()).hexdigest()[:16]
         out = []
         for ev in self.evaluations:
@@ -400,7 +401,7 @@ class Plan:
                                           self.atol, self.model_toml, self.compiled, it.profile, it.name,
                                           label=it.name, evaluation=ev, member=m.index))
         rank = {v: i for i, v in enumerate(("backlash", "backlash-damped", "no-backlash"))}
-        return sorted(out, key=lambda c: (rank[c.evaluation], c.run_profile.n_segments, c.member, c.label))
+        return sorted(out, key=lambda c: (rank[c.evaluation], c.member, c.run_profile.n_segments, c.label))
 
     def header(self) -> list[str]:
         over = sorted({n for ev in self.evaluations for n, _ in MODEL_VARIANTS[ev][1]}

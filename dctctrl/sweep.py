@@ -70,8 +70,8 @@ SWEEP_CSV = "sweep.csv"
 SUMMARY_FILES = ("summary.json", "sweep.png", "report.md")
 #: How long to wait for a Dask scheduler (and for its first worker) [s].
 CONNECT_TIMEOUT_S = 10.0
-#: Simulators kept per worker process.
-CACHE_SIZE = 4
+#: Simulators kept per worker process (one per model variant, tolerances and profile shape of a study).
+CACHE_SIZE = 12
 DEFAULT_PRESSURE = "1MPa:10MPa:10"
 #: Version tag of the case ids of non-constant profiles (constant pressures keep the unversioned id).
 PROFILE_ID_VERSION = "v2"

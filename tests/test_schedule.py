@@ -155,3 +155,23 @@ def test_the_optimiser_refuses_a_regulator_it_does_not_model(ref):
 
     with pytest.raises(InputError, match=r"actuator\.regulator_gain = 1.*dctctrl spread"):
         ocp.EngagementOCP(params.replace(ref, {"actuator.regulator_gain": 1.02}), 0.03)
+
+
+def test_simulate_exits_2_naming_the_segment_whose_event_never_came(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "late.toml"
+    path.write_text('[profile]\nkind = "event_scheduled"\nsample_period = 0.001\ndelay_samples = 1\n\n'
+                    '[[profile.segments]]\ntimes = [0.0]\npressures = ["5 MPa"]\n\n'
+                    '[[profile.segments]]\nstart = "fork_position"\nabove = 0.02\ntimes = [0.0]\n'
+                    'pressures = ["2 MPa"]\n')
+    r = subprocess.run([sys.executable, "-m", "dctctrl.cli", "simulate", "--profile", str(path), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        f"error: {path}: profile.segments[1] never started: fork_position never came above 0.02 m in the run "
+        "(it ranged 0.000")
+    assert lines[0].endswith(" .. 0.008525 m)")  # the sleeve at its end stop, travel + the stop's give
+    assert not (tmp_path / "o").exists()
