@@ -57,7 +57,7 @@ MODEL_VARIANTS = spread.MODEL_VARIANTS
 #: Constant line pressures of the default set [Pa] (BRIEF section 5's baselines).
 DEFAULT_PRESSURES_PA = (1e6, 2e6, 3e6, 4e6, 5e6, 10e6)
 #: Profiles shipped in ``controllers/`` that the default set evaluates.
-DEFAULT_SHIPPED = ("step", "ramp", "two_level", "table")
+DEFAULT_SHIPPED = ("step", "ramp", "two_level", "table", "event_scheduled")
 #: Ensemble size of the backlash evaluations.
 DEFAULT_NEIGHBOURS = 16
 #: The ``--quick`` set: a smoke run for tests and a first look (well under a minute on 2 cores).
@@ -69,7 +69,8 @@ QUICK_VARIANTS = ("no-backlash", "backlash")
 SPEEDS_REFERENCE_PA = 5e6
 #: Kind of a row by :attr:`Profile.kind` (the optimal profiles are kind ``optimal`` whatever their file's kind).
 KIND_NAMES = {"constant": "constant", "step": "step", "ramp": "ramp", "two_level": "two-level", "table": "table",
-              "piecewise_constant": "piecewise-constant", "piecewise_linear": "piecewise-linear"}
+              "piecewise_constant": "piecewise-constant", "piecewise_linear": "piecewise-linear",
+              "event_scheduled": "event-scheduled"}
 #: Signals kept from the nominal no-backlash run of each profile, for the pressure and speed figures.
 TRACE_SIGNALS = ("p_L", "p_A", "p_B", "omega_S2", "omega_P2", "omega_R2")
 #: A profile's name becomes a file name in the results folder.
@@ -468,7 +469,7 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
 #: Marker and colour of each row kind in ``plane.png``.
 KIND_STYLE = {"constant": ("o", "C0"), "step": ("s", "C1"), "ramp": ("^", "C2"), "two-level": ("D", "C3"),
               "table": ("v", "C4"), "optimal": ("*", "C5"), "piecewise-constant": ("P", "C6"),
-              "piecewise-linear": ("X", "C7")}
+              "piecewise-linear": ("X", "C7"), "event-scheduled": ("h", "C8")}
 
 #: ``compare.csv`` columns (SI units in the headers) and the row key of each.
 CSV_COLUMNS = [("name", "name"), ("kind", "kind"), ("variant", "variant"), ("pressure [Pa]", "pressure_pa"),
