@@ -29,8 +29,9 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 
+from dctctrl import api
 from dctctrl import calibrate as cal
-from dctctrl import linear, metrics, params, pressure_linear, profiles, report, simulate
+from dctctrl import compare, linear, metrics, params, pressure_linear, profiles, report, simulate
 from dctctrl.errors import InputError, SolverError
 from dctctrl.outdir import check_target
 from dctctrl.powertrain import build, propshaft_bodies
@@ -297,38 +298,21 @@ def _profile(args, p):
     return prof
 
 
-def _options(args) -> simulate.Options:
-    return simulate.Options(rtol=args.rtol, atol=args.atol, compiled=args.compiled)
-
-
 def cmd_simulate(args) -> None:
     p = _load(args.model)
     variant = _variant(args)
     prof = _profile(args, p)
-    chamfer = +1 if args.chamfer == "+" else -1
     tag = f"{prof.max_pressure() / 1e6:g}MPa" if prof.kind == "constant" else Path(prof.source).stem
     out = _out(args, RESULTS_DIR / "simulate" / f"{p.name}-{variant}-{tag}")
-    sim = simulate.Simulator(p, prof, variant, _options(args))
-    res = sim.run(chamfer)
+    res = api.simulate(p, prof, variant=variant, chamfer=args.chamfer, rtol=args.rtol, atol=args.atol,
+                       compiled=args.compiled, neighbours=args.neighbours,
+                       progress=lambda line: print(line, file=sys.stderr, flush=True))
     summary = {**res.summary(), "results_dir": str(out)}
-    line = ""
-    if args.neighbours:
-        from dctctrl import studies
-
-        runs = [res]
-        for k in range(1, args.neighbours):
-            factor = studies.neighbour_factor(prof, k, args.neighbours, p.actuator.p_max)
-            runs.append(sim.run(chamfer, profile=prof.scaled(factor)))
-            print(f"neighbour {k}: clonk max {runs[-1].clonk().max_rad_s:.4g} rad/s", file=sys.stderr, flush=True)
-        summary["neighbours"] = nb = studies.neighbours(runs)
-        c = nb["clonk_max_rad_s"]
-        line = f" (over {nb['n']} neighbouring runs {c['mean']:.4g} +- {c['std']:.2g} rad/s)"
+    nb = summary.get("neighbours")
+    line = f" (over {nb['n']} neighbouring runs {nb['clonk_max_rad_s']['mean']:.4g} +- " \
+           f"{nb['clonk_max_rad_s']['std']:.2g} rad/s)" if nb else ""
     with report.results_folder(out) as tmp:
-        files = report.save_trajectories(res, tmp, ("npz", *args.format))
-        report.plot_engagement(res, tmp / "engagement.png")
-        report.plot_spectra(res, tmp / "spectra.png")
-        report.write_json(tmp / "summary.json", summary)
-        (tmp / "report.md").write_text(report.engagement_report(res, summary, files + ["summary.json"]))
+        res.write(tmp, summary, ("npz", *args.format))
     _emit(args, summary, f"{p.name} ({variant}), {prof.describe()}: engagement {1e3 * res.engagement_time_s:.2f} ms, "
                          f"clonk max {summary['clonk']['max_rad_s']:.4g} rad/s{line}; results: {out}")
 
@@ -389,90 +373,14 @@ def cmd_sweep(args) -> None:
                          f"{summary['workers']} workers{rate}; results: {out}")
 
 
-def _optimal_profiles(p: params.PowertrainParams, quick: bool) -> list:
-    """The optimal profiles ``dctctrl compare`` adds, computed or reused when saved for the same model.
-
-    In this order, the first front whose ``model_sha256`` is this model's digest (the
-    parameter values, :func:`dctctrl.optimize.model_digest`):
-
-    1. ``results/optimize/<model>-no-backlash/front.json``, written by ``dctctrl optimize``;
-    2. the front shipped in ``controllers/optimal/<model>/front.json``;
-    3. none saved: one optimum is computed at constant 5 MPa's engagement time (a minute
-       or two) and saved as in 1.
-
-    With ``quick``, only the first point of the front.
-
-    Returns
-    -------
-    list of dctctrl.compare.OptimalProfile
-
-    Raises
-    ------
-    InputError
-        A front file is not the optimiser's JSON (one line naming the file and the field).
-    """
-    from dctctrl import ocp, optimize
-    from dctctrl.resources import package_dir
-
-    saved = RESULTS_DIR / "optimize" / f"{p.name}-no-backlash" / "front.json"
-    for path in (saved, package_dir("dctctrl.controllers") / "optimal" / p.name / "front.json"):
-        found = _read_front(path, p, quick)
-        if found is not None:
-            return found
-    print(f"no saved optimal front for {p.name}: computing one optimum at constant 5 MPa's engagement time "
-          f"(saved to {saved.parent})", file=sys.stderr, flush=True)
-    check_target(saved.parent)
-    bases = optimize.baselines(p)
-    five = next(b for b in bases if b["pressure_pa"] == 5e6)
-    points = ocp.front(p, [five["engagement_time_s"]])
-    with report.results_folder(saved.parent) as tmp:
-        optimize.write(p, points, bases, tmp, saved.parent)
-    return _read_front(saved, p, quick) or []
-
-
-def _read_front(path: Path, p: params.PowertrainParams, quick: bool) -> list | None:
-    """The optimal profiles of the front file ``path``, or None if it is absent or of other parameter values."""
-    from dctctrl import optimize
-    from dctctrl.compare import OptimalProfile
-
-    points = optimize.current_front(path, p)
-    if points is None:
-        return None
-    return [OptimalProfile(f"optimal_{pt['profile'].stem}", pt["profile"], pt["verified"])
-            for pt in (points[:1] if quick else points)]
-
-
 def cmd_optimize(args) -> None:
-    from tqdm import tqdm
-
-    from dctctrl import ocp, optimize
-
     p = _load(args.model)
     out = _out_dir(args, "optimize", p, "no-backlash")
-    if args.max_time is not None and args.front is not None:
-        raise InputError("give either --max-time or --front, not both")
-    bases = optimize.baselines(p)
-    times = sorted(b["engagement_time_s"] for b in bases)
-    if args.max_time is not None:
-        bounds = [args.max_time]
-    else:
-        bounds = times if args.front is None else list(np.geomspace(times[0], times[-1], args.front))
-    tc = ocp.HybridShooting(knots=args.knots)
-    with tqdm(total=len(bounds), unit="point", desc="optimize", file=sys.stderr, dynamic_ncols=True,
-              disable=None if args.progress is None else not args.progress) as bar:
-
-        def progress(i, n, bound, phase):
-            bar.n = i
-            bar.set_postfix_str(f"bound {bound * 1e3:.1f} ms: {phase}")
-
-        points = ocp.front(p, bounds, tc, progress=progress, verbose=args.verbose, max_iter=args.max_iter,
-                           constants={b["engagement_time_s"]: b["pressure_pa"] for b in bases},
-                           workers=args.workers, max_second_bump=args.max_second_bump,
-                           max_sleeve_force_n=args.max_sleeve_force)
-        bar.n = bar.total
-        bar.refresh()
+    front = api.optimize(p, args.max_time, front=args.front, knots=args.knots, max_second_bump=args.max_second_bump,
+                         max_sleeve_force=args.max_sleeve_force, max_iter=args.max_iter, workers=args.workers,
+                         verbose=args.verbose, progress=args.progress)
     with report.results_folder(out) as tmp:
-        summary = optimize.write(p, points, bases, tmp, out)
+        summary = front.write(tmp, out)
     rows = [[f"{r['max_time_s'] * 1e3:.2f}", f"{r['engagement_time_s'] * 1e3:.2f}", f"{r['clonk_max_rad_s']:.4f}",
              f"{r['predicted']['clonk_max_rad_s']:.4f}", "yes" if r["verified"] else "NO",
              f"{t:.0f}"] for r, t in zip(summary["front"], summary["solve_time_s"])]
@@ -481,18 +389,11 @@ def cmd_optimize(args) -> None:
 
 
 def cmd_compare(args) -> None:
-    from dctctrl import compare
-
     p = _load(args.model)
     out = _out(args, RESULTS_DIR / "compare" / p.name)
-    opts = simulate.Options(compiled=args.compiled)
-    # the open-loop set is checked first: bad input stops before any optimum is computed
-    compare.make_plan(p, [], quick=args.quick, neighbours=args.neighbours, options=opts)
-    plan = compare.make_plan(p, _optimal_profiles(p, args.quick), quick=args.quick, neighbours=args.neighbours,
-                             options=opts)
-    cmp = compare.run(plan, workers=args.workers)
+    cmp = api.compare(p, quick=args.quick, neighbours=args.neighbours, workers=args.workers, compiled=args.compiled)
     with report.results_folder(out) as tmp:
-        summary = compare.write_report(cmp, tmp, out)
+        summary = cmp.write(tmp, out)
     c = summary["counts"]
     _emit(args, summary, report.markdown_table(compare.TABLE_HEADER, compare.table_rows(summary["profiles"]))
           + f"{c['ok']} of {c['rows']} rows ok in {cmp.wall_s:.1f} s on {cmp.workers} workers; results: {out}")

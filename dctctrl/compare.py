@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import hashlib
 import re
-import sys
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -196,7 +195,7 @@ def _entry(name: str, kind: str, prof: Profile, p: params_mod.PowertrainParams, 
 
 
 def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, neighbours: int | None = None,
-              options: Options | None = None) -> Plan:
+              options: Options | None = None, extra=()) -> Plan:
     """The default (or ``quick``) set of profiles, plus ``optimal``, checked before anything runs.
 
     Parameters
@@ -213,6 +212,9 @@ def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, n
         or :data:`QUICK_NEIGHBOURS` with ``quick``).
     options : Options, optional
         Solver settings of every run (default: the simulator defaults).
+    extra : iterable of str
+        Profiles to add to the default set: names in ``controllers/`` or TOML files, each
+        a row named after its file stem.
 
     Raises
     ------
@@ -230,9 +232,9 @@ def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, n
     entries = [_entry(constant_name(pr), "constant",
                       profiles.constant(pr, source=f"dctctrl compare's constant {pr / 1e6:g} MPa"), p)
                for pr in (QUICK_PRESSURES_PA if quick else DEFAULT_PRESSURES_PA)]
-    for name in QUICK_SHIPPED if quick else DEFAULT_SHIPPED:
+    for name in (*(QUICK_SHIPPED if quick else DEFAULT_SHIPPED), *extra):
         prof = profiles.load_profile(profiles.resolve_profile(name))
-        entries.append(_entry(name, KIND_NAMES.get(prof.kind, prof.kind), prof, p))
+        entries.append(_entry(Path(name).stem, KIND_NAMES.get(prof.kind, prof.kind), prof, p))
     for o in optimal:
         prof = profiles.load_profile(Path(o.profile_path))
         entries.append(_entry(o.name, "optimal", prof, p, bool(o.verified)))
@@ -357,7 +359,8 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
     workers : int
         Local worker processes (>= 1).
     progress : bool, optional
-        Show the tqdm bar (default: when stderr is a terminal).
+        Report on stderr (default True; :class:`dctctrl.progress.Progress`): a bar on a
+        terminal from the start, one line per finished row on a pipe. False: silent.
 
     Raises
     ------
@@ -366,7 +369,7 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
     SolverError
         A worker process died (killed or crashed).
     """
-    from tqdm import tqdm
+    from dctctrl.progress import Progress
 
     if workers < 1:
         raise InputError(f"--workers must be a positive integer, got {workers}")
@@ -375,8 +378,12 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
     t0 = time.perf_counter()
     engine = sweep.LocalEngine(workers)
     done: list[dict] = []
-    bar = tqdm(total=len(jobs), unit="run", desc="compare", file=sys.stderr, dynamic_ncols=True,
-               disable=None if progress is None else not progress)
+    left = {}  # runs still to finish per row
+    for j in jobs:
+        left[(j.entry, j.variant)] = left.get((j.entry, j.variant), 0) + 1
+    bar = Progress(len(jobs), "compare", "run", enabled=progress is not False)
+    bar.status(f"{len(jobs)} runs of {len(left)} rows on {workers} workers; building simulators"
+               + (" (C stage functions are compiled once per machine)" if plan.options.compiled else ""))
     try:
         futures = [engine.submit(j, run_job) for j in jobs]
         for fut in engine.as_completed(futures):
@@ -385,8 +392,11 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
             except sweep.WorkerDied as exc:
                 raise SolverError(f"compare stopped: {exc}; no results were kept") from None
             done.append(r)
-            bar.update(1)
-            bar.set_postfix(failed=sum(d["status"] != "ok" for d in done), refresh=False)
+            key = (r["entry"], r["variant"])
+            left[key] -= 1
+            if r["status"] != "ok":
+                bar.status(f"{sum(d['status'] != 'ok' for d in done)} failed (last: {r['variant']} {r['entry']})")
+            bar.step(f"{r['variant']} {r['entry']} done" if not left[key] else "")
     except BaseException:
         bar.close()
         engine.abort()
@@ -430,11 +440,13 @@ def _ok(rows, variant=None):
             and (variant is None or r["variant"] == variant)]
 
 
-def plot_plane(cmp: Comparison, path: Path) -> None:
+def plot_plane(cmp: Comparison, path: Path | None = None):
     """Engagement time [ms] against clonk max [rad/s]: one panel per variant, one marker per kind.
 
     Ensembles carry error bars of one standard error of the mean; the optimal
     profiles are joined by a line (the front), and so are the constant pressures.
+    Written to ``path``, or returned as a figure when ``path`` is None
+    (:func:`dctctrl.report.finish`).
     """
     variants = list(cmp.plan.variants)
     fig, axes = plt.subplots(1, len(variants), figsize=(5.2 * len(variants), 4.6), sharex=True, sharey=True,
@@ -466,12 +478,14 @@ def plot_plane(cmp: Comparison, path: Path) -> None:
         axes[0, 0].legend(fontsize=7, loc="best")
     fig.suptitle(f"Engagement time and post-lockup clonk: {cmp.plan.params.name}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return report.finish(fig, path)
 
 
-def plot_pressures(cmp: Comparison, path: Path, after_ms: float = 10.0, ncols: int = 4) -> None:
-    """Line pressure command and apply-chamber pressure of each profile's no-backlash run, side by side."""
+def plot_pressures(cmp: Comparison, path: Path | None = None, after_ms: float = 10.0, ncols: int = 4):
+    """Line pressure command and apply-chamber pressure of each profile's no-backlash run, side by side.
+
+    Written to ``path``, or returned as a figure when ``path`` is None (:func:`dctctrl.report.finish`).
+    """
     names = [e.name for e in cmp.plan.entries if e.name in cmp.results]
     n = max(len(names), 1)
     ncols = min(ncols, n)
@@ -499,8 +513,7 @@ def plot_pressures(cmp: Comparison, path: Path, after_ms: float = 10.0, ncols: i
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
     fig.suptitle(f"Line-pressure profiles (no backlash): {cmp.plan.params.name}")
     fig.tight_layout(rect=(0, 0.05 if nrows > 1 else 0.09, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return report.finish(fig, path)
 
 
 def speeds_pair(cmp: Comparison) -> tuple[str, str] | str:
@@ -688,3 +701,9 @@ def write_report(cmp: Comparison, folder: Path, out: Path) -> dict:
 
 __all__ = ["DEFAULT_NEIGHBOURS", "DEFAULT_PRESSURES_PA", "DEFAULT_SHIPPED", "VARIANTS", "Comparison", "Entry", "Job",
            "OptimalProfile", "Plan", "aggregate", "make_plan", "run", "run_job", "summary", "write_report"]
+
+
+# calling the module runs the Python API's workflow of the same name (dctctrl.api.compare)
+from dctctrl.workflows import callable_module  # noqa: E402 - the module is complete here
+
+callable_module(__name__)

@@ -4,8 +4,8 @@
 
 * ``front.csv`` -- one row per bound: simulated and predicted engagement time and
   clonk, verification, second-bump ratio, lock-up impulse, solve time;
-* ``front.json`` -- the JSON contract of issue 9 (``{"model", "variant", "front":
-  [...], "solve_time_s": [...]}``), with the model's digest so that ``dctctrl
+* ``front.json`` -- the JSON contract of ``dctctrl optimize --json`` (``{"model", "variant",
+  "front": [...], "solve_time_s": [...]}``), with the model's digest so that ``dctctrl
   compare`` reuses a front only for the model it was computed on;
 * ``profiles/T<bound>ms.toml`` -- every optimum, loadable by ``dctctrl simulate --profile``;
 * ``front.png`` (the front beside the constant-pressure points), ``profiles.png``
@@ -174,7 +174,7 @@ def write(p: params.PowertrainParams, points: list[ocp.FrontPoint], bases: list[
     for r, pt in zip(on_disk["front"], points):
         r["profile"] = f"profiles/{profile_name(pt)}.toml"  # relative: the folder may move
     report.write_json(tmp / "front.json", on_disk)
-    _plot_front(points, bases, tmp / "front.png", p.name)
+    plot_front(data["front"], bases, p.name, tmp / "front.png")
     _plot_profiles(points, tmp / "profiles.png")
     chosen = _nearest(points, bases)
     excitation = None
@@ -239,22 +239,37 @@ def _nearest(points, bases):
     return min(ok, key=lambda pt: abs(pt.verification.engagement_time_s - five["engagement_time_s"]))
 
 
-def _plot_front(points, bases, path: Path, model: str) -> None:
+def plot_front(front: list[dict], baselines: list[dict], model: str, path: Path | None = None):
+    """The front beside the constant-pressure baselines: engagement time [ms] against clonk [rad/s].
+
+    Parameters
+    ----------
+    front : list of dict
+        The ``front`` rows of :func:`summary` (or of a saved ``front.json``): simulated
+        ``engagement_time_s`` and ``clonk_max_rad_s``, the OCP's ``predicted`` pair and
+        ``verified``.
+    baselines : list of dict
+        ``pressure_pa``, ``engagement_time_s``, ``clonk_max_rad_s`` of each constant pressure.
+    model : str
+        Model name, for the title.
+    path : Path, optional
+        File to write; None returns the figure (:func:`dctctrl.report.finish`).
+    """
     fig, ax = plt.subplots(figsize=(8, 5.5))
-    bt = [1e3 * b["engagement_time_s"] for b in bases]
-    ax.plot(bt, [b["clonk_max_rad_s"] for b in bases], "s--", color="grey", label="constant pressure")
-    for b, t in zip(bases, bt):
+    bt = [1e3 * b["engagement_time_s"] for b in baselines]
+    ax.plot(bt, [b["clonk_max_rad_s"] for b in baselines], "s--", color="grey", label="constant pressure")
+    for b, t in zip(baselines, bt):
         ax.annotate(f"{b['pressure_pa'] / 1e6:g} MPa", (t, b["clonk_max_rad_s"]), fontsize=8,
                     textcoords="offset points", xytext=(4, 4))
-    ver = [pt for pt in points if pt.verification.verified]
-    unv = [pt for pt in points if not pt.verification.verified]
-    ax.plot([1e3 * pt.verification.engagement_time_s for pt in ver], [pt.verification.clonk_max_rad_s for pt in ver],
+    ver = [r for r in front if r["verified"]]
+    unv = [r for r in front if not r["verified"]]
+    ax.plot([1e3 * r["engagement_time_s"] for r in ver], [r["clonk_max_rad_s"] for r in ver],
             "o-", color="C0", label="optimal, verified (simulated)")
     if unv:
-        ax.plot([1e3 * pt.verification.engagement_time_s for pt in unv],
-                [pt.verification.clonk_max_rad_s for pt in unv], "x", color="C3", ms=9, label="optimal, NOT verified")
-    ax.plot([1e3 * pt.solution.engagement_time_s for pt in points], [pt.solution.clonk_max_rad_s for pt in points],
-            ".", color="C1", label="optimal, predicted by the OCP")
+        ax.plot([1e3 * r["engagement_time_s"] for r in unv], [r["clonk_max_rad_s"] for r in unv], "x", color="C3",
+                ms=9, label="optimal, NOT verified")
+    ax.plot([1e3 * r["predicted"]["engagement_time_s"] for r in front],
+            [r["predicted"]["clonk_max_rad_s"] for r in front], ".", color="C1", label="optimal, predicted by the OCP")
     ax.set_xscale("log")
     for axis in (ax.xaxis.set_major_formatter, ax.xaxis.set_minor_formatter):
         axis(ticker.FormatStrFormatter("%g"))  # 20, 30, 50 ms rather than 2 x 10^1
@@ -265,8 +280,7 @@ def _plot_front(points, bases, path: Path, model: str) -> None:
     ax.grid(which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return report.finish(fig, path)
 
 
 def _plot_profiles(points, path: Path) -> None:
@@ -343,3 +357,9 @@ def _markdown(p, points, bases, data, chosen) -> str:
                      "stage events (cone lock, dog indexing, lock-up), which this linear view does not see, set "
                      "the clonk.\n\n![excitation](excitation.png)\n")
     return text
+
+
+# calling the module runs the Python API's workflow of the same name (dctctrl.api.optimize)
+from dctctrl.workflows import callable_module  # noqa: E402 - the module is complete here
+
+callable_module(__name__)

@@ -17,6 +17,32 @@ from dctctrl.metrics import CLONK_BAND_HZ
 from dctctrl.outdir import results_folder  # noqa: F401 - report.results_folder, as the commands use it
 
 
+def finish(fig, path: Path | None = None, dpi: int = 110):
+    """Save a report figure to ``path`` and close it, or hand it back when ``path`` is None.
+
+    Every ``plot_*`` function of dctctrl ends here: a command writes PNG files, a
+    notebook or script gets the :class:`matplotlib.figure.Figure` to show or save itself.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    path : Path, optional
+        File to write (its suffix picks the format: PNG, SVG, PDF).
+    dpi : int
+        Resolution of a raster file [dots per inch].
+
+    Returns
+    -------
+    matplotlib.figure.Figure or None
+        ``fig`` when ``path`` is None, else None (the figure is closed).
+    """
+    if path is None:
+        return fig
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return None
+
+
 def write_json(path: Path, data: dict) -> None:
     path.write_text(json.dumps(data, indent=2) + "\n")
 
@@ -42,11 +68,12 @@ def mode_rows(ma: ModalAnalysis) -> list[list]:
             for k, m in enumerate(ma.modes)]
 
 
-def plot_mode_shapes(ma: ModalAnalysis, body_order: list[str], path: Path, translational=()) -> None:
+def plot_mode_shapes(ma: ModalAnalysis, body_order: list[str], path: Path | None = None, translational=()):
     """One bar chart per elastic mode: real mode-shape amplitude of every body.
 
     Angles are referred to the wheel; bearing displacements (green) are shown
-    as the equivalent angle of the gear they carry, referred the same way.
+    as the equivalent angle of the gear they carry, referred the same way. Written
+    to ``path``, or returned as a figure when ``path`` is None (:func:`finish`).
     """
     n = len(ma.modes)
     cols = 3
@@ -71,8 +98,7 @@ def plot_mode_shapes(ma: ModalAnalysis, body_order: list[str], path: Path, trans
     fig.suptitle(f"Mode shapes, {ma.model} ({ma.variant}): angles referred to the wheel, max 1; "
                  "largest kinetic energy red, bearing displacements green (as gear angle)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return finish(fig, path)
 
 
 def speed_per(unit: str) -> str:
@@ -80,12 +106,12 @@ def speed_per(unit: str) -> str:
     return f"(rad/s)/({unit})" if " " in unit else f"(rad/s)/{unit}"
 
 
-def plot_bode(resp: dict, inputs: list[str], outputs: list[str], path: Path, title: str,
-              units: dict | None = None) -> None:
+def plot_bode(resp: dict, inputs: list[str], outputs: list[str], path: Path | None, title: str,
+              units: dict | None = None):
     """Magnitude and phase from each input (column) to each output, clonk band shaded.
 
     ``units`` maps an input to its unit (default ``"N m"``, a torque); the outputs are
-    speeds [rad/s].
+    speeds [rad/s]. Written to ``path``, or returned as a figure when ``path`` is None.
     """
     units = units or {}
     f = resp["f_hz"]
@@ -109,8 +135,7 @@ def plot_bode(resp: dict, inputs: list[str], outputs: list[str], path: Path, tit
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
     fig.suptitle(title)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return finish(fig, path)
 
 
 def bode_rows(resp: dict, inputs: list[str], outputs: list[str], units: dict | None = None):
@@ -144,8 +169,11 @@ def _shade_stages(ax, stages, label=False):
             seen.add(s["name"])
 
 
-def plot_engagement(res, path: Path) -> None:
-    """Sleeve/hub and gear speeds (paper's Figs. 2/3), sleeve travel, forces, pressures; stages shaded."""
+def plot_engagement(res, path: Path | None = None):
+    """Sleeve/hub and gear speeds (paper's Figs. 2/3), sleeve travel, forces, pressures; stages shaded.
+
+    Written to ``path``, or returned as a figure when ``path`` is None (:func:`finish`).
+    """
     t = 1e3 * res.t
     sig = res.signals
     fig, axes = plt.subplots(4, 1, figsize=(10, 11), sharex=True)
@@ -179,12 +207,14 @@ def plot_engagement(res, path: Path) -> None:
     for a in axes:
         a.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return finish(fig, path)
 
 
-def plot_spectra(res, path: Path) -> None:
-    """Amplitude spectra of the propshaft element speeds after lock-up (paper's Figs. 4/5)."""
+def plot_spectra(res, path: Path | None = None):
+    """Amplitude spectra of the propshaft element speeds after lock-up (paper's Figs. 4/5).
+
+    Written to ``path``, or returned as a figure when ``path`` is None (:func:`finish`).
+    """
     from dctctrl import metrics
 
     fig, axes = plt.subplots(len(res.propshaft), 1, figsize=(9, 2.3 * len(res.propshaft)), sharex=True)
@@ -201,8 +231,7 @@ def plot_spectra(res, path: Path) -> None:
     np.atleast_1d(axes)[0].set_title(f"Propshaft element speed spectra, 100 ms after lock-up: {res.model} "
                                      f"({res.variant}), {res.profile.describe()}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return finish(fig, path)
 
 
 def save_trajectories(res, folder: Path, formats=("npz",)) -> list[str]:

@@ -652,3 +652,9 @@ def simulate(params: PowertrainParams, profile: Profile, variant: str = "no-back
              options: Options | None = None, progress=None) -> Result:
     """Simulate one synchronizer-2 engagement; see :class:`Simulator`."""
     return Simulator(params, profile, variant, options).run(chamfer, progress)
+
+
+# calling the module runs the Python API's workflow of the same name (dctctrl.api.simulate)
+from dctctrl.workflows import callable_module  # noqa: E402 - the module is complete here
+
+callable_module(__name__)
