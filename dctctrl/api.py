@@ -35,7 +35,7 @@ TOML path or a :class:`~dctctrl.profiles.Profile`. Bad input raises
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -449,7 +449,7 @@ class Comparison(compare_mod.Comparison):
 
 
 def compare(model=None, profiles=(), *, quick: bool = False, neighbours: int | None = None, workers: int = 2,
-            compiled: bool = False, optimal=None, progress: bool | None = None) -> Comparison:
+            compiled: bool = False, optimal=None, variants=None, progress: bool | None = None) -> Comparison:
     """Line-pressure profiles compared on the no-backlash, backlash and damped-contact models, as ``dctctrl compare``.
 
     Parameters
@@ -472,6 +472,9 @@ def compare(model=None, profiles=(), *, quick: bool = False, neighbours: int | N
     optimal : Front, optional
         The optimal profiles to add (default: :func:`saved_front`; none saved: one optimum
         at constant 5 MPa's engagement time is computed and saved, a minute or two).
+    variants : sequence of str, optional
+        Evaluations of :data:`dctctrl.compare.VARIANTS` to run (default: all three, or
+        no-backlash and backlash with ``quick``).
     progress : bool, optional
         Progress on stderr (default: yes; a bar on a terminal, a line per finished row elsewhere).
 
@@ -492,6 +495,11 @@ def compare(model=None, profiles=(), *, quick: bool = False, neighbours: int | N
     found = [compare_mod.OptimalProfile(f"optimal_{Path(r['profile']).stem}", Path(r["profile"]), bool(r["verified"]))
              for r in (front.rows[:1] if quick else front.rows)]
     plan = compare_mod.make_plan(p, found, quick=quick, neighbours=neighbours, options=opts, extra=extra)
+    if variants is not None:
+        unknown = [v for v in variants if v not in compare_mod.VARIANTS]
+        if unknown or not variants:
+            raise InputError(f"variants: {unknown or 'none'}; give some of {', '.join(compare_mod.VARIANTS)}")
+        plan = replace(plan, variants=tuple(v for v in compare_mod.VARIANTS if v in variants))
     return Comparison.of(compare_mod.run(plan, workers=workers, progress=progress))
 
 
