@@ -1,6 +1,6 @@
 """Optimal line-pressure profiles: a multi-phase optimal control problem over the stage table.
 
-The problem (BRIEF section 5, issue 9): choose the line-pressure command ``p_L(t)``
+The problem (BRIEF section 5): choose the line-pressure command ``p_L(t)``
 that minimises the post-lockup propshaft clonk subject to an engagement time
 ``<= T`` (or the engagement time subject to a clonk bound, or a weighted sum).
 
@@ -30,7 +30,7 @@ Why shooting and not collocation: a Radau collocation of the 36-state stage mode
 (stiff hydraulics, 5 kHz driveline modes, a regularised chamfer friction with an
 eigenvalue near 1e8 1/s) needs steps of about 30 us; at even 125 us the NLP had 47,000
 variables, IPOPT's factorisations took 4-8 s per iteration and 40 iterations did not
-converge (measured in issue 9's work). The shooting has one variable per knot.
+converge (measured on the reference model). The shooting has one variable per knot.
 
 Units: SI throughout (Pa, s, rad/s).
 """
@@ -942,7 +942,7 @@ class Verification:
     force_bounds_met: bool = True  # the objective's sleeve-force bounds hold in the simulation (FORCE_TOL_N)
 
 
-#: Agreement that makes an optimum verified (issue 9 item 3): relative errors.
+#: Agreement that makes an optimum verified (BRIEF section 5): relative errors.
 TIME_TOL, CLONK_TOL = 0.02, 0.10
 
 

@@ -154,7 +154,7 @@ def spread(values) -> dict:
     return {"n": int(v.size), "mean": float(v.mean()), "std": sd, "sem": float(sd / np.sqrt(v.size))}
 
 
-#: Combined standard errors beyond which one ensemble mean is significantly below another (issue 9).
+#: Combined standard errors beyond which one ensemble mean is significantly below another.
 SIGNIFICANT_SE = 2.0
 
 

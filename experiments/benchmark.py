@@ -1,4 +1,4 @@
-"""Simulation benchmark (issue: performance): ``dctctrl run benchmark [--quick]``, same as ``dctctrl bench``.
+"""Simulation benchmark: ``dctctrl run benchmark [--quick]``, same as ``dctctrl bench``.
 
 Our simulator against the paper's method (RK45, max step 1e-6 s, 1e-7 s with
 backlash, rtol 1e-4, atol 1e-7) and against the best-tuned implicit scipy

@@ -1,4 +1,4 @@
-"""Optimiser benchmark (issue 9): ``dctctrl run optimizer_benchmark [--quick]``.
+"""Optimiser benchmark: ``dctctrl run optimizer_benchmark [--quick]``.
 
 Times, in one run on this machine, what a solve of the line-pressure OCP costs:
 
@@ -6,7 +6,7 @@ Times, in one run on this machine, what a solve of the line-pressure OCP costs:
   exact event sensitivities, at constant 5 MPa's engagement time;
 * every solve of the front over the constant baselines' engagement times
   (``dctctrl optimize``'s default), with the solver's iterations, and their median;
-* the ratio of the median solve to the 60 s target of issue 9;
+* the ratio of the median solve to the 60 s solve-time target;
 * the two NLP methods from the same start (the constant of 5 MPa's time): the trust
   region and IPOPT with a limited-memory Hessian, their wall times, iterations and
   clonk, and the ratio of the times.
@@ -24,7 +24,7 @@ import numpy as np
 
 from dctctrl import ocp, params, report
 
-#: The solve-time target of issue 9 [s].
+#: The solve-time target of one optimum of the front [s].
 TARGET_S = 60.0
 
 

@@ -1,6 +1,6 @@
 """Robustness of the shaped optimum: does it still beat the constant pressure of equal time off-nominal?
 
-Run: ``dctctrl run robustness [--quick]`` (issue 9, item 7). Two line-pressure
+Run: ``dctctrl run robustness [--quick]``. Two line-pressure
 profiles are re-evaluated on the no-backlash model at perturbed parameters:
 
 * **the shaped optimum**: by default the point of the saved front
@@ -75,7 +75,7 @@ from dctctrl.optimize import point_profile, read_front
 VARIANT = "no-backlash"
 #: Saved fronts, one folder per model: ``<OPTIMAL_DIR>/<model>/front.json``.
 OPTIMAL_DIR = package_dir("dctctrl.controllers") / "optimal"
-#: The constant pressure whose engagement time picks the front point [Pa] (issue 9's benchmark).
+#: The constant pressure whose engagement time picks the front point [Pa] (the optimiser benchmark's).
 REFERENCE_PRESSURE_PA = 5e6
 #: Lower end of the bisection bracket [Pa]; the upper end is the model's ``actuator.p_max``.
 #: 1 MPa engages in about 0.12 s, well inside ``Options.t_max``.
