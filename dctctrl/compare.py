@@ -376,7 +376,6 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
     jobs = plan.jobs()
     workers = min(workers, len(jobs))
     t0 = time.perf_counter()
-    engine = sweep.LocalEngine(workers)
     done: list[dict] = []
     left = {}  # runs still to finish per row
     for j in jobs:
@@ -384,6 +383,11 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
     bar = Progress(len(jobs), "compare", "run", enabled=progress is not False)
     bar.status(f"{len(jobs)} runs of {len(left)} rows on {workers} workers; building simulators"
                + (" (C stage functions are compiled once per machine)" if plan.options.compiled else ""))
+    try:
+        engine = sweep.LocalEngine(workers)
+    except BaseException:
+        bar.close()
+        raise
     try:
         futures = [engine.submit(j, run_job) for j in jobs]
         for fut in engine.as_completed(futures):
