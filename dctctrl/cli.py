@@ -545,7 +545,8 @@ def make_parser() -> argparse.ArgumentParser:
                     help="processes that solve a bound's warm starts at once (default 2; 1: in this process)")
     sp.add_argument("--verbose", action="store_true", help="one line per trust-region iteration on stderr")
     sp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                    help="progress bar on stderr (default: when stderr is a terminal)")
+                    help="progress on stderr, a bar on a terminal and a line per finished bound elsewhere "
+                    "(default; --no-progress: none)")
     sp.set_defaults(func=cmd_optimize)
 
     sp = sub.add_parser("compare", help="constant, open-loop, shaped and optimal pressure profiles on one model, "

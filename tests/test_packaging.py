@@ -106,3 +106,16 @@ def test_commands_run_from_the_wheel(installed, args):
     results = Path(work, data["results_dir"])
     assert results.is_dir() and (results / "summary.json").is_file() and (results / ".dctctrl-results").is_file()
     assert not results.resolve().is_relative_to(ROOT)
+
+
+@pytest.mark.slow
+def test_the_api_runs_from_the_wheel(installed):
+    """The README's Python call, from a folder outside the checkout: the checkout's numbers and the shipped front."""
+    _, venv, work, env = installed
+    r = _run([venv / "bin" / "python", "-c",
+              "import dctctrl; r = dctctrl.simulate('reference', '5MPa'); print(r.summary()['engagement_time_s'])\n"
+              "f = dctctrl.saved_front('reference'); print(f.source); print(len(f.rows))"], cwd=work, env=env)
+    t, source, rows = r.stdout.strip().splitlines()
+    assert float(t) == pytest.approx(dctctrl.simulate("reference", "5MPa").engagement_time_s, rel=1e-9)
+    assert Path(source).resolve().is_relative_to(venv.resolve())
+    assert int(rows) == len(json.loads((ROOT / "controllers" / "optimal" / "reference" / "front.json").read_text())["front"])
