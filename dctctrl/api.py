@@ -89,12 +89,18 @@ def load_profile(profile, p: params.PowertrainParams | None = None) -> pressure_
     InputError
         A malformed pressure or profile file, or a pressure above ``actuator.p_max``.
     """
+    if isinstance(profile, str) and not profile.strip():
+        raise InputError("profile: empty; give a pressure (e.g. '2MPa'), a profile of controllers/ or a TOML file")
     if isinstance(profile, pressure_profiles.Profile):
         prof, where = profile, profile.source
     elif isinstance(profile, (str, Path)) and (str(profile).endswith(".toml")
                                               or pressure_profiles.resolve_profile(profile).exists()):
         prof = pressure_profiles.load_profile(pressure_profiles.resolve_profile(profile))
         where = prof.source
+    elif isinstance(profile, str) and profile.strip()[:1] not in "0123456789.+-":
+        names = ", ".join(sorted(f.stem for f in pressure_profiles.CONTROLLERS_DIR.glob("*.toml")))
+        raise InputError(f"profile: {profile!r} is neither a pressure (e.g. '2MPa'), a profile of controllers/ "
+                         f"({names}) nor a TOML file")
     else:
         prof = pressure_profiles.from_pressure(pressure_profiles.parse_pressure(profile, "profile"))
         where = "profile"

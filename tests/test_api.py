@@ -72,6 +72,8 @@ def test_profile_arguments(ref):
 @pytest.mark.parametrize("call, needle", [
     (lambda: dctctrl.simulate("reference", "5 MPax"), "profile"),
     (lambda: dctctrl.simulate("reference", "500MPa"), "p_max"),
+    (lambda: dctctrl.simulate("reference", "two_levle"), "two_level"),
+    (lambda: dctctrl.simulate("reference", " "), "empty"),
     (lambda: dctctrl.simulate("reference", "2MPa", chamfer="x"), "chamfer"),
     (lambda: dctctrl.simulate("reference", "2MPa", neighbours=1), "neighbours"),
     (lambda: dctctrl.simulate("reference", "2MPa", variant="lashy"), "variant"),
@@ -79,7 +81,7 @@ def test_profile_arguments(ref):
     (lambda: dctctrl.optimize("reference", 0.03, front=3), "--max-time or --front"),
     (lambda: dctctrl.compare("reference", ["no_such_profile"]), "no_such_profile"),
     (lambda: dctctrl.compare("reference", quick=True, variants=("wet",)), "variants"),
-], ids=["pressure", "limit", "chamfer", "neighbours", "variant", "model", "optimize", "compare-profile",
+], ids=["pressure", "limit", "misspelt", "empty", "chamfer", "neighbours", "variant", "model", "optimize", "compare-profile",
         "compare-variant"])
 def test_bad_input_raises_one_line(call, needle):
     with pytest.raises(InputError) as exc:
