@@ -381,8 +381,8 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
     for j in jobs:
         left[(j.entry, j.variant)] = left.get((j.entry, j.variant), 0) + 1
     bar = Progress(len(jobs), "compare", "run", enabled=progress is not False)
-    bar.status(f"{len(jobs)} runs of {len(left)} rows on {workers} workers; building simulators"
-               + (" (C stage functions are compiled once per machine)" if plan.options.compiled else ""))
+    bar.status(f"{len(left)} rows on {workers} workers: building simulators"
+               + (" (C, compiled once per machine)" if plan.options.compiled else ""))
     try:
         engine = sweep.LocalEngine(workers)
     except BaseException:
