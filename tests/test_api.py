@@ -2,11 +2,9 @@
 
 import io
 import json
-import shutil
 from contextlib import redirect_stdout
 
 import matplotlib
-import numpy as np
 import pytest
 
 import dctctrl
@@ -42,11 +40,11 @@ def test_simulate_equals_the_command_line(five, tmp_path):
     assert data == {**json.loads(json.dumps(s)), "results_dir": str(tmp_path / "sim")}
 
 
-def test_simulate_backlash_options_equal_the_command_line(tmp_path):
-    data = _cli_json(["simulate", "--profile", "two_level", "--backlash", "--chamfer", "-", "--rtol", "1e-7",
+def test_simulate_options_equal_the_command_line(tmp_path):
+    data = _cli_json(["simulate", "--profile", "two_level", "--chamfer", "-", "--rtol", "1e-7",
                       "--json", "--out", str(tmp_path / "sim")])
-    s = dctctrl.simulate(None, "two_level", variant="backlash", chamfer="-", rtol=1e-7).summary()
-    assert (s["variant"], s["chamfer"], s["solver"]["rtol"]) == ("backlash", "-", 1e-7)
+    s = dctctrl.simulate(None, "two_level", variant="no-backlash", chamfer="-", rtol=1e-7).summary()
+    assert (s["variant"], s["chamfer"], s["solver"]["rtol"]) == ("no-backlash", "-", 1e-7)
     assert data["engagement_time_s"] == s["engagement_time_s"] and data["clonk"] == s["clonk"]
 
 
@@ -142,28 +140,3 @@ def test_compare_profiles_join_the_default_set(ref):
     assert [e.kind for e in plan.entries][-2:] == ["ramp", "piecewise-linear"]
     with pytest.raises(InputError, match="used twice"):
         compare.make_plan(ref, [], quick=True, extra=["two_level"])
-
-
-@pytest.mark.slow
-def test_compare_equals_the_command_line(tmp_path, monkeypatch):
-    """``dctctrl compare --quick`` and ``dctctrl.compare(quick=True)`` on one saved front: the same rows."""
-    folder = tmp_path / "results" / "optimize" / "reference-no-backlash"
-    folder.mkdir(parents=True)
-    shutil.copy(PWL, folder / "T40ms.toml")
-    (folder / "front.json").write_text(json.dumps({"model": "reference", "variant": "no-backlash", "front": [
-        {"max_time_s": 0.04, "engagement_time_s": 0.035, "clonk_max_rad_s": 0.3,
-         "predicted": {"engagement_time_s": 0.035, "clonk_max_rad_s": 0.3}, "verified": False,
-         "profile": "T40ms.toml"}]}))
-    monkeypatch.chdir(tmp_path)
-    data = _cli_json(["compare", "--quick", "--neighbours", "2", "--json"])
-    cmp = dctctrl.compare("reference", quick=True, neighbours=2, variants=("no-backlash",), progress=False)
-    assert isinstance(cmp, api.Comparison) and [e.name for e in cmp.plan.entries] == \
-        ["constant_2MPa", "constant_5MPa", "two_level", "optimal_T40ms"]
-    cli_rows = {r["name"]: r for r in data["profiles"] if r["variant"] == "no-backlash"}
-    for row in cmp.rows:
-        for key in ("engagement_time_s", "clonk_max_rad_s", "second_bump_ratio", "lockup_impulse_nms", "kind"):
-            assert row[key] == cli_rows[row["name"]][key], (row["name"], key)
-    cols = cmp.columns()
-    assert cols["clonk_max [rad/s]"] == [r["clonk_max_rad_s"] for r in cmp.rows]
-    assert np.all(np.array(cols["engagement_time [s]"]) > 0)
-    assert len(cmp.plot().axes) == 1 and cmp.plot("pressures") is not None

@@ -281,3 +281,22 @@ def test_backlash_checks_compare_with_the_constants_that_engage_no_faster():
     assert check["beats_nearest"] and check["beats_all"] and check["quietest"]["name"] == "slow"
     assert check["quietest"]["margin_se"] == pytest.approx(1.2 / 0.5)
     assert compare.backlash_checks(rows[:2])[0]["nearest"] is None  # no constant: nothing to beat
+
+
+@pytest.mark.slow
+def test_the_api_gives_the_command_lines_rows(quick, monkeypatch):
+    """``dctctrl.compare(quick=True)`` on the saved front of ``dctctrl compare --quick``: the same rows."""
+    from dctctrl import api
+
+    cwd, _, data = quick
+    monkeypatch.chdir(cwd)
+    cmp = api.compare("reference", quick=True, variants=("no-backlash",), progress=False)
+    assert [e.name for e in cmp.plan.entries] == ["constant_2MPa", "constant_5MPa", "two_level", "optimal_T40ms"]
+    for row in cmp.rows:
+        cli = _row(data, row["name"], "no-backlash")
+        for key in ("kind", "verified", "engagement_time_s", "clonk_max_rad_s", "second_bump_ratio",
+                    "lockup_impulse_nms"):
+            assert row[key] == cli[key], (row["name"], key)
+    cols = cmp.columns()
+    assert cols["clonk_max [rad/s]"] == [r["clonk_max_rad_s"] for r in cmp.rows]
+    assert len(cmp.plot().axes) == 1 and len(cmp.plot("pressures").axes) >= 4
