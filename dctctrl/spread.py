@@ -361,12 +361,17 @@ class SpreadCase(sweep.Case):
 
 @dataclass(frozen=True)
 class Item:
-    """A profile of a spread study: its row ``name``, the profile, and its baseline's row name (or "")."""
+    """A profile of a spread study: its row ``name``, the profile, and its baseline's row name (or "").
+
+    ``same_as`` names an earlier row with the same profile (the optimiser keeps one optimum
+    for several bounds): that row's runs are this one's, run once.
+    """
 
     name: str
     profile: Profile
     baseline: str = ""
     nominal_time_s: float | None = None
+    same_as: str = ""
 
 
 @dataclass(frozen=True)
@@ -395,13 +400,18 @@ class Plan:
             for m in self.members:
                 values = {**dict(fixed), **self.distribution.overrides(base, m)}
                 over = tuple(sorted(values.items()))
-                for it in self.items:
+                for it in (it for it in self.items if not it.same_as):
                     out.append(SpreadCase(self.params.name, self.params.source, sha, variant,
                                           it.profile.max_pressure(), "+" if m.chamfer > 0 else "-", over, self.rtol,
                                           self.atol, self.model_toml, self.compiled, it.profile, it.name,
                                           label=it.name, evaluation=ev, member=m.index))
         rank = {v: i for i, v in enumerate(("backlash", "backlash-damped", "no-backlash"))}
         return sorted(out, key=lambda c: (rank[c.evaluation], c.member, c.run_profile.n_segments, c.label))
+
+    @property
+    def runs(self) -> int:
+        """Engagements the plan runs (a profile given twice runs once)."""
+        return sum(not it.same_as for it in self.items) * len(self.evaluations) * len(self.members)
 
     def header(self) -> list[str]:
         over = sorted({n for ev in self.evaluations for n, _ in MODEL_VARIANTS[ev][1]}
@@ -526,7 +536,8 @@ def make_plan(p: params_mod.PowertrainParams, named: list[tuple[str, Profile]], 
             elif sweep.profile_key(base_prof) not in by_key:
                 by_key[sweep.profile_key(base_prof)] = base_name
                 extra.append(Item(base_name, base_prof, "", None))
-        items.append(Item(name, prof, base_name, nominal.get(sweep.profile_key(prof))))
+        first = next((it.name for it in items if sweep.profile_key(it.profile) == sweep.profile_key(prof)), "")
+        items.append(Item(name, prof, base_name, nominal.get(sweep.profile_key(prof)), first))
     return Plan(p, distribution, tuple(items + extra), evaluations, members, seed, float(rtol), float(atol),
                 bool(compiled), text)
 
@@ -566,7 +577,7 @@ def statistics(plan: Plan, rows: list[dict]) -> list[dict]:
     out = []
     for ev in plan.evaluations:
         for it in plan.items:
-            mine = runs.get((it.name, ev), {})
+            mine = runs.get((it.same_as or it.name, ev), {})
             ok = {k: r for k, r in mine.items() if r["status"] == "ok"}
             entry = {"profile": it.name, "evaluation": ev, "members": len(plan.members), "ok": len(ok),
                      "failed": sorted(k for k, r in mine.items() if r["status"] != "ok"),
@@ -619,10 +630,11 @@ def summary(plan: Plan, rows: list[dict], run_info: dict, out: Path) -> dict:
         "seed": plan.seed, "n": len(plan.members), "first_member": plan.members[0].index,
         "evaluations": list(plan.evaluations),
         "profiles": [{"name": it.name, "kind": it.profile.kind, "source": it.profile.source,
-                      "baseline": it.baseline or None, "nominal_engagement_time_s": it.nominal_time_s}
+                      "baseline": it.baseline or None, "nominal_engagement_time_s": it.nominal_time_s,
+                      "same_as": it.same_as or None}
                      for it in plan.items],
         "statistics": statistics(plan, rows),
-        "counts": {"total": len(plan.items) * len(plan.evaluations) * len(plan.members), "ok": sum(r["status"] == "ok" for r in rows),
+        "counts": {"total": plan.runs, "ok": sum(r["status"] == "ok" for r in rows),
                    "failed": sum(r["status"] != "ok" for r in rows), "resumed": run_info["resumed"],
                    "computed": run_info["computed"]},
         **{k: run_info[k] for k in ("wall_s", "cpu_s", "engine", "workers", "scheduler")},
@@ -664,10 +676,11 @@ def plot(plan: Plan, rows: list[dict], path: Path) -> None:
     evs = plan.evaluations
     fig, axes = plt.subplots(len(evs), 2, figsize=(12, 3.2 * len(evs) + 1), squeeze=False)
     labels = [it.name for it in plan.items]
+    runs_of = {it.name: it.same_as or it.name for it in plan.items}
     for i, ev in enumerate(evs):
         for j, (key, scale, unit) in enumerate((("clonk_max_rad_s", 1.0, "clonk max [rad/s]"),
                                                 ("engagement_time_s", 1e3, "engagement time [ms]"))):
-            data = [[scale * _num(r[key]) for r in rows if r["label"] == name and r["evaluation"] == ev
+            data = [[scale * _num(r[key]) for r in rows if r["label"] == runs_of[name] and r["evaluation"] == ev
                      and r["status"] == "ok"] for name in labels]
             ax = axes[i][j]
             ax.boxplot([d if d else [math.nan] for d in data], whis=(10, 90), showmeans=True, showfliers=True)

@@ -194,3 +194,18 @@ def test_a_bad_distribution_file_is_exit_2_naming_file_and_entry(tmp_path):
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip() == (f"error: {path}: entry[0] 'cone friction': unknown field 'synchronizer.nothing' "
                                 f"(not a scalar parameter of {params.REFERENCE_MODEL})")
+
+
+def test_a_profile_given_twice_runs_once_and_reports_under_both_names(ref):
+    from dctctrl import profiles
+
+    d = spread.load(spread.DEFAULT_SPREAD, ref)
+    same = profiles.constant(4e6)
+    plan = spread.make_plan(ref, [("a", same), ("b", profiles.constant(4e6, source="another file"))], d, n=2,
+                            evaluations=("no-backlash",), baseline="none")
+    assert [it.same_as for it in plan.items] == ["", "a"]
+    assert plan.runs == 2 and len(plan.cases()) == 2
+    rows = [{"label": "a", "evaluation": "no-backlash", "member": str(k), "status": "ok", "clonk_max_rad_s": "1.5",
+             "engagement_time_s": "0.04"} for k in range(2)]
+    a, b = spread.statistics(plan, rows)
+    assert a["clonk_max_rad_s"] == b["clonk_max_rad_s"] and b["ok"] == 2
