@@ -11,6 +11,7 @@ The Python API of the three workflows (:mod:`dctctrl.api`)::
     r = dctctrl.simulate("reference", "5MPa")      # Engagement; dctctrl simulate
     front = dctctrl.saved_front("reference")       # Front; dctctrl optimize's result
     cmp = dctctrl.compare("reference", quick=True) # Comparison; dctctrl compare
+    st = dctctrl.spread("reference", ["5MPa"], n=8) # SpreadStudy; dctctrl spread
 
 ``dctctrl.simulate``, ``dctctrl.optimize`` and ``dctctrl.compare`` are the modules of
 those workflows, and calling one runs it (:mod:`dctctrl.workflows`). They and the
@@ -23,11 +24,11 @@ from dctctrl.params import load, reference
 from dctctrl.powertrain import build
 
 #: Loaded on first use: the callable workflow modules and the API's results.
-_WORKFLOWS = ("simulate", "optimize", "compare")
-_API = ("Comparison", "Engagement", "Front", "saved_front")
+_WORKFLOWS = ("simulate", "optimize", "compare", "spread")
+_API = ("Comparison", "Engagement", "Front", "SpreadStudy", "saved_front")
 
-__all__ = ["Comparison", "Engagement", "Front", "build", "compare", "load", "optimize", "reference", "saved_front",
-           "simulate"]
+__all__ = ["Comparison", "Engagement", "Front", "SpreadStudy", "build", "compare", "load", "optimize", "reference",
+           "saved_front", "simulate", "spread"]
 __version__ = "0.1.0"
 
 

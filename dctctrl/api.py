@@ -7,6 +7,7 @@ call                                           returns               command lin
 ``optimize(model, max_time=..., front=...)``   :class:`Front`        ``dctctrl optimize``
 ``compare(model, profiles, quick=...)``        :class:`Comparison`   ``dctctrl compare``
 ``saved_front(model)``                         :class:`Front`        (the front ``compare`` uses)
+``spread(model, profiles, n=..., front=...)``  :class:`SpreadStudy`  ``dctctrl spread``
 =============================================  ====================  ==================
 
 Each function takes the arguments of its command, under the option's name
@@ -536,3 +537,103 @@ def _saved_or_computed(p: params.PowertrainParams) -> Front:
     with report.results_folder(saved.parent) as tmp:
         optimize_mod.write(p, points, bases, tmp, saved.parent)
     return saved_front(p, saved)
+
+
+# ----------------------------------------------------------------------------- spread
+
+
+@dataclass
+class SpreadStudy:
+    """Profiles over a sample of the production spread (:mod:`dctctrl.spread`): the summary, the plan, every run.
+
+    Attributes
+    ----------
+    plan : dctctrl.spread.Plan
+    rows : list of dict
+        Every run, as in ``spread.csv`` (strings, as read back).
+    out : Path
+        The results folder the runs were written to (and resume from).
+    """
+
+    plan: object
+    rows: list
+    out: Path
+    _summary: dict = field(repr=False, default_factory=dict)
+
+    def summary(self) -> dict:
+        """The JSON contract of ``dctctrl spread --json``."""
+        return self._summary
+
+    def columns(self) -> dict:
+        """One entry per profile and evaluation: the clonk's and the engagement time's mean, median and p90."""
+        st = self._summary["statistics"]
+        out = {"profile": np.array([x["profile"] for x in st]), "evaluation": np.array([x["evaluation"] for x in st]),
+               "baseline": np.array([x["baseline"] or "" for x in st])}
+        for key, unit in (("clonk_max_rad_s", "rad_s"), ("engagement_time_s", "s")):
+            for stat in ("mean", "sem", "median", "p90"):
+                out[f"{key.removesuffix('_' + unit)}_{stat}_{unit}"] = np.array(
+                    [np.nan if x[key][stat] is None else x[key][stat] for x in st])
+        out["beats_baseline_share"] = np.array([np.nan if x["beats_baseline_share"] is None
+                                                else x["beats_baseline_share"] for x in st])
+        return out
+
+    def plot(self, path: str | Path | None = None):
+        """Box plots of clonk and engagement time per profile (``spread.png``); the figure, or written to ``path``."""
+        from dctctrl import spread as spread_mod
+
+        return spread_mod.plot(self.plan, self.rows, path)
+
+
+def spread(model=None, profiles=(), *, front: bool = False, spread_file: str | Path | None = None, n: int = 64,
+           seed: int = 1, evaluations=("no-backlash", "backlash-damped"), baseline: str = "equal-time",
+           workers: int | None = None, scheduler: str | None = None, compiled: bool = False,
+           out: str | Path | None = None, progress: bool | None = None) -> SpreadStudy:
+    """Profiles judged over a verification sample of the production spread, as ``dctctrl spread``.
+
+    Parameters
+    ----------
+    model : str, Path or PowertrainParams, optional
+        The powertrain (default: the reference model); a loaded set must come from its file.
+    profiles : sequence of str
+        Pressures (``"5MPa"``), names in ``controllers/`` or profile files.
+    front : bool
+        Add every profile of the saved optimal front (:func:`saved_front`).
+    spread_file : str or Path, optional
+        The distribution (default ``models/spread.toml``).
+    n, seed : int
+        The sample: members ``0 .. n - 1`` of ``seed``.
+    evaluations : sequence of str
+        Of ``no-backlash``, ``backlash`` (calibrated contacts) and ``backlash-damped``.
+    baseline : str
+        ``"equal-time"``, ``"none"`` or a pressure (``"5MPa"``).
+    workers, scheduler :
+        Local worker processes (default 2), or a Dask scheduler address.
+    compiled : bool
+        C stage functions (compiled once per machine).
+    out : str or Path, optional
+        The results folder (default ``results/spread/<model>``): runs already in it are kept.
+    progress : bool, optional
+        The progress bar on stderr (default: on a terminal).
+
+    Raises
+    ------
+    InputError
+        Bad input (one line naming the file and the field); ``dctctrl.sweep.SweepStopped``
+        on an interrupt, with the finished runs kept.
+    """
+    from dctctrl import spread as spread_mod
+    from dctctrl import sweep
+
+    p = load_model(model)
+    dist = spread_mod.load(spread_mod.resolve(spread_file), p)
+    named = spread_mod.parse_profiles([str(x) for x in profiles], p)
+    if front:
+        named += [(f"optimal_{Path(r['profile']).stem}", pressure_profiles.load_profile(r["profile"]))
+                  for r in saved_front(p).rows]
+    out = Path(out) if out is not None else RESULTS_DIR / "spread" / p.name
+    check_target(out)
+    plan = spread_mod.make_plan(p, named, dist, n=n, seed=seed, evaluations=evaluations, baseline=baseline,
+                                compiled=compiled, log=studies.log)
+    summary = spread_mod.run(plan, out, workers=workers, scheduler=scheduler, progress=progress)
+    rows = sweep.read_rows(out / spread_mod.SPREAD_CSV)[1]
+    return SpreadStudy(plan, rows, out, summary)

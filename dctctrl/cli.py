@@ -373,33 +373,24 @@ def cmd_sweep(args) -> None:
                          f"{summary['workers']} workers{rate}; results: {out}")
 
 
-def _front_profiles(p: params.PowertrainParams) -> list[tuple[str, profiles.Profile]]:
-    """``(name, profile)`` of every point of the saved optimal front (:func:`dctctrl.api.saved_front`)."""
-    return [(f"optimal_{Path(r['profile']).stem}", profiles.load_profile(r["profile"]))
-            for r in api.saved_front(p).rows]
-
-
 def cmd_spread(args) -> None:
     """Profiles over a verification sample of the production spread; Ctrl-C keeps the finished runs."""
-    from dctctrl import spread, studies, sweep
+    from dctctrl import spread, sweep
 
-    p = _load(args.model)
-    dist = spread.load(spread.resolve(args.spread), p)
-    named = spread.parse_profiles(args.profiles, p) + (_front_profiles(p) if args.front else [])
     evaluations = sweep.split_list(args.model_variant, "--model-variant")
-    out = _out(args, RESULTS_DIR / "spread" / p.name)
-    plan = spread.make_plan(p, named, dist, n=args.n, seed=args.seed, evaluations=evaluations,
-                            baseline=args.baseline, compiled=args.compiled, log=studies.log)
     try:
-        summary = spread.run(plan, out, workers=args.workers, scheduler=args.scheduler)
+        study = api.spread(args.model, args.profiles, front=args.front, spread_file=args.spread, n=args.n,
+                           seed=args.seed, evaluations=evaluations, baseline=args.baseline, workers=args.workers,
+                           scheduler=args.scheduler, compiled=args.compiled, out=args.out)
     except sweep.SweepStopped as exc:
         print(exc, file=sys.stderr)
         raise SystemExit(exc.exit_code) from None
+    summary = study.summary()
     text = "\n".join(f"{ev}:\n" + report.markdown_table(spread.TABLE_HEADER, spread.table_rows(summary["statistics"], ev))
-                     for ev in plan.evaluations)
+                     for ev in study.plan.evaluations)
     c = summary["counts"]
     _emit(args, summary, f"{text}{c['ok']} of {c['total']} runs ok ({c['computed']} computed, {c['resumed']} "
-                         f"resumed) in {summary['wall_s']:.1f} s; results: {out}")
+                         f"resumed) in {summary['wall_s']:.1f} s; results: {study.out}")
 
 
 def cmd_optimize(args) -> None:

@@ -669,8 +669,11 @@ def _atomic(path: Path, write) -> None:
     os.replace(tmp, path)
 
 
-def plot(plan: Plan, rows: list[dict], path: Path) -> None:
-    """Box plots of clonk and engagement time per profile, one row of axes per evaluation."""
+def plot(plan: Plan, rows: list[dict], path: Path | None = None):
+    """Box plots of clonk and engagement time per profile, one row of axes per evaluation.
+
+    Written to ``path``; without one, the figure is returned.
+    """
     import matplotlib.pyplot as plt
 
     evs = plan.evaluations
@@ -691,8 +694,11 @@ def plot(plan: Plan, rows: list[dict], path: Path) -> None:
     fig.suptitle(f"{plan.params.name} over the spread {Path(plan.distribution.source).name}: "
                  f"{len(plan.members)} members, seed {plan.seed}")
     fig.tight_layout()
+    if path is None:
+        return fig
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return None
 
 
 def _f(v, spec=".4g", scale=1.0) -> str:
@@ -750,3 +756,9 @@ def markdown(plan: Plan, s: dict) -> str:
     parts.append(f"Data: [{SPREAD_CSV}]({SPREAD_CSV}) (every run), [members.csv](members.csv) (the sample), "
                  "[summary.json](summary.json)\n")
     return "\n".join(parts)
+
+
+# calling the module runs the Python API's study of the same name (dctctrl.api.spread)
+from dctctrl.workflows import callable_module  # noqa: E402 - the module is complete here
+
+callable_module(__name__)

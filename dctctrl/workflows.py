@@ -1,7 +1,7 @@
 """Callable workflow modules: ``dctctrl.simulate(...)`` runs a simulation and ``dctctrl.simulate.Simulator`` stays.
 
-The modules :mod:`dctctrl.simulate`, :mod:`dctctrl.optimize` and :mod:`dctctrl.compare`
-implement the three workflows, and the Python API (:mod:`dctctrl.api`) has one function
+The modules :mod:`dctctrl.simulate`, :mod:`dctctrl.optimize`, :mod:`dctctrl.compare` and
+:mod:`dctctrl.spread` implement the workflows, and the Python API (:mod:`dctctrl.api`) has one function
 of the same name for each. A package attribute cannot be both the submodule and the
 function, so each of those modules ends with :func:`callable_module`: its class becomes
 :class:`WorkflowModule`, and calling the module calls :func:`dctctrl.api.simulate`

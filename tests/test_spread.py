@@ -209,3 +209,17 @@ def test_a_profile_given_twice_runs_once_and_reports_under_both_names(ref):
              "engagement_time_s": "0.04"} for k in range(2)]
     a, b = spread.statistics(plan, rows)
     assert a["clonk_max_rad_s"] == b["clonk_max_rad_s"] and b["ok"] == 2
+
+
+def test_the_python_call_is_the_command(tmp_path):
+    """``dctctrl.spread(...)`` (the module is callable): the study's summary, columns and figure."""
+    import dctctrl
+
+    st = dctctrl.spread("reference", ["4MPa"], n=2, evaluations=("no-backlash",), baseline="none",
+                        out=tmp_path / "s", workers=1, progress=False)
+    s = st.summary()
+    assert s["counts"]["ok"] == 2 and s["n"] == 2
+    cols = st.columns()
+    assert list(cols["profile"]) == ["constant_4MPa"] and cols["clonk_max_mean_rad_s"][0] == pytest.approx(
+        s["statistics"][0]["clonk_max_rad_s"]["mean"])
+    assert len(st.rows) == 2 and st.plot() is not None
