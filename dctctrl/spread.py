@@ -470,6 +470,9 @@ def make_plan(p: params_mod.PowertrainParams, named: list[tuple[str, Profile]], 
     log : callable(str), optional
         Told what the plan computes (the equal-time constants).
 
+    Every profile's nominal engagement time (no backlash, nominal parameters, chamfer +)
+    is run here once: the sample's figures are read against it.
+
     Raises
     ------
     InputError
@@ -537,7 +540,7 @@ def make_plan(p: params_mod.PowertrainParams, named: list[tuple[str, Profile]], 
                 by_key[sweep.profile_key(base_prof)] = base_name
                 extra.append(Item(base_name, base_prof, "", None))
         first = next((it.name for it in items if sweep.profile_key(it.profile) == sweep.profile_key(prof)), "")
-        items.append(Item(name, prof, base_name, nominal.get(sweep.profile_key(prof)), first))
+        items.append(Item(name, prof, base_name, nominal_time(prof), first))
     return Plan(p, distribution, tuple(items + extra), evaluations, members, seed, float(rtol), float(atol),
                 bool(compiled), text)
 
