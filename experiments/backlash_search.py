@@ -1,8 +1,8 @@
 """Can a shaped profile beat constant pressure on the backlash model? ``dctctrl run backlash_search [--quick]``.
 
-Issue 9 asks the no-backlash optimum to ring less, on the backlash model, than the
-constant pressure of equal or longer engagement time, by more than twice the
-combined standard error of the two ensemble means. With the calibrated (near-elastic)
+A shaped optimum should ring less, on the backlash model, than the constant
+pressure of equal or longer engagement time, by more than twice the combined
+standard error of the two ensemble means. With the calibrated (near-elastic)
 contacts it does not (``dctctrl compare``). This study asks whether any profile
 does, by searching on the backlash ensemble itself (:mod:`dctctrl.ensemble_search`).
 
