@@ -378,3 +378,53 @@ class _ScipyStage:
     def advance(self, x, p, h):
         Y = self._solve(x, p, h, np.array([h]))
         return Y[: self.n, -1], Y[self.n:, -1]
+
+
+class Batched:
+    """``fn(x, p, t, t0)`` on many samples: one call of ``mapped`` (:meth:`block_map`) per block of columns.
+
+    The call goes through a :class:`casadi.FunctionBuffer` bound once to
+    preallocated numpy arrays: converting a (nx, n) numpy array to a DM and the
+    result back costs several times the evaluation itself. ``p`` and ``t0`` are
+    shared by the block (``reduce_in``); a last, partial block is padded with
+    copies of its last column, whose results are dropped.
+    """
+
+    def __init__(self, mapped: ca.Function):
+        self.name, self.block, self.n_out = mapped.name(), mapped.size2_in(0), mapped.size1_out(0)
+        # the buffers are viewed as dense (rows, block) arrays
+        assert all(mapped.sparsity_in(i).is_dense() for i in range(4)) and mapped.sparsity_out(0).is_dense()
+        self._buf, self._eval = mapped.buffer()
+        flat = [np.zeros(mapped.nnz_in(i)) for i in range(4)]
+        for i, a in enumerate(flat):
+            self._buf.set_arg(i, memoryview(a))
+        out = np.zeros(mapped.nnz_out(0))
+        self._buf.set_res(0, memoryview(out))
+        # column-major views of the bound buffers
+        self._X, self._p, self._tau, self._t0 = flat[0].reshape((-1, self.block), order="F"), *flat[1:]
+        self._Y = out.reshape((-1, self.block), order="F")
+
+    @staticmethod
+    def block_map(fn: ca.Function, block: int) -> ca.Function:
+        """``fn`` on ``block`` columns of ``x`` and ``t`` with one ``p`` and ``t0``: what ``Batched`` runs."""
+        return fn.map(f"{fn.name()}_block{block}", "serial", block, [1, 3], [])
+
+    def __call__(self, X, p, tau, t0) -> np.ndarray:
+        """``fn`` on each column of ``X`` at time ``t0 + tau``; returns (n_out, n)."""
+        n, B = X.shape[1], self.block
+        Y = np.empty((self.n_out, n))
+        self._p[:] = p
+        self._t0[0] = t0
+        for a in range(0, n, B):
+            b = min(n, a + B)
+            m = b - a
+            self._X[:, :m] = X[:, a:b]
+            self._tau[:m] = tau[a:b]
+            if m < B:
+                self._X[:, m:] = X[:, b - 1:b]
+                self._tau[m:] = tau[b - 1]
+            self._eval()
+            if self._buf.ret() != 0:
+                raise SolverError(f"evaluation of {self.name} failed")
+            Y[:, a:b] = self._Y[:, :m]
+        return Y

@@ -30,13 +30,14 @@ import numpy as np
 from dctctrl import integrators, measures, metrics
 from dctctrl.assembly import Model
 from dctctrl.errors import InputError, SolverError
+from dctctrl.exact import ExactStage
 from dctctrl.events import EventLocator, OutputGrid, integrate_chunk
-from dctctrl.integrators import STAT_KEYS, Cvodes, StageODE
+from dctctrl.integrators import STAT_KEYS, Batched, Cvodes, StageODE
 from dctctrl.linear import lash_free_parameters, rigid_body_pattern, stiffness_jacobian
 from dctctrl.params import PowertrainParams
 from dctctrl.powertrain import VARIANTS, build, propshaft_bodies
 from dctctrl.profiles import Profile, check_limit
-from dctctrl.stages import Stage, StageTable
+from dctctrl.stages import FINAL_STAGE, Stage, StageTable
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,10 @@ class Options:
         low pressure is physical and may take a few hundred; see also ``zeno_events``.
     zeno_events : stop with an error ("the stages chatter") when this many consecutive stage
         changes happen within ``zeno_window`` [s] of simulated time.
+    engaged : how the engaged stage (after full engagement) is integrated: ``"cvodes"`` (the
+        stage ODE through ``integrator``) or ``"exact"`` (:class:`dctctrl.exact.ExactStage`:
+        the driveline propagated exactly as a piecewise-affine system between contact
+        events, CVODES on the decoupled actuator alone).
     compiled : run the stage functions (CVODES right-hand side, Jacobian and quadratures,
         indicators, outputs) as C compiled once per machine (:func:`dctctrl.integrators.compiled`);
         same results, about 2x faster runs, after 15-20 s of compiling the first time a model
@@ -74,6 +79,15 @@ class Options:
     zeno_events: int = 40
     zeno_window: float = 1e-6
     compiled: bool = False
+    engaged: str = "cvodes"
+
+    def __post_init__(self):
+        if self.engaged not in ENGAGED_METHODS:
+            raise InputError(f"engaged-stage method must be one of {', '.join(ENGAGED_METHODS)}, got {self.engaged!r}")
+
+
+#: Ways of integrating the engaged stage (:attr:`Options.engaged`).
+ENGAGED_METHODS = ("cvodes", "exact")
 
 
 @dataclass
@@ -178,8 +192,12 @@ class _StageFunctions:
         # a stage without guards runs in one call: no solver restarts
         self.chunk = opts.chunk if self.has_guards else int(math.ceil(opts.post_lockup / opts.dt_out))
         ode = StageODE(stage.name, m.x_sym, ca.vertcat(pv, t0), t, xdot, ca.vertcat(pin, diss, stored))
-        self.integ = (opts.integrator or Cvodes()).build(ode, opts.dt_out, self.chunk, opts.rtol, opts.atol,
-                                                         compiled=opts.compiled)
+        if stage.name == FINAL_STAGE and opts.engaged == "exact":
+            self.integ = ExactStage(m, ode, opts.dt_out, self.chunk, opts.rtol, opts.atol, compiled=opts.compiled,
+                                    event_tol=opts.event_tol)
+        else:
+            self.integ = (opts.integrator or Cvodes()).build(ode, opts.dt_out, self.chunk, opts.rtol, opts.atol,
+                                                             compiled=opts.compiled)
         args = [m.x_sym, pv, t, t0]
         guards = ca.substitute(ca.vertcat(ca.SX(0, 1), *[g.expr for g in stage.guards]), m.u_sym, u)
         self.g = ca.Function("g", args, [guards])
@@ -193,12 +211,12 @@ class _StageFunctions:
         # block maps: guards on a chunk, on Brent's single samples, and the CasADi-side outputs
         maps = {}
         if self.has_guards:
-            maps["g"], maps["g_one"] = _Batched.block_map(self.g, 256), _Batched.block_map(self.g, 1)
+            maps["g"], maps["g_one"] = Batched.block_map(self.g, 256), Batched.block_map(self.g, 1)
         if self._nonlinear:
-            maps["out"] = _Batched.block_map(ca.Function("out_nonlinear", args, [out[self._nonlinear]]), 256)
+            maps["out"] = Batched.block_map(ca.Function("out_nonlinear", args, [out[self._nonlinear]]), 256)
         if opts.compiled and maps:
             maps = dict(zip(maps, integrators.compiled(*maps.values())))  # one library per stage
-        self.g_batch, self.g_one, self.nonlinear = (_Batched(maps[k]) if k in maps else None
+        self.g_batch, self.g_one, self.nonlinear = (Batched(maps[k]) if k in maps else None
                                                     for k in ("g", "g_one", "out"))
 
     def outputs(self, X, pv, tau, t0) -> np.ndarray:
@@ -292,57 +310,6 @@ def _state_terms(expr: ca.SX, x: ca.SX, t: ca.SX):
         a.append(hit[1])
         c.append(hit[2])
     return rows, rest, cols, ca.vertcat(ca.SX(0, 1), *a), ca.vertcat(ca.SX(0, 1), *c)
-
-
-class _Batched:
-    """``fn(x, p, t, t0)`` on many samples: one call of ``mapped`` (:meth:`block_map`) per block of columns.
-
-    The call goes through a :class:`casadi.FunctionBuffer` bound once to
-    preallocated numpy arrays: converting a (nx, n) numpy array to a DM and the
-    result back costs several times the evaluation itself. ``p`` and ``t0`` are
-    shared by the block (``reduce_in``); a last, partial block is padded with
-    copies of its last column, whose results are dropped.
-    """
-
-    def __init__(self, mapped: ca.Function):
-        self.name, self.block, self.n_out = mapped.name(), mapped.size2_in(0), mapped.size1_out(0)
-        # the buffers are viewed as dense (rows, block) arrays
-        assert all(mapped.sparsity_in(i).is_dense() for i in range(4)) and mapped.sparsity_out(0).is_dense()
-        self._buf, self._eval = mapped.buffer()
-        flat = [np.zeros(mapped.nnz_in(i)) for i in range(4)]
-        for i, a in enumerate(flat):
-            self._buf.set_arg(i, memoryview(a))
-        out = np.zeros(mapped.nnz_out(0))
-        self._buf.set_res(0, memoryview(out))
-        # column-major views of the bound buffers
-        self._X, self._p, self._tau, self._t0 = flat[0].reshape((-1, self.block), order="F"), *flat[1:]
-        self._Y = out.reshape((-1, self.block), order="F")
-
-    @staticmethod
-    def block_map(fn: ca.Function, block: int) -> ca.Function:
-        """``fn`` on ``block`` columns of ``x`` and ``t`` with one ``p`` and ``t0``: what ``_Batched`` runs."""
-        return fn.map(f"{fn.name()}_block{block}", "serial", block, [1, 3], [])
-
-    def __call__(self, X, p, tau, t0) -> np.ndarray:
-        """``fn`` on each column of ``X`` at time ``t0 + tau``; returns (n_out, n)."""
-        n, B = X.shape[1], self.block
-        Y = np.empty((self.n_out, n))
-        self._p[:] = p
-        self._t0[0] = t0
-        for a in range(0, n, B):
-            b = min(n, a + B)
-            m = b - a
-            self._X[:, :m] = X[:, a:b]
-            self._tau[:m] = tau[a:b]
-            if m < B:
-                self._X[:, m:] = X[:, b - 1:b]
-                self._tau[m:] = tau[b - 1]
-            self._eval()
-            if self._buf.ret() != 0:
-                raise SolverError(f"evaluation of {self.name} failed")
-            Y[:, a:b] = self._Y[:, :m]
-        return Y
-
 
 
 def _mechanical_energy(m: Model, x, p) -> float:

@@ -55,7 +55,8 @@ class CompliantGearPair(Component):
         pairs = ((self.gear_bearing, self.gear, self.r_gear), (self.pinion_bearing, self.pinion, self.r_pinion))
         return [p for p in pairs if p[0]]
 
-    def _deflection(self, s):
+    def deflection(self, s):
+        """Mesh deflection along the line of action [m] and its rate [m/s]."""
         d = self.r_gear * s.theta[self.gear] - self.r_pinion * s.theta[self.pinion]
         dd = self.r_gear * s.omega[self.gear] - self.r_pinion * s.omega[self.pinion]
         if self.gear_bearing:
@@ -65,7 +66,7 @@ class CompliantGearPair(Component):
         return d, dd
 
     def _contact(self, s):
-        return contact_force(*self._deflection(s), self.k, self.c, self.lash)
+        return contact_force(*self.deflection(s), self.k, self.c, self.lash)
 
     def loads(self, s):
         F = self._contact(s)[0]

@@ -37,10 +37,12 @@ class LashedSynchronizer(TwoFlange):
         super().__init__(name, gear, hub, group)
         self.k, self.c, self.lash, self.offset = k, c, lash, offset
 
+    def deflection(self, s):
+        """Relative angle from the centre of the lash [rad] and its rate [rad/s]."""
+        return s.theta[self.a] - s.theta[self.b] - self.offset, s.omega[self.a] - s.omega[self.b]
+
     def _contact(self, s):
-        d = s.theta[self.a] - s.theta[self.b] - self.offset
-        dd = s.omega[self.a] - s.omega[self.b]
-        return contact_force(d, dd, self.k, self.c, self.lash)
+        return contact_force(*self.deflection(s), self.k, self.c, self.lash)
 
     def loads(self, s):
         T = self._contact(s)[0]

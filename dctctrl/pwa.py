@@ -1,0 +1,437 @@
+"""Exact propagation of a piecewise-affine system with dead-zone contacts.
+
+After lock-up the driveline is affine between contact events: every lashed gear
+mesh and dog spline is a dead-zone contact (:func:`dctctrl.components.base.contact_force`)
+whose force, with deflection ``delta`` [m or rad], its rate ``v`` and half lash
+``h``, is::
+
+    F = max(k (delta - h) + c v, 0)    if delta >  h      (mode +1, flank +)
+    F = min(k (delta + h) + c v, 0)    if delta < -h      (mode -1, flank -)
+    F = 0                               otherwise          (mode  0, in the lash)
+
+The clipped branches (a separating damped contact whose force would pull) are
+force-free, so they belong to mode 0: a contact is in mode +1 exactly when both
+``s+ = delta - h`` and ``F+ = k s+ + c v`` are positive, in mode -1 when both
+``s- = delta + h`` and ``F- = k s- + c v`` are negative. All four are linear in
+the state. In a contact mode ``m`` (one mode per contact) the system is
+``dz/dt = M_m z`` with ``z = [x; 1]`` and ``M_m = [[A_m, b_m], [0, 0]]``.
+
+:class:`Propagator` advances ``z`` on a uniform grid of step ``dt``:
+
+* per mode, ``Phi = expm(M_m dt)`` and its powers ``Phi^1 .. Phi^B`` are computed
+  once (:class:`_Mode`), so a block of ``B`` grid steps inside one mode is one
+  matrix product;
+* a step ends its mode's validity if a contact's mode differs at its end, or if
+  one of the linear functions above turns towards zero and back inside it (a
+  possible crossing and return within the step, :meth:`Propagator._suspect`);
+* such a step is examined on the exact solution: its Taylor series ``z(s) =
+  sum_k (M s)^k z / k!`` (summed to rounding, :func:`taylor_terms`), sampled
+  at :data:`FINE` points, and the first exit is located by Brent's method on it;
+  the state at the event is the series at the root, and the rest of the step is
+  propagated in the new mode.
+
+Grazing: a contact function that only touches zero (a deflection that reaches
+the lash edge with zero rate) does not change the mode; and after an event the
+new mode's exit functions that are not positive at the event (a tangency, where
+both modes' vector fields agree) are armed only once they have become positive,
+so that a graze yields at most one pair of events and never a chatter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import expm, matrix_balance
+from scipy.optimize import brentq
+from threadpoolctl import ThreadpoolController
+
+#: Grid steps per cached block of transition-matrix powers.
+BLOCK = 64
+#: Points at which a suspect step's exact solution is sampled for its first exit.
+FINE = 33
+_THREADPOOLS = None
+
+
+def single_threaded_blas():
+    """A context in which BLAS uses one thread.
+
+    The propagation multiplies small matrices (tens of rows): a threaded BLAS
+    spends far more on waking and synchronising its threads than on the product
+    (measured: ``expm`` of a 46 x 46 matrix 12 ms with the default threads on a
+    2-core machine, 0.1-0.2 ms on one).
+    """
+    global _THREADPOOLS
+    if _THREADPOOLS is None:
+        _THREADPOOLS = ThreadpoolController()
+    return _THREADPOOLS.limit(limits=1, user_api="blas")
+
+
+#: Highest Taylor order of the in-step solution (the series is summed until its terms vanish).
+MAX_ORDER = 60
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A dead-zone contact on linear functions of ``z = [x; 1]``.
+
+    Attributes
+    ----------
+    name : str
+    d : (n + 1,) array
+        ``delta = d @ z`` [m or rad] (the last entry holds any offset).
+    v : (n + 1,) array
+        ``d(delta)/dt = v @ z`` [m/s or rad/s].
+    k : float
+        Contact stiffness [N/m or N m/rad].
+    c : float
+        Contact damping [N s/m or N m s/rad], 0 allowed.
+    half : float
+        Half the total lash [m or rad], positive.
+    """
+
+    name: str
+    d: np.ndarray
+    v: np.ndarray
+    k: float
+    c: float
+    half: float
+
+    def rows(self) -> np.ndarray:
+        """``(4, n + 1)``: the rows of ``s+, F+, s-, F-``."""
+        e = np.zeros_like(self.d)
+        e[-1] = self.half
+        sp, sm = self.d - e, self.d + e
+        return np.array([sp, self.k * sp + self.c * self.v, sm, self.k * sm + self.c * self.v])
+
+
+def classify(L: np.ndarray) -> np.ndarray:
+    """Contact modes (+1, 0, -1) from the contact functions ``L`` (rows ``s+, F+, s-, F-`` per contact).
+
+    ``L`` is ``(4 nc, ...)``; the result ``(nc, ...)``.
+    """
+    L = L.reshape(-1, 4, *L.shape[1:])
+    plus = (L[:, 0] > 0) & (L[:, 1] > 0)
+    minus = (L[:, 2] < 0) & (L[:, 3] < 0)
+    return plus.astype(int) - minus.astype(int)
+
+
+def exit_values(L: np.ndarray, modes) -> np.ndarray:
+    """The exit functions of ``modes``: positive inside the mode, at most zero once it is left.
+
+    Two per contact: in mode +1 ``min(s+, F+)`` (twice), in mode -1 ``min(-s-, -F-)``
+    (twice), in mode 0 ``max(-s+, -F+)`` (towards +1) and ``max(s-, F-)`` (towards -1).
+    ``L`` is ``(4 nc, ...)``; the result ``(2 nc, ...)``.
+    """
+    L = L.reshape(-1, 4, *L.shape[1:])
+    out = np.empty((L.shape[0], 2, *L.shape[2:]))
+    for i, m in enumerate(modes):
+        if m > 0:
+            out[i, 0] = out[i, 1] = np.minimum(L[i, 0], L[i, 1])
+        elif m < 0:
+            out[i, 0] = out[i, 1] = np.minimum(-L[i, 2], -L[i, 3])
+        else:
+            out[i, 0] = np.maximum(-L[i, 0], -L[i, 1])
+            out[i, 1] = np.maximum(L[i, 2], L[i, 3])
+    return out.reshape(-1, *L.shape[2:])
+
+
+def _target(j: int, mode: tuple, exit_index: int) -> tuple:
+    """The contact modes after exit function ``exit_index`` of contact ``j`` fired."""
+    new = list(mode)
+    new[j] = 0 if mode[j] != 0 else (+1 if exit_index == 0 else -1)
+    return tuple(new)
+
+
+@dataclass
+class _Mode:
+    """One contact mode's cached discretisation for the grid step ``dt``."""
+
+    M: np.ndarray  # (n + 1, n + 1)
+    powers: np.ndarray  # (BLOCK, n + 1, n + 1): Phi^1 .. Phi^BLOCK
+    stacked: np.ndarray  # (BLOCK (n + 1), n + 1)
+    half: np.ndarray  # Phi(dt / 2)
+    LM: np.ndarray  # (4 nc, n + 1): d/dt of the contact functions, L M
+    taylor: np.ndarray  # ((K + 1) (n + 1), n + 1): (M dt)^k / k!, k = 0 .. K, stacked
+
+
+@dataclass
+class Segment:
+    """States of one propagation call.
+
+    Attributes
+    ----------
+    z0 : (n + 1,) array
+        The start.
+    Z : (n + 1, nb) array
+        ``z`` on the grid.
+    mids : (n + 1, nb) array
+        ``z`` at the middle of every step that has no event (``regular``).
+    regular : (nb,) bool array
+    nodes : list of (j, weights, Z)
+        Quadrature nodes of the steps with events: step ``j`` (0-based, the step ending
+        at sample ``j``) gets ``sum_i weights[i] * q(Z[:, i])`` (Simpson's rule on every
+        piece between events; weights in s).
+    events : list of (tau, contact, mode_before, mode_after)
+        Contact events, ``tau`` [s] from the call's start.
+    mode : tuple
+        The contact modes at the end.
+    """
+
+    z0: np.ndarray
+    Z: np.ndarray
+    mids: np.ndarray
+    regular: np.ndarray
+    nodes: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+    mode: tuple = ()
+
+
+class Propagator:
+    """Exact grid propagation of ``dz/dt = M(mode) z`` with dead-zone :class:`Contact` events.
+
+    Parameters
+    ----------
+    matrix : callable(mode) -> (n + 1, n + 1) array
+        ``M_m`` of a tuple of contact modes (+1, 0, -1 per contact).
+    contacts : list of Contact
+    dt : float
+        Grid step [s].
+    event_tol : float
+        Event-time tolerance [s]; the state at an event is taken this far past the root.
+    """
+
+    def __init__(self, matrix, contacts: list[Contact], dt: float, event_tol: float = 1e-12):
+        self.matrix, self.contacts, self.dt, self.event_tol = matrix, list(contacts), float(dt), event_tol
+        self.L = (np.vstack([c.rows() for c in contacts]) if contacts
+                  else np.zeros((0, 0)))
+        self._modes: dict[tuple, _Mode] = {}
+        self.counters = {"steps": 0, "events": 0, "suspect_steps": 0, "modes": 0}
+
+    # ----------------------------------------------------------------- modes
+    def mode_of(self, z: np.ndarray) -> tuple:
+        """The contact modes at the state ``z``."""
+        return tuple(int(v) for v in classify(self.L @ z)) if self.contacts else ()
+
+    def _get(self, mode: tuple) -> _Mode:
+        cached = self._modes.get(mode)
+        if cached is None:
+            M = np.asarray(self.matrix(mode), float)
+            phi = expm(M * self.dt)
+            powers = np.empty((BLOCK, *M.shape))
+            powers[0] = phi
+            for j in range(1, BLOCK):
+                powers[j] = phi @ powers[j - 1]
+            cached = self._modes[mode] = _Mode(M, powers, powers.reshape(-1, M.shape[1]), expm(M * self.dt / 2),
+                                               self.L @ M if self.contacts else np.zeros((0, M.shape[1])),
+                                               taylor_terms(M, self.dt).reshape(-1, M.shape[1]))
+            self.counters["modes"] += 1
+        return cached
+
+    # ------------------------------------------------------------- in a step
+    def _series(self, mode: tuple, z: np.ndarray) -> np.ndarray:
+        """``P`` with ``z(sigma dt) = sum_k sigma^k P[k]`` from ``z`` in ``mode``: ``P[k] = (M dt)^k z / k!``."""
+        return (self._get(mode).taylor @ z).reshape(-1, z.size)
+
+    def _first_exit(self, mode: tuple, z: np.ndarray, span: float, armed: np.ndarray):
+        """The first exit of ``mode`` within ``(0, span]`` from ``z``: ``(s, contact, exit_index, P)`` or ``None``."""
+        P = self._series(mode, z)
+        Lc = P @ self.L.T  # (K + 1, 4 nc): the contact functions' polynomial coefficients in s / dt
+        sig = np.linspace(0.0, span / self.dt, FINE)
+        V = np.vander(sig, len(P), increasing=True) @ Lc  # (FINE, 4 nc)
+        E = exit_values(V.T, mode)  # (2 nc, FINE)
+        E[~armed, :] = np.where(E[~armed, :] > 0, E[~armed, :], np.inf)  # disarmed until positive ...
+        if (~armed).any():
+            # ... and armed from the first fine point at which they are
+            for r in np.flatnonzero(~armed):
+                pos = np.flatnonzero(E[r] < np.inf)
+                if pos.size:
+                    E[r, :pos[0]] = np.inf
+                    E[r, pos[0]:] = exit_values(V[pos[0]:].T, mode)[r]
+        hit = np.flatnonzero((E[:, 1:] <= 0).any(axis=0))
+        if not hit.size:
+            return None
+        j = int(hit[0]) + 1
+        lo, hi = sig[j - 1], sig[j]
+        best = None
+        for r in np.flatnonzero(E[:, j] <= 0):
+            root = self._exit_root(mode, r, Lc, V[j - 1], V[j], lo, hi)
+            if best is None or root < best[0]:
+                best = (root, r)
+        root, r = best
+        s = min(span, root * self.dt + self.event_tol)
+        return s, r // 2, r % 2, P
+
+    def _exit_root(self, mode: tuple, r: int, Lc: np.ndarray, va: np.ndarray, vb: np.ndarray, lo: float,
+                   hi: float) -> float:
+        """Where exit function ``r`` of ``mode`` reaches zero in ``[lo, hi]`` (fractions of ``dt``).
+
+        The exit function is the min or max of two signed contact functions
+        (:func:`exit_values`); ``va``, ``vb`` are the contact functions at ``lo`` and ``hi``,
+        ``Lc`` their polynomial coefficients. A min reaches zero with the first of its
+        parts, a max with the last.
+        """
+        i, which = divmod(int(r), 2)
+        m = mode[i]
+        rows = (0, 1) if (m > 0 or (m == 0 and which == 0)) else (2, 3)
+        sign = 1.0 if (m > 0 or (m == 0 and which == 1)) else -1.0
+        roots = []
+        for k in rows:
+            row = 4 * i + k
+            a, b = sign * va[row], sign * vb[row]
+            if m != 0 and b > 0:
+                continue  # a min: this part did not reach zero
+            if a <= 0:
+                roots.append(lo)
+                continue
+            coeffs = (sign * Lc[:, row]).tolist()[::-1]
+
+            def g(x, c=coeffs):
+                acc = 0.0
+                for ck in c:
+                    acc = acc * x + ck
+                return acc
+            roots.append(brentq(g, lo, hi, xtol=self.event_tol / self.dt, maxiter=200) if b <= 0 else hi)
+        return min(roots) if m != 0 else max(roots)
+
+    def _suspect(self, mode: tuple, L0: np.ndarray, L1: np.ndarray, D0: np.ndarray, D1: np.ndarray) -> np.ndarray:
+        """Steps (columns) in which a contact function may cross zero and return.
+
+        A function with the same sign at both ends of a step whose rate points
+        towards zero at the start and away at the end has an extremum inside; it is
+        suspect if that extremum can reach zero: ``|value| <= |rate| dt`` at an end.
+        """
+        same = (L0 > 0) == (L1 > 0)
+        towards = np.sign(L0) * D0 < 0
+        away = np.sign(L1) * D1 > 0
+        near = np.minimum(np.abs(L0), np.abs(L1)) <= np.maximum(np.abs(D0), np.abs(D1)) * self.dt
+        return (same & towards & away & near).any(axis=0)
+
+    # ----------------------------------------------------------------- grid
+    def _in_step(self, mode: tuple, z: np.ndarray, span: float, j: int, t0: float, seg: Segment):
+        """Propagate ``span`` seconds from ``z`` in and across modes (a suspect step): ``(z_end, mode)``."""
+        armed = np.ones(2 * len(self.contacts), bool)
+        done = 0.0
+        while True:
+            rest = span - done
+            found = self._first_exit(mode, z, rest, armed) if self.contacts else None
+            s = rest if found is None else found[0]
+            P = found[3] if found is not None else self._series(mode, z)
+            powers = (s / self.dt) ** np.arange(len(P))
+            z_end = powers @ P
+            z_mid = (powers * 0.5 ** np.arange(len(P))) @ P
+            seg.nodes.append((j, np.array([s, 4 * s, s]) / 6, np.column_stack([z, z_mid, z_end])))
+            z, done = z_end, done + s
+            if found is None or done >= span - 1e-15 * span:
+                return z, mode
+            contact, which = found[1], found[2]
+            new = _target(contact, mode, which)
+            seg.events.append((t0 + done, self.contacts[contact].name, mode[contact], new[contact]))
+            self.counters["events"] += 1
+            mode = new
+            # a tangency: the new mode's exits that are not positive at the event wait until they are
+            armed = exit_values((self.L @ z).reshape(-1, 1), mode)[:, 0] > 0
+
+    def propagate(self, z: np.ndarray, nb: int, last: float | None = None) -> Segment:
+        """``z`` on ``nb`` grid steps of ``dt`` (the last one ``last`` [s] long if given)."""
+        with single_threaded_blas():
+            return self._propagate(z, nb, last)
+
+    def _propagate(self, z: np.ndarray, nb: int, last: float | None) -> Segment:
+        mode = self.mode_of(z)
+        seg = Segment(z.copy(), np.empty((z.size, nb)), np.empty((z.size, nb)), np.zeros(nb, bool))
+        Z = seg.Z
+        j = 0
+        nc = len(self.contacts)
+        # blocks grow from a few steps after an event (events come in bursts) to BLOCK
+        size = BLOCK
+        while j < nb:
+            if last is not None and j == nb - 1:
+                z, mode = self._in_step(mode, z, last, j, j * self.dt, seg)
+                Z[:, j] = z
+                j += 1
+                continue
+            m = self._get(mode)
+            nblk = min(size, nb - j - (last is not None))
+            size = min(BLOCK, 2 * size)
+            Zb = (m.stacked[: nblk * z.size] @ z).reshape(nblk, z.size).T  # (n + 1, nblk)
+            ok = nblk
+            if nc:
+                Zs = np.column_stack([z, Zb])
+                Lb, Db = self.L @ Zs, m.LM @ Zs
+                modes = classify(Lb[:, 1:])
+                bad = (modes != np.array(mode)[:, None]).any(axis=0)
+                bad |= self._suspect(mode, Lb[:, :-1], Lb[:, 1:], Db[:, :-1], Db[:, 1:])
+                first = np.flatnonzero(bad)
+                ok = int(first[0]) if first.size else nblk
+            if ok:
+                seg.mids[:, j: j + ok] = m.half @ np.column_stack([z, Zb[:, : ok - 1]])
+                seg.regular[j: j + ok] = True
+                Z[:, j: j + ok] = Zb[:, :ok]
+                z = Zb[:, ok - 1]
+                j += ok
+            if ok < nblk:
+                size = 8
+                self.counters["suspect_steps"] += 1
+                z, mode = self._in_step(mode, z, self.dt, j, j * self.dt, seg)
+                Z[:, j] = z
+                j += 1
+        self.counters["steps"] += nb
+        seg.mode = mode
+        return seg
+
+
+def quadrature(seg: Segment, q, dt: float) -> np.ndarray:
+    """Cumulative quadratures ``(nq, nb)`` on the grid of ``seg`` of the integrand ``q``.
+
+    ``q`` maps ``(n + 1, k)`` states to ``(nq, k)`` integrands. Simpson's rule on
+    every step of length ``dt`` [s] without events, and on every piece between the
+    events of the others.
+    """
+    nb = seg.Z.shape[1]
+    reg = np.flatnonzero(seg.regular)
+    ends = np.column_stack([seg.z0, seg.Z])
+    pieces = [n[2] for n in seg.nodes]
+    Q = np.asarray(q(np.column_stack([ends, seg.mids[:, reg], *pieces])))
+    Qe, Qm = Q[:, : nb + 1], Q[:, nb + 1: nb + 1 + reg.size]
+    per = np.zeros((Q.shape[0], nb))
+    per[:, reg] = dt / 6 * (Qe[:, reg] + 4 * Qm + Qe[:, reg + 1])
+    at = nb + 1 + reg.size
+    for j, w, Zp in seg.nodes:
+        per[:, j] += Q[:, at: at + Zp.shape[1]] @ w
+        at += Zp.shape[1]
+    return np.cumsum(per, axis=1)
+
+
+def taylor_terms(M: np.ndarray, dt: float) -> np.ndarray:
+    """``(M dt)^k / k!`` for ``k = 0 .. K``, ``(K + 1, n, n)``, with ``K`` where the terms vanish.
+
+    The terms are judged on the balanced matrix (a diagonal similarity, as
+    ``expm`` scales): a state's entries differ by many orders of magnitude
+    (angles against speeds), so the raw norms say little. For any step ``s <= dt``
+    the series ``sum_k (s/dt)^k T_k`` then equals ``expm(M s)`` to rounding.
+
+    Raises
+    ------
+    RuntimeError
+        No convergence by :data:`MAX_ORDER` (``dt`` far beyond the fastest mode's time scale).
+    """
+    B = M * dt
+    _, (scale, _) = matrix_balance(B, permute=False, separate=True)
+    Bb = B / scale[:, None] * scale[None, :]
+    terms = [np.eye(M.shape[0])]
+    for k in range(1, MAX_ORDER + 1):
+        terms.append(terms[-1] @ Bb / k)
+        if np.abs(terms[-1]).sum(axis=0).max() < 1e-17:
+            break
+    else:
+        raise RuntimeError(f"the Taylor series of a contact mode does not converge over {dt:g} s")
+    return np.array(terms) * scale[None, :, None] / scale[None, None, :]
+
+
+def taylor_check(M: np.ndarray, z: np.ndarray, span: float, dt: float) -> float:
+    """Largest relative difference between the series of :func:`taylor_terms` and ``expm`` over ``span`` [s]."""
+    T = taylor_terms(M, dt)
+    approx = np.einsum("k,kij,j->i", (span / dt) ** np.arange(len(T)), T, z)
+    ref = expm(M * span) @ z
+    return float(np.max(np.abs(approx - ref)) / (np.abs(ref).max() + 1e-300))
