@@ -31,10 +31,13 @@ the state. In a contact mode ``m`` (one mode per contact) the system is
   propagated in the new mode.
 
 Grazing: a contact function that only touches zero (a deflection that reaches
-the lash edge with zero rate) does not change the mode; and after an event the
-new mode's exit functions that are not positive at the event (a tangency, where
-both modes' vector fields agree) are armed only once they have become positive,
-so that a graze yields at most one pair of events and never a chatter.
+the lash edge with zero rate) does not change the mode. Where an exit is found at
+a tangency, the new mode is kept only if the trajectory in it does not return at
+once (its exit back, at the event and a thousandth of the remaining step later,
+is not both times at or below zero); otherwise the old mode goes on, with the
+exit that touched zero armed again only once it is positive. After an event, the
+new mode's exits that are not positive (rising through zero) are armed likewise.
+A graze thus changes no mode, and no contact chatters.
 """
 
 from __future__ import annotations
@@ -198,7 +201,7 @@ class Propagator:
     dt : float
         Grid step [s].
     event_tol : float
-        Event-time tolerance [s]; the state at an event is taken this far past the root.
+        Event-time tolerance [s] (Brent's method on the in-step solution).
     """
 
     def __init__(self, matrix, contacts: list[Contact], dt: float, event_tol: float = 1e-12):
@@ -259,7 +262,7 @@ class Propagator:
             if best is None or root < best[0]:
                 best = (root, r)
         root, r = best
-        s = min(span, root * self.dt + self.event_tol)
+        s = min(span, root * self.dt)
         return s, r // 2, r % 2, P
 
     def _exit_root(self, mode: tuple, r: int, Lc: np.ndarray, va: np.ndarray, vb: np.ndarray, lo: float,
@@ -326,11 +329,21 @@ class Propagator:
                 return z, mode
             contact, which = found[1], found[2]
             new = _target(contact, mode, which)
+            back = (2 * contact) + (0 if mode[contact] > 0 else 1)  # the exit of ``new`` that leads back
+            Pn = self._series(new, z)
+            probe = (((span - done) / 1e3 / self.dt) ** np.arange(len(Pn))) @ Pn
+            E_now = exit_values((self.L @ z).reshape(-1, 1), new)[:, 0]
+            E_probe = exit_values((self.L @ probe).reshape(-1, 1), new)[:, 0]
+            if E_now[back] <= 0 and E_probe[back] <= 0:
+                # a graze: the new mode would be left at once, back into this one; stay, and
+                # wait for the exit that touched zero to become positive again
+                armed = exit_values((self.L @ z).reshape(-1, 1), mode)[:, 0] > 0
+                continue
             seg.events.append((t0 + done, self.contacts[contact].name, mode[contact], new[contact]))
             self.counters["events"] += 1
             mode = new
-            # a tangency: the new mode's exits that are not positive at the event wait until they are
-            armed = exit_values((self.L @ z).reshape(-1, 1), mode)[:, 0] > 0
+            # the new mode's exits that are not positive at the event (rising through zero) wait until they are
+            armed = E_now > 0
 
     def propagate(self, z: np.ndarray, nb: int, last: float | None = None) -> Segment:
         """``z`` on ``nb`` grid steps of ``dt`` (the last one ``last`` [s] long if given)."""
