@@ -298,7 +298,7 @@ def _profile(args, p):
 
 
 def _options(args) -> simulate.Options:
-    return simulate.Options(rtol=args.rtol, atol=args.atol, compiled=args.compiled)
+    return simulate.Options(rtol=args.rtol, atol=args.atol, compiled=args.compiled, engaged=args.integrator)
 
 
 def cmd_simulate(args) -> None:
@@ -485,7 +485,7 @@ def cmd_compare(args) -> None:
 
     p = _load(args.model)
     out = _out(args, RESULTS_DIR / "compare" / p.name)
-    opts = simulate.Options(compiled=args.compiled)
+    opts = simulate.Options(compiled=args.compiled, engaged=args.integrator)
     # the open-loop set is checked first: bad input stops before any optimum is computed
     compare.make_plan(p, [], quick=args.quick, neighbours=args.neighbours, options=opts)
     plan = compare.make_plan(p, _optimal_profiles(p, args.quick), quick=args.quick, neighbours=args.neighbours,
@@ -547,6 +547,13 @@ def _compiled_option(sp) -> None:
     sp.add_argument("--compiled", action="store_true",
                     help="run the stage functions as C, compiled once per machine (same results, about 2x faster "
                     "after a first compile of 15-20 s)")
+
+
+def _integrator_option(sp) -> None:
+    sp.add_argument("--integrator", choices=simulate.ENGAGED_METHODS, default=simulate.Options.engaged,
+                    help="how the engaged stage after lock-up is integrated: 'exact' propagates the driveline "
+                    "exactly between contact events (piecewise affine), 'cvodes' integrates the whole stage with "
+                    f"CVODES (default {simulate.Options.engaged})")
 
 
 def _neighbour_count(text: str) -> int:
@@ -617,6 +624,7 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--rtol", type=_positive_float, default=simulate.Options.rtol, help="relative tolerance")
     sp.add_argument("--atol", type=_positive_float, default=simulate.Options.atol, help="absolute tolerance")
     _compiled_option(sp)
+    _integrator_option(sp)
     sp.add_argument("--format", action="append", choices=["csv", "mat"], default=[],
                     help="also write trajectories as CSV or MAT (repeatable)")
     sp.add_argument("--neighbours", type=_neighbour_count, default=0, metavar="N",
@@ -657,6 +665,7 @@ def make_parser() -> argparse.ArgumentParser:
                     help="runs per backlash ensemble (default 16, with --quick 4)")
     sp.add_argument("--workers", type=_positive_int, default=2, help="local worker processes (default 2)")
     _compiled_option(sp)
+    _integrator_option(sp)
     sp.set_defaults(func=cmd_compare)
 
     sp = sub.add_parser("bench", help="benchmark the simulator against the paper's solver and scipy")

@@ -174,7 +174,7 @@ class Plan:
                         studies.neighbour_factor(e.profile, k, n, self.params.actuator.p_max))
                     case = sweep.Case(self.params.name, self.params.source, sha, model_variant, prof.max_pressure(),
                                       "+", overrides, self.options.rtol, self.options.atol, self.model_toml,
-                                      self.options.compiled, prof, e.name)
+                                      self.options.compiled, prof, e.name, engaged=self.options.engaged)
                     out.append(Job(e.name, variant, k, case, traces=(variant == "no-backlash" and k == 0)))
         rank = {v: i for i, v in enumerate(("backlash", "backlash-damped", "no-backlash"))}
         return sorted(out, key=lambda j: (rank[j.variant], j.case.run_profile.n_segments, j.entry, j.member))

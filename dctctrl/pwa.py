@@ -70,6 +70,9 @@ def single_threaded_blas():
     return _THREADPOOLS.limit(limits=1, user_api="blas")
 
 
+#: A step is examined on its exact solution when a contact function's cubic interpolant comes
+#: within this fraction of its swing of zero (far above the interpolant's error, far below one).
+GRAZE_MARGIN = 1e-3
 #: Highest Taylor order of the in-step solution (the series is summed until its terms vanish).
 MAX_ORDER = 60
 
@@ -300,15 +303,31 @@ class Propagator:
     def _suspect(self, mode: tuple, L0: np.ndarray, L1: np.ndarray, D0: np.ndarray, D1: np.ndarray) -> np.ndarray:
         """Steps (columns) in which a contact function may cross zero and return.
 
-        A function with the same sign at both ends of a step whose rate points
-        towards zero at the start and away at the end has an extremum inside; it is
-        suspect if that extremum can reach zero: ``|value| <= |rate| dt`` at an end.
+        Each function's cubic Hermite interpolant from its values and rates at the
+        step's ends (``L0``, ``L1``, ``D0``, ``D1``: rows functions, columns steps) is
+        within ``(rho dt)^4 / 384`` of it, relative to its swing; a step is suspect if
+        the cubic's extremum inside reaches zero, or comes within :data:`GRAZE_MARGIN`
+        of the swing of it.
         """
-        same = (L0 > 0) == (L1 > 0)
-        towards = np.sign(L0) * D0 < 0
-        away = np.sign(L1) * D1 > 0
-        near = np.minimum(np.abs(L0), np.abs(L1)) <= np.maximum(np.abs(D0), np.abs(D1)) * self.dt
-        return (same & towards & away & near).any(axis=0)
+        a, b = D0 * self.dt, D1 * self.dt  # slopes in the step fraction
+        # p(s) = L0 + a s + c2 s^2 + c3 s^3 with p(1) = L1, p'(1) = b
+        c3 = a + b + 2 * (L0 - L1)
+        c2 = 3 * (L1 - L0) - 2 * a - b
+        # p'(s) = a + 2 c2 s + 3 c3 s^2 = 0
+        disc = np.maximum(c2 ** 2 - 3 * a * c3, 0.0)
+        sq = np.sqrt(disc)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lin = np.where(c2 != 0, -a / (2 * c2), 0.5)
+            r1 = np.where(np.abs(c3) > 1e-14 * (np.abs(c2) + np.abs(a) + 1e-300), (-c2 + sq) / (3 * c3), lin)
+            r2 = np.where(np.abs(c3) > 1e-14 * (np.abs(c2) + np.abs(a) + 1e-300), (-c2 - sq) / (3 * c3), lin)
+        swing = np.abs(L0) + np.abs(L1) + np.abs(a) + np.abs(b)
+        bad = np.zeros(L0.shape, bool)
+        for r in (r1, r2):
+            inside = (r > 0) & (r < 1)
+            rc = np.clip(np.nan_to_num(r), 0, 1)
+            p = L0 + rc * (a + rc * (c2 + rc * c3))
+            bad |= inside & ((np.sign(p) != np.sign(L0)) | (np.abs(p) < GRAZE_MARGIN * swing))
+        return bad.any(axis=0)
 
     # ----------------------------------------------------------------- grid
     def _in_step(self, mode: tuple, z: np.ndarray, span: float, j: int, t0: float, seg: Segment):

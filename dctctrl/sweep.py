@@ -131,6 +131,8 @@ class Case:
     compiled: bool = field(default=False, compare=False)  # how, not what: results are bit-identical
     profile: profiles.Profile | None = None
     profile_name: str = field(default="", compare=False)
+    #: how the engaged stage is integrated (:attr:`dctctrl.simulate.Options.engaged`)
+    engaged: str = "cvodes"
 
     @property
     def case_id(self) -> str:
@@ -139,12 +141,17 @@ class Case:
         if self.profile is None:  # constant pressure: the original, unversioned id
             key = json.dumps([self.model_sha, self.variant, repr(float(self.pressure_pa)), self.chamfer,
                               overrides, repr(self.rtol), repr(self.atol)])
-            digest = hashlib.sha256(key.encode()).hexdigest()[:10]
+            digest = hashlib.sha256((key + self._engaged_key).encode()).hexdigest()[:10]
             return f"{self.variant}{self.chamfer}{self.pressure_pa / 1e6:g}MPa-{digest}"
         key = json.dumps([PROFILE_ID_VERSION, self.model_sha, self.variant, profile_key(self.profile), self.chamfer,
-                          overrides, repr(self.rtol), repr(self.atol)])
+                          overrides, repr(self.rtol), repr(self.atol)]) + self._engaged_key
         digest = hashlib.sha256(key.encode()).hexdigest()[:10]
         return f"{self.variant}{self.chamfer}{self.profile.kind}-{PROFILE_ID_VERSION}-{digest}"
+
+    @property
+    def _engaged_key(self) -> str:
+        """The engaged-stage method in the id, empty for the CVODES one (whose ids predate the choice)."""
+        return "" if self.engaged == "cvodes" else f"|engaged={self.engaged}"
 
     @property
     def run_profile(self) -> profiles.Profile:
@@ -155,14 +162,14 @@ class Case:
     def sim_key(self) -> tuple:
         """One engagement setting but for the chamfer: the groups of the run order."""
         return (self.model_sha, self.overrides, self.variant, float(self.pressure_pa), self.rtol, self.atol,
-                "" if self.profile is None else profile_key(self.profile))
+                "" if self.profile is None else profile_key(self.profile), self.engaged)
 
     @property
     def build_key(self) -> tuple:
         """What the stage functions are built for: a :class:`~dctctrl.simulate.Simulator` runs any profile
         with as many segments (any pressure)."""
         return (self.model_sha, self.overrides, self.variant, self.rtol, self.atol, self.compiled,
-                self.run_profile.n_segments)
+                self.run_profile.n_segments, self.engaged)
 
     def fields(self) -> dict:
         """The case columns of its row (``profile`` and ``profile_sha`` only for a non-constant profile)."""
@@ -426,7 +433,8 @@ def simulator_for(case: Case):
     if pkey not in _PARAMS:
         p = params_mod.from_dict(tomllib.loads(case.model_toml), name=case.model, source=case.source)
         _PARAMS[pkey] = params_mod.replace(p, dict(case.overrides)) if case.overrides else p
-    sim = Simulator(_PARAMS[pkey], prof, case.variant, Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled))
+    sim = Simulator(_PARAMS[pkey], prof, case.variant, Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled,
+                                                               engaged=case.engaged))
     _SIMULATORS[key] = sim
     _SIMULATORS.move_to_end(key)
     while len(_SIMULATORS) > CACHE_SIZE:
