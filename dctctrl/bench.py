@@ -335,3 +335,115 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
     summary["dof_exponent"] = float(np.polyfit(np.log(nxs), np.log(walls), 1)[0])
     summary["dof_scaling"] = [{"elements": n, "nx": x, "wall_s": w} for n, x, w in zip(sizes, nxs, walls)]
     return {"rows": rows, "summary": summary}
+
+
+# ------------------------------------------------------------------ the engaged stage: exact against CVODES
+
+#: Cases of the engaged-stage comparison: ``(label, model in models/, variant)``.
+ENGAGED_CASES = (("no-backlash", "reference", "no-backlash"), ("backlash", "reference", "backlash"),
+                 ("backlash-damped", "reference_damped_contacts", "backlash"))
+#: Tolerance at which the no-backlash engaged stage is compared with CVODES (both runs; same lock-up).
+EQUALITY_RTOL = 1e-10
+
+
+def stage_times(res) -> dict:
+    """Wall and CPU time [s] of a run before lock-up and in the engaged stage (the stage loops' own clocks)."""
+    st = res.solver_stats["stages"]
+    pre = [v for n, v in st.items() if n != "engaged"]
+    return {"pre_lockup_wall_s": sum(v["loop_wall_s"] for v in pre), "pre_lockup_cpu_s": sum(v["loop_cpu_s"] for v in pre),
+            "engaged_wall_s": st["engaged"]["loop_wall_s"], "engaged_cpu_s": st["engaged"]["loop_cpu_s"]}
+
+
+def _timed_methods(p, pressure, variant, opts, repeats: int) -> dict:
+    """Per engaged-stage method: the run with the least total wall of ``repeats``, alternating the methods."""
+    sims = {m: Simulator(p, profiles.constant(pressure), variant, dc_replace(opts, engaged=m)) for m in ("cvodes", "exact")}
+    best = {}
+    for _ in range(repeats):
+        for m, sim in sims.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            res = sim.run(+1)
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+            if m not in best or wall < best[m][1]:
+                best[m] = (res, wall, cpu)
+    return best
+
+
+def _ensemble_figures(p, pressure, variant, opts, n: int) -> dict:
+    """Ensemble means of the clonk (16 neighbours as ``dctctrl compare``) by both methods, and their agreement."""
+    from dctctrl import studies
+
+    out = {}
+    for m in ("cvodes", "exact"):
+        cases = studies.ensemble(p, profiles.constant(pressure), variant, dc_replace(opts, engaged=m), n,
+                                 log_members=False)
+        out[m] = [c.result.clonk().max_rad_s for c in cases]
+    a, b = studies.spread(out["cvodes"]), studies.spread(out["exact"])
+    se = float(np.hypot(a["sem"], b["sem"]))
+    member = np.abs(np.array(out["exact"]) / np.array(out["cvodes"]) - 1)
+    return {"cvodes": a, "exact": b, "difference_se": abs(a["mean"] - b["mean"]) / se if se > 0 else float("nan"),
+            "spread_rel": a["std"] / a["mean"], "member_clonk_rel_max": float(member.max()),
+            "member_clonk_rel_median": float(np.median(member))}
+
+
+def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, neighbours: int = 16,
+                  repeats: int = 3) -> dict:
+    """The engaged stage by the exact piecewise-affine method against CVODES, measured in one run.
+
+    Parameters
+    ----------
+    quick : bool
+        One pressure (10 MPa), no ensembles, one repeat: a smoke run.
+    compiled : bool
+        Both methods on compiled stage functions.
+    neighbours : int
+        Members of each equality ensemble (the line pressure scaled by ``1 + k 1e-5``).
+    repeats : int
+        Runs per method and case; the one with the least wall time is reported.
+
+    Returns
+    -------
+    dict
+        ``rows``: per case, pressure and method the wall and CPU time [s] before lock-up and of
+        the engaged stage, the run's wall time, its real-time factor (simulated over wall
+        seconds) and the engaged-stage speed-up; ``equality``: the no-backlash engaged stage
+        against CVODES at rtol :data:`EQUALITY_RTOL` (clonk and engagement time, relative), the
+        single-run clonk agreement at the default tolerances, and per backlash case and
+        pressure the ensemble means with their standard errors (not in ``quick`` mode).
+    """
+    opts = Options(compiled=compiled)
+    pressures = [10e6] if quick else [2e6, 10e6]
+    cases = ENGAGED_CASES[::2] if quick else ENGAGED_CASES
+    rows, equality = [], {"single_run": {}, "ensembles": {}}
+    for label, model, variant in cases:
+        p = params_mod.load(params_mod.MODELS_DIR / f"{model}.toml")
+        for pressure in pressures:
+            key = f"{label}@{pressure / 1e6:g}MPa"
+            best = _timed_methods(p, pressure, variant, opts, 1 if quick else repeats)
+            times = {m: stage_times(r) for m, (r, _, _) in best.items()}
+            for m, (res, wall, cpu) in best.items():
+                rows.append({"case": key, "method": f"engaged {m}", "wall_s": wall, "cpu_s": cpu, **times[m],
+                             "realtime_factor": float(res.t[-1]) / wall,
+                             "engaged_speedup": times["cvodes"]["engaged_wall_s"] / times[m]["engaged_wall_s"],
+                             "events": res.solver_stats["stages"]["engaged"].get("events", ""),
+                             "modes": res.solver_stats["stages"]["engaged"].get("modes", "")})
+                progress(f"{key} {m}: pre-lockup {times[m]['pre_lockup_wall_s']:.3f} s, engaged "
+                         f"{times[m]['engaged_wall_s']:.3f} s wall ({times[m]['engaged_cpu_s']:.3f} s CPU), "
+                         f"RT {rows[-1]['realtime_factor']:.2f}")
+            ce, cc = best["exact"][0].clonk().max_rad_s, best["cvodes"][0].clonk().max_rad_s
+            equality["single_run"][key] = {"clonk_rel": ce / cc - 1, "engagement_time_rel":
+                                           best["exact"][0].engagement_time_s / best["cvodes"][0].engagement_time_s - 1}
+            if label == "no-backlash":
+                tight = dc_replace(opts, rtol=EQUALITY_RTOL, atol=EQUALITY_RTOL * 1e-2)
+                r = {m: Simulator(p, profiles.constant(pressure), variant, dc_replace(tight, engaged=m)).run(+1)
+                     for m in ("cvodes", "exact")}
+                equality["single_run"][key + f"@rtol{EQUALITY_RTOL:g}"] = {
+                    "clonk_rel": r["exact"].clonk().max_rad_s / r["cvodes"].clonk().max_rad_s - 1,
+                    "engagement_time_rel": r["exact"].engagement_time_s / r["cvodes"].engagement_time_s - 1}
+                progress(f"{key}: exact against CVODES at rtol {EQUALITY_RTOL:g}: clonk "
+                         f"{equality['single_run'][key + f'@rtol{EQUALITY_RTOL:g}']['clonk_rel']:.2e} relative")
+            elif not quick:
+                fig = equality["ensembles"][key] = _ensemble_figures(p, pressure, variant, opts, neighbours)
+                progress(f"{key}: ensemble of {neighbours}: CVODES {fig['cvodes']['mean']:.4g} +- "
+                         f"{fig['cvodes']['sem']:.2g}, exact {fig['exact']['mean']:.4g} +- {fig['exact']['sem']:.2g} "
+                         f"rad/s ({fig['difference_se']:.2f} combined SE; spread {100 * fig['spread_rel']:.2g}%)")
+    return {"rows": rows, "equality": equality}

@@ -22,6 +22,7 @@ finding reports reliably).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -113,7 +114,9 @@ class Result:
     options: Options
     propshaft: list = field(default_factory=list)
     rigid_ratios: dict = field(default_factory=dict)
-    #: solver counters of this run (:data:`dctctrl.integrators.STAT_KEYS`) per stage and in total
+    #: solver counters of this run (:data:`dctctrl.integrators.STAT_KEYS`) per stage and in total; per stage
+    #: also ``loop_wall_s`` and ``loop_cpu_s``, the wall and CPU time [s] of the stage's chunks (integration,
+    #: event location and recorded outputs)
     solver_stats: dict = field(default_factory=dict)
     #: wheel rolling radius [m] (the vehicle speed of the jerk measure)
     wheel_radius_m: float | None = None
@@ -481,9 +484,12 @@ class Simulator:
         recorder = Recorder(fns.out_names)
         recorder.add(fns, run.x.reshape(-1, 1), np.concatenate([run.params, q]), np.zeros(1), 0.0)
         grid = OutputGrid(self.opts.dt_out, tuple(profile.breakpoints()))
+        # wall and CPU time of each stage's chunks (integration, events and recorded outputs)
+        loop = {n: {"loop_wall_s": 0.0, "loop_cpu_s": 0.0} for n in self.stages}
         while run.t_end - run.t > 1e-15:
             fns = self.stages[run.stage]
             pv = np.concatenate([run.params, q])
+            w0, c0 = time.perf_counter(), time.process_time()
             try:
                 chunk = integrate_chunk(fns, run.x, pv, run.t, run.t_end, grid, self.locator)
             except (RuntimeError, SolverError) as exc:
@@ -491,6 +497,8 @@ class Simulator:
                                   f"({str(exc).splitlines()[0]}); try a looser --rtol/--atol or a smoother "
                                   "pressure profile") from None
             recorder.add(fns, chunk.X, pv, chunk.t, chunk.t0)
+            loop[run.stage]["loop_wall_s"] += time.perf_counter() - w0
+            loop[run.stage]["loop_cpu_s"] += time.process_time() - c0
             audit.integrated(chunk.quad)
             run.x, run.t = chunk.X[:, -1], float(chunk.t[-1])
             if chunk.guard is not None:
@@ -505,7 +513,7 @@ class Simulator:
         run.stages.append({"name": run.stage, "start_s": run.stage_start, "end_s": run.t})
         t, signals = recorder.signals()
         units = self.stages[run.stage].stage.output_units
-        per_stage = {n: dict(s.integ.stats) for n, s in self.stages.items()}
+        per_stage = {n: dict(s.integ.stats) | loop[n] for n, s in self.stages.items()}
         total = {k: sum(v[k] for v in per_stage.values()) for k in STAT_KEYS}
         return Result(self.params.name, self.variant, profile, chamfer, t, signals,
                       {n: units[n] for n in recorder.names}, run.stages, run.events, run.lockup,
