@@ -386,7 +386,7 @@ def _ensemble_figures(p, pressure, variant, opts, n: int) -> dict:
 
 
 def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, neighbours: int = 16,
-                  repeats: int = 3) -> dict:
+                  repeats: int = 3, ensembles: bool = True) -> dict:
     """The engaged stage by the exact piecewise-affine method against CVODES, measured in one run.
 
     Parameters
@@ -399,6 +399,8 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
         Members of each equality ensemble (the line pressure scaled by ``1 + k 1e-5``).
     repeats : int
         Runs per method and case; the one with the least wall time is reported.
+    ensembles : bool
+        Measure the ensemble means (most of the time of a full run).
 
     Returns
     -------
@@ -441,7 +443,7 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
                     "engagement_time_rel": r["exact"].engagement_time_s / r["cvodes"].engagement_time_s - 1}
                 progress(f"{key}: exact against CVODES at rtol {EQUALITY_RTOL:g}: clonk "
                          f"{equality['single_run'][key + f'@rtol{EQUALITY_RTOL:g}']['clonk_rel']:.2e} relative")
-            elif not quick:
+            elif ensembles and not quick:
                 fig = equality["ensembles"][key] = _ensemble_figures(p, pressure, variant, opts, neighbours)
                 progress(f"{key}: ensemble of {neighbours}: CVODES {fig['cvodes']['mean']:.4g} +- "
                          f"{fig['cvodes']['sem']:.2g}, exact {fig['exact']['mean']:.4g} +- {fig['exact']['sem']:.2g} "

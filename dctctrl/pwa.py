@@ -43,6 +43,7 @@ A graze thus changes no mode, and no contact chatters.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import expm, matrix_balance
@@ -129,17 +130,23 @@ def exit_values(L: np.ndarray, modes) -> np.ndarray:
     (twice), in mode 0 ``max(-s+, -F+)`` (towards +1) and ``max(s-, F-)`` (towards -1).
     ``L`` is ``(4 nc, ...)``; the result ``(2 nc, ...)``.
     """
-    L = L.reshape(-1, 4, *L.shape[1:])
-    out = np.empty((L.shape[0], 2, *L.shape[2:]))
+    rows, sign, is_min = _exit_layout(tuple(modes))
+    A, B = sign[:, None] * L[rows[:, 0]].reshape(len(rows), -1), sign[:, None] * L[rows[:, 1]].reshape(len(rows), -1)
+    out = np.where(is_min[:, None], np.minimum(A, B), np.maximum(A, B))
+    return out.reshape(len(rows), *L.shape[1:])
+
+
+@lru_cache(maxsize=4096)
+def _exit_layout(modes: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per exit function of ``modes``: its two rows of the contact functions, their sign, min (or max)."""
+    rows, sign, is_min = [], [], []
     for i, m in enumerate(modes):
-        if m > 0:
-            out[i, 0] = out[i, 1] = np.minimum(L[i, 0], L[i, 1])
-        elif m < 0:
-            out[i, 0] = out[i, 1] = np.minimum(-L[i, 2], -L[i, 3])
-        else:
-            out[i, 0] = np.maximum(-L[i, 0], -L[i, 1])
-            out[i, 1] = np.maximum(L[i, 2], L[i, 3])
-    return out.reshape(-1, *L.shape[2:])
+        for which in (0, 1):
+            upper = m > 0 or (m == 0 and which == 0)
+            rows.append((4 * i, 4 * i + 1) if upper else (4 * i + 2, 4 * i + 3))
+            sign.append(1.0 if (m > 0 or (m == 0 and which == 1)) else -1.0)
+            is_min.append(m != 0)
+    return np.array(rows, int).reshape(-1, 2), np.array(sign), np.array(is_min, bool)
 
 
 def _target(j: int, mode: tuple, exit_index: int) -> tuple:
@@ -277,13 +284,10 @@ class Propagator:
         ``Lc`` their polynomial coefficients. A min reaches zero with the first of its
         parts, a max with the last.
         """
-        i, which = divmod(int(r), 2)
-        m = mode[i]
-        rows = (0, 1) if (m > 0 or (m == 0 and which == 0)) else (2, 3)
-        sign = 1.0 if (m > 0 or (m == 0 and which == 1)) else -1.0
+        layout, signs, is_min = _exit_layout(tuple(mode))
+        m, sign = mode[int(r) // 2], signs[r]
         roots = []
-        for k in rows:
-            row = 4 * i + k
+        for row in layout[r]:
             a, b = sign * va[row], sign * vb[row]
             if m != 0 and b > 0:
                 continue  # a min: this part did not reach zero
@@ -309,25 +313,26 @@ class Propagator:
         the cubic's extremum inside reaches zero, or comes within :data:`GRAZE_MARGIN`
         of the swing of it.
         """
-        a, b = D0 * self.dt, D1 * self.dt  # slopes in the step fraction
-        # p(s) = L0 + a s + c2 s^2 + c3 s^3 with p(1) = L1, p'(1) = b
-        c3 = a + b + 2 * (L0 - L1)
-        c2 = 3 * (L1 - L0) - 2 * a - b
-        # p'(s) = a + 2 c2 s + 3 c3 s^2 = 0
-        disc = np.maximum(c2 ** 2 - 3 * a * c3, 0.0)
-        sq = np.sqrt(disc)
+        # an extremum inside needs the rate towards zero at the start and away from it at the end
+        cand = ((L0 > 0) == (L1 > 0)) & (np.sign(L0) * D0 < 0) & (np.sign(L1) * D1 > 0)
+        out = np.zeros(L0.shape[1], bool)
+        if not cand.any():
+            return out
+        l0, l1, a, b = L0[cand], L1[cand], D0[cand] * self.dt, D1[cand] * self.dt  # slopes in the step fraction
+        # p(s) = l0 + a s + c2 s^2 + c3 s^3 with p(1) = l1, p'(1) = b; p'(s) = a + 2 c2 s + 3 c3 s^2
+        c3 = a + b + 2 * (l0 - l1)
+        c2 = 3 * (l1 - l0) - 2 * a - b
+        sq = np.sqrt(np.maximum(c2 ** 2 - 3 * a * c3, 0.0))
+        cubic = np.abs(c3) > 1e-12 * (np.abs(c2) + np.abs(a))
         with np.errstate(divide="ignore", invalid="ignore"):
-            lin = np.where(c2 != 0, -a / (2 * c2), 0.5)
-            r1 = np.where(np.abs(c3) > 1e-14 * (np.abs(c2) + np.abs(a) + 1e-300), (-c2 + sq) / (3 * c3), lin)
-            r2 = np.where(np.abs(c3) > 1e-14 * (np.abs(c2) + np.abs(a) + 1e-300), (-c2 - sq) / (3 * c3), lin)
-        swing = np.abs(L0) + np.abs(L1) + np.abs(a) + np.abs(b)
-        bad = np.zeros(L0.shape, bool)
-        for r in (r1, r2):
-            inside = (r > 0) & (r < 1)
-            rc = np.clip(np.nan_to_num(r), 0, 1)
-            p = L0 + rc * (a + rc * (c2 + rc * c3))
-            bad |= inside & ((np.sign(p) != np.sign(L0)) | (np.abs(p) < GRAZE_MARGIN * swing))
-        return bad.any(axis=0)
+            # the root of p' that is a minimum of sign(l0) p; a quadratic's vertex when c3 vanishes
+            r = np.where(cubic, (-c2 + np.sign(l0) * sq) / (3 * c3), -a / (2 * c2))
+        r = np.clip(np.nan_to_num(r, nan=0.5), 0.0, 1.0)
+        p = l0 + r * (a + r * (c2 + r * c3))
+        swing = np.abs(l0) + np.abs(l1) + np.abs(a) + np.abs(b)
+        bad = (np.sign(p) != np.sign(l0)) | (np.abs(p) < GRAZE_MARGIN * swing)
+        out[np.nonzero(cand)[1][bad]] = True
+        return out
 
     # ----------------------------------------------------------------- grid
     def _in_step(self, mode: tuple, z: np.ndarray, span: float, j: int, t0: float, seg: Segment):
