@@ -222,8 +222,8 @@ class ExactStage:
                 self.stats[k] = self.rest.stats[k]
         # how far the model is from the affine one at the end (the speed-dependent terms)
         f_end = np.asarray(self._f(X[:, -1], p)[0]).ravel()
-        M = prop._get(seg.mode).M
-        affine = M[:-1] @ seg.Z[:, -1]
+        # in the mode the end state is in (a grazed contact may sit a rounding error past its edge)
+        affine = prop._get(prop.mode_of(seg.Z[:, -1])).M[:-1] @ seg.Z[:, -1]
         defect = float(np.max(np.abs(f_end - affine)) / (np.max(np.abs(f_end)) + 1e-300))
         self.stats["affine_defect"] = max(self.stats["affine_defect"], defect)
         self.stats["events"] += prop.counters["events"] - ev0
