@@ -191,6 +191,7 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
     ``compiled`` (default: not ``quick``) adds our simulator on compiled stage
     functions (``Options(compiled=True)``), timed after its build; the build,
     with any compiling the cache did not spare, is reported as ``build_s``.
+    ``summary["engaged_stage"]`` is :func:`engaged_stage` (its rows are added to ``rows``).
     ``full_paper`` (default: not ``quick``) also runs the paper's method over the
     whole no-backlash engagement (minutes) and compares it with ours at the
     loosest tolerance of :data:`LADDER` that is as accurate in every measure
@@ -334,6 +335,10 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
         progress(f"propshaft {n}: {w:.2f} s, nx {nxs[-1]}")
     summary["dof_exponent"] = float(np.polyfit(np.log(nxs), np.log(walls), 1)[0])
     summary["dof_scaling"] = [{"elements": n, "nx": x, "wall_s": w} for n, x, w in zip(sizes, nxs, walls)]
+    # the engaged stage by both methods, per stage and variant (ensembles in full mode only)
+    engaged = engaged_stage(quick=quick, progress=progress)
+    rows += engaged["rows"]
+    summary["engaged_stage"] = engaged
     return {"rows": rows, "summary": summary}
 
 

@@ -20,7 +20,8 @@ def run(out: Path, quick: bool = False) -> dict:
     res = bench.run(params.reference(), quick=quick, progress=lambda msg: None)
     keys = ["case", "method", "wall_s", "engagement_time_rel", "clonk_rel", "final_state_rel", "nx", "build_s",
             "cvodes_steps", "post_lockup_steps", "us_per_step", "rhs_us_per_step", "jac_us_per_step", "rhs_evals",
-            "jac_evals", "linear_solves", "integrator_calls"]
+            "jac_evals", "linear_solves", "integrator_calls", "cpu_s", "pre_lockup_wall_s", "pre_lockup_cpu_s",
+            "engaged_wall_s", "engaged_cpu_s", "engaged_speedup", "realtime_factor", "events", "modes"]
     rows = [[r.get(k, "") for k in keys] for r in res["rows"]]
     report.write_csv(out / "bench.csv", keys, rows)
     (out / "benchmark.md").write_text("# Simulation benchmark\n\n" + report.markdown_table(keys, rows)

@@ -76,3 +76,17 @@ def test_full_run_comparison_reports_the_equal_accuracy_speedup(monkeypatch):
     assert eq["dctctrl"]["rtol"] == bench.LADDER[0] and bench._as_accurate(eq["dctctrl"]["accuracy"], eq["paper"])
     assert s["speedup_vs_paper_method"][key] > 0
     assert any(r["method"].endswith("(full run)") for r in res["rows"])
+
+
+@pytest.mark.slow
+def test_engaged_stage_benchmark_reports_both_methods():
+    res = bench.engaged_stage(quick=True, progress=lambda msg: None)
+    rows = {(r["case"], r["method"]): r for r in res["rows"]}
+    for case in ("no-backlash@10MPa", "backlash-damped@10MPa"):
+        cv, ex = rows[(case, "engaged cvodes")], rows[(case, "engaged exact")]
+        for r in (cv, ex):
+            assert r["pre_lockup_wall_s"] > 0 and r["engaged_wall_s"] > 0 and r["realtime_factor"] > 0
+        assert ex["engaged_speedup"] == cv["engaged_wall_s"] / ex["engaged_wall_s"]
+        assert res["equality"]["single_run"][case]["engagement_time_rel"] == 0.0
+    assert rows[("backlash-damped@10MPa", "engaged exact")]["events"] > 0
+    assert abs(res["equality"]["single_run"]["no-backlash@10MPa@rtol1e-10"]["clonk_rel"]) < 1e-5
