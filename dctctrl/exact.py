@@ -132,8 +132,15 @@ class ExactStage:
             xfull = ca.SX(x)
             for k, i in enumerate(D):
                 xfull[i] = self.xD_ref_sym[k]
+            # integrated in y = x_R / scale: the absolute tolerance is atol * scale per state, with
+            # scale = max(1, |x_R| at lock-up) in SI units. A chamber pressure of 2e6 Pa then has an
+            # absolute tolerance of 2e-4 Pa instead of 1e-10 Pa: near its end stop the vented chamber
+            # sits at ~1e-9 Pa, whose rate is rounding noise at that scale, and CVODES failed two of
+            # every three error tests there
+            y, scale = ca.SX.sym("y", len(R)), ca.SX.sym("scale", len(R))
             f_rest, q_rest = sub(xfull, p, t, self.xD_ref_sym)
-            rest = StageODE(f"{ode.name}_rest", xR, ca.vertcat(p, self.xD_ref_sym), t, f_rest, q_rest)
+            f_rest, q_rest = (ca.substitute(e, xR, y * scale) for e in (f_rest, q_rest))
+            rest = StageODE(f"{ode.name}_rest", y, ca.vertcat(p, self.xD_ref_sym, scale), t, f_rest / scale, q_rest)
             self.rest = Cvodes().build(rest, dt_out, chunk, rtol, atol, compiled=compiled)
         self._run = None  # (pv, x_ref, propagator, q_ref) of the current run
         self.stats = new_stats()
@@ -209,13 +216,14 @@ class ExactStage:
 
         Q = quadrature(seg, q, self.dt)
         if len(R):
-            pr = np.concatenate([p, x_ref[D]])
+            scale = np.maximum(1.0, np.abs(x_ref[R]))
+            pr = np.concatenate([p, x_ref[D], scale])
             if last is None:
-                XR, QR = self.rest.grid(x[R], pr, nb)
+                YR, QR = self.rest.grid(x[R] / scale, pr, nb)
             else:
                 # only the end of an advance is used
-                XR, QR = (v.reshape(-1, 1) for v in self.rest.advance(x[R], pr, (nb - 1) * self.dt + last))
-            X[R] = XR
+                YR, QR = (v.reshape(-1, 1) for v in self.rest.advance(x[R] / scale, pr, (nb - 1) * self.dt + last))
+            X[R] = YR * scale[:, None]
             Q = Q + QR
             for k in ("calls", "steps", "rhs_evals", "jac_evals", "lin_setups", "newton_iters", "error_test_fails",
                       "rhs_wall_s", "jac_wall_s", "quad_wall_s"):
