@@ -142,7 +142,7 @@ class ExactStage:
             f_rest, q_rest = (ca.substitute(e, xR, y * scale) for e in (f_rest, q_rest))
             rest = StageODE(f"{ode.name}_rest", y, ca.vertcat(p, self.xD_ref_sym, scale), t, f_rest / scale, q_rest)
             self.rest = Cvodes().build(rest, dt_out, chunk, rtol, atol, compiled=compiled)
-        self._run = None  # (pv, x_ref, propagator, q_ref) of the current run
+        self._run = None  # (p, x_ref, propagator) of the current run
         self.stats = new_stats()
         self.stats.update(events=0, modes=0, affine_defect=0.0)
 
@@ -189,19 +189,21 @@ class ExactStage:
             M[:nD, nD] = f.ravel() - A @ xt[D]
             return M
 
-        prop = Propagator(matrix, contacts, self.dt, self.event_tol)
-        q_ref = np.asarray(self._q(x, p, 0.0)).ravel()
-        self._run = (p.copy(), x.copy(), prop, q_ref)
+        self._run = (p.copy(), x.copy(), Propagator(matrix, contacts, self.dt, self.event_tol))
 
     def _ensure(self, x, p):
-        if self._run is None or not np.array_equal(self._run[0], p):
+        """The run's setup, made at its first call (the lock-up state); a chunk after a profile
+        breakpoint has another ``t0`` (the last entry of ``p``) but the same run."""
+        if self._run is None or not np.array_equal(self._run[0][:-1], p[:-1]):
             self._setup(x, p)
         return self._run
 
     def _propagate(self, x, p, nb, last=None):
         t_start = time.perf_counter()
         p = np.asarray(p, float)
-        _, x_ref, prop, q_ref = self._ensure(x, p)
+        _, x_ref, prop = self._ensure(x, p)
+        # q at the reference now (the rest's part depends on time through the line pressure)
+        q_ref = np.asarray(self._q(x_ref, p, 0.0)).ravel()
         D, R = self.D, self.R
         z = np.append(x[D], 1.0)
         ev0 = prop.counters["events"]
@@ -237,7 +239,6 @@ class ExactStage:
         self.stats["events"] += prop.counters["events"] - ev0
         self.stats["modes"] = prop.counters["modes"]
         self.stats["wall_s"] += time.perf_counter() - t_start
-        self.last_events = seg.events
         return X, Q
 
     def grid(self, x, p, nb):

@@ -67,3 +67,19 @@ def test_backlash_rattle_matches_cvodes_before_it_decorrelates():
     stats = ex.solver_stats["stages"]["engaged"]
     assert stats["events"] > 10 and stats["modes"] > 1
     assert abs(ex.audit["residual_rel"]) < 1e-5
+
+
+def test_pressure_step_after_lockup_splits_the_engaged_stage():
+    """A line-pressure step 30 ms after lock-up (10 MPa: lock-up near 20 ms): the engaged stage runs in two
+    chunks with the same setup; the time base, the actuator and the audit agree with CVODES."""
+    p = params.reference()
+    prof = profiles.step(10e6, 4e6, 0.05)
+    r = {m: Simulator(p, prof, "no-backlash", Options(engaged=m)).run(+1) for m in ("cvodes", "exact")}
+    cv, ex = r["cvodes"], r["exact"]
+    assert cv.lockup["t_s"] < 0.05 < cv.t[-1]
+    assert np.array_equal(ex.t, cv.t) and 0.05 in ex.t
+    assert ex.engagement_time_s == cv.engagement_time_s
+    assert np.max(np.abs(ex.signals["p_A"] - cv.signals["p_A"])) < 1e-3 * 1e7
+    assert abs(ex.clonk().max_rad_s / cv.clonk().max_rad_s - 1) < 2e-3
+    assert abs(ex.audit["residual_rel"]) < 1e-6
+    assert ex.solver_stats["stages"]["engaged"]["modes"] == 1
