@@ -38,7 +38,7 @@ from dctctrl.components import CompliantGearPair, LashedSynchronizer
 from dctctrl.errors import SolverError
 from dctctrl.integrators import Batched, Cvodes, StageODE, new_stats
 from dctctrl.integrators import compiled as compiled_functions
-from dctctrl.pwa import Contact, Propagator, quadrature
+from dctctrl.pwa import Contact, Propagator, quadrature, single_threaded_blas
 
 
 def _blocks(ode: StageODE, seeds: list[int]) -> tuple[list[int], list[int]]:
@@ -199,6 +199,11 @@ class ExactStage:
         return self._run
 
     def _propagate(self, x, p, nb, last=None):
+        # small matrices throughout (the mode setup's pseudo-inverse, the quadrature): one BLAS thread
+        with single_threaded_blas():
+            return self._propagate_run(x, p, nb, last)
+
+    def _propagate_run(self, x, p, nb, last):
         t_start = time.perf_counter()
         p = np.asarray(p, float)
         _, x_ref, prop = self._ensure(x, p)

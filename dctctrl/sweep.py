@@ -168,8 +168,8 @@ class Case:
     def build_key(self) -> tuple:
         """What the stage functions are built for: a :class:`~dctctrl.simulate.Simulator` runs any profile
         with as many segments (any pressure)."""
-        return (self.model_sha, self.overrides, self.variant, self.rtol, self.atol, self.compiled,
-                self.run_profile.n_segments, self.engaged)
+        return (self.model_sha, self.overrides, self.variant, self.rtol, self.atol, self.compiled, self.engaged,
+                self.run_profile.n_segments)
 
     def fields(self) -> dict:
         """The case columns of its row (``profile`` and ``profile_sha`` only for a non-constant profile)."""
