@@ -50,6 +50,8 @@ from scipy.linalg import expm, matrix_balance
 from scipy.optimize import brentq
 from threadpoolctl import ThreadpoolController
 
+from dctctrl.errors import SolverError
+
 #: Grid steps per cached block of transition-matrix powers.
 BLOCK = 64
 #: Points at which a suspect step's exact solution is sampled for its first exit.
@@ -74,6 +76,8 @@ def single_threaded_blas():
 #: A step is examined on its exact solution when a contact function's cubic interpolant comes
 #: within this fraction of its swing of zero (far above the interpolant's error, far below one).
 GRAZE_MARGIN = 1e-3
+#: Mode changes (events and grazes) allowed within one grid step before the contacts are said to chatter.
+MAX_SWITCHES = 200
 #: Highest Taylor order of the in-step solution (the series is summed until its terms vanish).
 MAX_ORDER = 60
 
@@ -339,7 +343,7 @@ class Propagator:
         """Propagate ``span`` seconds from ``z`` in and across modes (a suspect step): ``(z_end, mode)``."""
         armed = np.ones(2 * len(self.contacts), bool)
         done = 0.0
-        while True:
+        for _ in range(MAX_SWITCHES):
             rest = span - done
             found = self._first_exit(mode, z, rest, armed) if self.contacts else None
             s = rest if found is None else found[0]
@@ -360,14 +364,19 @@ class Propagator:
             E_probe = exit_values((self.L @ probe).reshape(-1, 1), new)[:, 0]
             if E_now[back] <= 0 and E_probe[back] <= 0:
                 # a graze: the new mode would be left at once, back into this one; stay, and
-                # wait for the exit that touched zero to become positive again
+                # wait for the exit that touched zero to become positive again (disarmed even
+                # if the root left it a rounding error above zero, so that the step goes on)
                 armed = exit_values((self.L @ z).reshape(-1, 1), mode)[:, 0] > 0
+                armed[2 * contact + (which if mode[contact] == 0 else np.arange(2))] = False
                 continue
             seg.events.append((t0 + done, self.contacts[contact].name, mode[contact], new[contact]))
             self.counters["events"] += 1
             mode = new
             # the new mode's exits that are not positive at the event (rising through zero) wait until they are
             armed = E_now > 0
+        raise SolverError(f"contact events chatter: {MAX_SWITCHES} mode changes within one step of "
+                          f"{self.dt:g} s, {t0 + done:.9g} s after the start of this call (last contact: "
+                          f"{self.contacts[contact].name})")
 
     def propagate(self, z: np.ndarray, nb: int, last: float | None = None) -> Segment:
         """``z`` on ``nb`` grid steps of ``dt`` (the last one ``last`` [s] long if given)."""
