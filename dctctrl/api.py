@@ -184,7 +184,8 @@ class Engagement(Result):
 
 
 def simulate(model=None, profile="2MPa", *, variant: str = "no-backlash", chamfer="+", rtol: float = Options.rtol,
-             atol: float = Options.atol, compiled: bool = False, neighbours: int = 0, progress=None) -> Engagement:
+             atol: float = Options.atol, compiled: bool = False, integrator: str = Options.engaged, neighbours: int = 0,
+             progress=None) -> Engagement:
     """Simulate one synchronizer engagement, as ``dctctrl simulate``.
 
     Parameters
@@ -202,6 +203,8 @@ def simulate(model=None, profile="2MPa", *, variant: str = "no-backlash", chamfe
         CVODES relative and absolute tolerance.
     compiled : bool
         Run the stage functions as C, compiled once per machine (same numbers, faster).
+    integrator : {"cvodes", "exact"}
+        How the engaged stage after lock-up is integrated (:attr:`dctctrl.simulate.Options.engaged`).
     neighbours : int
         0, or N >= 2: also run N - 1 neighbours with the line pressure scaled by
         ``1 + k 1e-5`` and report the clonk's spread (the backlash rattle is chaotic).
@@ -226,7 +229,7 @@ def simulate(model=None, profile="2MPa", *, variant: str = "no-backlash", chamfe
     side = _chamfer(chamfer)
     if neighbours and (int(neighbours) != neighbours or neighbours < 2):
         raise InputError(f"neighbours: {neighbours!r}; a spread needs at least 2 runs (0: none)")
-    sim = Simulator(p, prof, variant, Options(rtol=rtol, atol=atol, compiled=compiled))
+    sim = Simulator(p, prof, variant, Options(rtol=rtol, atol=atol, compiled=compiled, engaged=integrator))
     runs = [sim.run(side)]
     for k in range(1, int(neighbours)):
         runs.append(sim.run(side, profile=prof.scaled(studies.neighbour_factor(prof, k, neighbours,
@@ -456,8 +459,9 @@ class Comparison(compare_mod.Comparison):
 
 
 def compare(model=None, profiles=(), *, quick: bool = False, neighbours: int | None = None, workers: int = 2,
-            compiled: bool = False, optimal=None, variants=None, progress: bool | None = None, spread: int = 0,
-            seed: int = 1, spread_file: str | Path | None = None) -> Comparison:
+            compiled: bool = False, integrator: str = Options.engaged, optimal=None, variants=None,
+            progress: bool | None = None, spread: int = 0, seed: int = 1,
+            spread_file: str | Path | None = None) -> Comparison:
     """Line-pressure profiles compared on the no-backlash, backlash and damped-contact models, as ``dctctrl compare``.
 
     Parameters
@@ -477,6 +481,8 @@ def compare(model=None, profiles=(), *, quick: bool = False, neighbours: int | N
         Local worker processes.
     compiled : bool
         C stage functions (compiled once per machine).
+    integrator : {"cvodes", "exact"}
+        How the engaged stage after lock-up is integrated (:attr:`dctctrl.simulate.Options.engaged`).
     optimal : Front, optional
         The optimal profiles to add (default: :func:`saved_front`; none saved: one optimum
         at constant 5 MPa's engagement time is computed and saved, a minute or two).
@@ -498,7 +504,7 @@ def compare(model=None, profiles=(), *, quick: bool = False, neighbours: int | N
     from dctctrl import spread as spread_mod
 
     p = load_model(model)
-    opts = Options(compiled=compiled)
+    opts = Options(compiled=compiled, engaged=integrator)
     extra = [str(each) for each in profiles]
     dist = spread_mod.load(spread_mod.resolve(spread_file), p) if spread else None
     sample = {"spread_n": spread, "seed": seed, "distribution": dist}

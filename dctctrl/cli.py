@@ -305,7 +305,7 @@ def cmd_simulate(args) -> None:
     tag = f"{prof.max_pressure() / 1e6:g}MPa" if prof.kind == "constant" else Path(prof.source).stem
     out = _out(args, RESULTS_DIR / "simulate" / f"{p.name}-{variant}-{tag}")
     res = api.simulate(p, prof, variant=variant, chamfer=args.chamfer, rtol=args.rtol, atol=args.atol,
-                       compiled=args.compiled, neighbours=args.neighbours,
+                       compiled=args.compiled, integrator=args.integrator, neighbours=args.neighbours,
                        progress=lambda line: print(line, file=sys.stderr, flush=True))
     summary = {**res.summary(), "results_dir": str(out)}
     nb = summary.get("neighbours")
@@ -412,7 +412,7 @@ def cmd_compare(args) -> None:
     p = _load(args.model)
     out = _out(args, RESULTS_DIR / "compare" / p.name)
     cmp = api.compare(p, quick=args.quick, neighbours=args.neighbours, workers=args.workers, compiled=args.compiled,
-                      spread=args.spread, seed=args.seed, spread_file=args.spread_file)
+                      integrator=args.integrator, spread=args.spread, seed=args.seed, spread_file=args.spread_file)
     with report.results_folder(out) as tmp:
         summary = cmp.write(tmp, out)
     c = summary["counts"]
@@ -479,6 +479,13 @@ def _spread_count(text: str) -> int:
     if v != 0 and v < 2:
         raise argparse.ArgumentTypeError(f"{text!r}: a spread needs at least 2 members (0: none)")
     return v
+
+
+def _integrator_option(sp) -> None:
+    sp.add_argument("--integrator", choices=simulate.ENGAGED_METHODS, default=simulate.Options.engaged,
+                    help="how the engaged stage after lock-up is integrated: 'exact' propagates the driveline "
+                    "exactly between contact events (piecewise affine), 'cvodes' integrates the whole stage with "
+                    f"CVODES (default {simulate.Options.engaged})")
 
 
 def _neighbour_count(text: str) -> int:
@@ -549,6 +556,7 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--rtol", type=_positive_float, default=simulate.Options.rtol, help="relative tolerance")
     sp.add_argument("--atol", type=_positive_float, default=simulate.Options.atol, help="absolute tolerance")
     _compiled_option(sp)
+    _integrator_option(sp)
     sp.add_argument("--format", action="append", choices=["csv", "mat"], default=[],
                     help="also write trajectories as CSV or MAT (repeatable)")
     sp.add_argument("--neighbours", type=_neighbour_count, default=0, metavar="N",
@@ -617,6 +625,7 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--spread-file", help="distribution file for --spread (default: spread)")
     sp.add_argument("--seed", type=int, default=1, help="seed of the --spread sample (default 1)")
     _compiled_option(sp)
+    _integrator_option(sp)
     sp.set_defaults(func=cmd_compare)
 
     sp = sub.add_parser("bench", help="benchmark the simulator against the paper's solver and scipy")

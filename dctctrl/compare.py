@@ -174,7 +174,7 @@ class Plan:
                         studies.neighbour_factor(e.profile, k, n, self.params.actuator.p_max))
                     case = sweep.Case(self.params.name, self.params.source, sha, model_variant, prof.max_pressure(),
                                       "+", overrides, self.options.rtol, self.options.atol, self.model_toml,
-                                      self.options.compiled, prof, e.name)
+                                      self.options.compiled, prof, e.name, engaged=self.options.engaged)
                     out.append(Job(e.name, variant, k, case, traces=(variant == "no-backlash" and k == 0)))
             base = params_mod.replace(self.params, dict(overrides)) if overrides else self.params
             for m in self.sample:
@@ -183,8 +183,8 @@ class Plan:
                     case = spread.SpreadCase(self.params.name, self.params.source, sha, model_variant,
                                              e.profile.max_pressure(), "+" if m.chamfer > 0 else "-", over,
                                              self.options.rtol, self.options.atol, self.model_toml,
-                                             self.options.compiled, e.profile, e.name, label=e.name,
-                                             evaluation=variant, member=m.index)
+                                             self.options.compiled, e.profile, e.name, self.options.engaged,
+                                             label=e.name, evaluation=variant, member=m.index)
                     out.append(Job(e.name, variant, m.index, case, sample=True))
         rank = {v: i for i, v in enumerate(("backlash", "backlash-damped", "no-backlash"))}
         return sorted(out, key=lambda j: (rank[j.variant], j.case.run_profile.n_segments, j.sample, j.entry,

@@ -22,6 +22,7 @@ finding reports reliably).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -31,14 +32,15 @@ from dctctrl import integrators, measures, metrics
 from dctctrl.assembly import Model
 from dctctrl.components.hydraulics import regulated_line_pressure
 from dctctrl.errors import InputError, SolverError
+from dctctrl.exact import ExactStage
 from dctctrl.events import EventLocator, OutputGrid, integrate_chunk
-from dctctrl.integrators import STAT_KEYS, Cvodes, StageODE
+from dctctrl.integrators import STAT_KEYS, Batched, Cvodes, StageODE
 from dctctrl.linear import lash_free_parameters, rigid_body_pattern, stiffness_jacobian
 from dctctrl.params import PowertrainParams, to_dict
 from dctctrl.powertrain import VARIANTS, build, propshaft_bodies
 from dctctrl.profiles import EventScheduled, Profile, check_limit
 from dctctrl.schedule import Detector
-from dctctrl.stages import Stage, StageTable
+from dctctrl.stages import FINAL_STAGE, Stage, StageTable
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,10 @@ class Options:
         low pressure is physical and may take a few hundred; see also ``zeno_events``.
     zeno_events : stop with an error ("the stages chatter") when this many consecutive stage
         changes happen within ``zeno_window`` [s] of simulated time.
+    engaged : how the engaged stage (after full engagement) is integrated: ``"cvodes"`` (the
+        stage ODE through ``integrator``) or ``"exact"`` (:class:`dctctrl.exact.ExactStage`:
+        the driveline propagated exactly as a piecewise-affine system between contact
+        events, CVODES on the decoupled actuator alone).
     compiled : run the stage functions (CVODES right-hand side, Jacobian and quadratures,
         indicators, outputs) as C compiled once per machine (:func:`dctctrl.integrators.compiled`);
         same results, about 2x faster runs, after 15-20 s of compiling the first time a model
@@ -76,6 +82,15 @@ class Options:
     zeno_events: int = 40
     zeno_window: float = 1e-6
     compiled: bool = False
+    engaged: str = "cvodes"
+
+    def __post_init__(self):
+        if self.engaged not in ENGAGED_METHODS:
+            raise InputError(f"engaged-stage method must be one of {', '.join(ENGAGED_METHODS)}, got {self.engaged!r}")
+
+
+#: Ways of integrating the engaged stage (:attr:`Options.engaged`).
+ENGAGED_METHODS = ("cvodes", "exact")
 
 
 @dataclass
@@ -101,7 +116,9 @@ class Result:
     options: Options
     propshaft: list = field(default_factory=list)
     rigid_ratios: dict = field(default_factory=dict)
-    #: solver counters of this run (:data:`dctctrl.integrators.STAT_KEYS`) per stage and in total
+    #: solver counters of this run (:data:`dctctrl.integrators.STAT_KEYS`) per stage and in total; per stage
+    #: also ``loop_wall_s`` and ``loop_cpu_s``, the wall and CPU time [s] of the stage's chunks (integration,
+    #: event location and recorded outputs)
     solver_stats: dict = field(default_factory=dict)
     #: wheel rolling radius [m] (the vehicle speed of the jerk measure)
     wheel_radius_m: float | None = None
@@ -183,8 +200,12 @@ class _StageFunctions:
         # a stage without guards runs in one call: no solver restarts
         self.chunk = opts.chunk if self.has_guards else int(math.ceil(opts.post_lockup / opts.dt_out))
         ode = StageODE(stage.name, m.x_sym, ca.vertcat(pv, t0), t, xdot, ca.vertcat(pin, diss, stored))
-        self.integ = (opts.integrator or Cvodes()).build(ode, opts.dt_out, self.chunk, opts.rtol, opts.atol,
-                                                         compiled=opts.compiled)
+        if stage.name == FINAL_STAGE and opts.engaged == "exact":
+            self.integ = ExactStage(m, ode, opts.dt_out, self.chunk, opts.rtol, opts.atol, compiled=opts.compiled,
+                                    event_tol=opts.event_tol)
+        else:
+            self.integ = (opts.integrator or Cvodes()).build(ode, opts.dt_out, self.chunk, opts.rtol, opts.atol,
+                                                             compiled=opts.compiled)
         args = [m.x_sym, pv, t, t0]
         guards = ca.substitute(ca.vertcat(ca.SX(0, 1), *[g.expr for g in stage.guards]), m.u_sym, u)
         self.g = ca.Function("g", args, [guards])
@@ -198,12 +219,12 @@ class _StageFunctions:
         # block maps: guards on a chunk, on Brent's single samples, and the CasADi-side outputs
         maps = {}
         if self.has_guards:
-            maps["g"], maps["g_one"] = _Batched.block_map(self.g, 256), _Batched.block_map(self.g, 1)
+            maps["g"], maps["g_one"] = Batched.block_map(self.g, 256), Batched.block_map(self.g, 1)
         if self._nonlinear:
-            maps["out"] = _Batched.block_map(ca.Function("out_nonlinear", args, [out[self._nonlinear]]), 256)
+            maps["out"] = Batched.block_map(ca.Function("out_nonlinear", args, [out[self._nonlinear]]), 256)
         if opts.compiled and maps:
             maps = dict(zip(maps, integrators.compiled(*maps.values())))  # one library per stage
-        self.g_batch, self.g_one, self.nonlinear = (_Batched(maps[k]) if k in maps else None
+        self.g_batch, self.g_one, self.nonlinear = (Batched(maps[k]) if k in maps else None
                                                     for k in ("g", "g_one", "out"))
 
     def outputs(self, X, pv, tau, t0) -> np.ndarray:
@@ -321,57 +342,6 @@ def _state_terms(expr: ca.SX, x: ca.SX, t: ca.SX):
         a.append(hit[1])
         c.append(hit[2])
     return rows, rest, cols, ca.vertcat(ca.SX(0, 1), *a), ca.vertcat(ca.SX(0, 1), *c)
-
-
-class _Batched:
-    """``fn(x, p, t, t0)`` on many samples: one call of ``mapped`` (:meth:`block_map`) per block of columns.
-
-    The call goes through a :class:`casadi.FunctionBuffer` bound once to
-    preallocated numpy arrays: converting a (nx, n) numpy array to a DM and the
-    result back costs several times the evaluation itself. ``p`` and ``t0`` are
-    shared by the block (``reduce_in``); a last, partial block is padded with
-    copies of its last column, whose results are dropped.
-    """
-
-    def __init__(self, mapped: ca.Function):
-        self.name, self.block, self.n_out = mapped.name(), mapped.size2_in(0), mapped.size1_out(0)
-        # the buffers are viewed as dense (rows, block) arrays
-        assert all(mapped.sparsity_in(i).is_dense() for i in range(4)) and mapped.sparsity_out(0).is_dense()
-        self._buf, self._eval = mapped.buffer()
-        flat = [np.zeros(mapped.nnz_in(i)) for i in range(4)]
-        for i, a in enumerate(flat):
-            self._buf.set_arg(i, memoryview(a))
-        out = np.zeros(mapped.nnz_out(0))
-        self._buf.set_res(0, memoryview(out))
-        # column-major views of the bound buffers
-        self._X, self._p, self._tau, self._t0 = flat[0].reshape((-1, self.block), order="F"), *flat[1:]
-        self._Y = out.reshape((-1, self.block), order="F")
-
-    @staticmethod
-    def block_map(fn: ca.Function, block: int) -> ca.Function:
-        """``fn`` on ``block`` columns of ``x`` and ``t`` with one ``p`` and ``t0``: what ``_Batched`` runs."""
-        return fn.map(f"{fn.name()}_block{block}", "serial", block, [1, 3], [])
-
-    def __call__(self, X, p, tau, t0) -> np.ndarray:
-        """``fn`` on each column of ``X`` at time ``t0 + tau``; returns (n_out, n)."""
-        n, B = X.shape[1], self.block
-        Y = np.empty((self.n_out, n))
-        self._p[:] = p
-        self._t0[0] = t0
-        for a in range(0, n, B):
-            b = min(n, a + B)
-            m = b - a
-            self._X[:, :m] = X[:, a:b]
-            self._tau[:m] = tau[a:b]
-            if m < B:
-                self._X[:, m:] = X[:, b - 1:b]
-                self._tau[m:] = tau[b - 1]
-            self._eval()
-            if self._buf.ret() != 0:
-                raise SolverError(f"evaluation of {self.name} failed")
-            Y[:, a:b] = self._Y[:, :m]
-        return Y
-
 
 
 def _mechanical_energy(m: Model, x, p) -> float:
@@ -570,11 +540,14 @@ class Simulator:
         recorder = Recorder(fns.out_names)
         recorder.add(fns, run.x.reshape(-1, 1), np.concatenate([run.params, q]), np.zeros(1), 0.0)
         grid = OutputGrid(self.opts.dt_out, tuple(b + delay for b in profile.breakpoints()))
+        # wall and CPU time of each stage's chunks (integration, events and recorded outputs)
+        loop = {n: {"loop_wall_s": 0.0, "loop_cpu_s": 0.0} for n in self.stages}
         while run.t_end - run.t > 1e-15:
             fns = self.stages[run.stage]
             if detector is not None:
                 grid = OutputGrid(self.opts.dt_out, detector.breaks(run.t))
             pv = np.concatenate([run.params, q])
+            w0, c0 = time.perf_counter(), time.process_time()
             try:
                 chunk = integrate_chunk(fns, run.x, pv, run.t, run.t_end, grid, self.locator)
             except (RuntimeError, SolverError) as exc:
@@ -582,6 +555,8 @@ class Simulator:
                                   f"({str(exc).splitlines()[0]}); try a looser --rtol/--atol or a smoother "
                                   "pressure profile") from None
             recorder.add(fns, chunk.X, pv, chunk.t, chunk.t0)
+            loop[run.stage]["loop_wall_s"] += time.perf_counter() - w0
+            loop[run.stage]["loop_cpu_s"] += time.process_time() - c0
             audit.integrated(chunk.quad)
             run.x, run.t = chunk.X[:, -1], float(chunk.t[-1])
             if chunk.guard is not None:
@@ -604,7 +579,7 @@ class Simulator:
         run.stages.append({"name": run.stage, "start_s": run.stage_start, "end_s": run.t})
         t, signals = recorder.signals()
         units = self.stages[run.stage].stage.output_units
-        per_stage = {n: dict(s.integ.stats) for n, s in self.stages.items()}
+        per_stage = {n: dict(s.integ.stats) | loop[n] for n, s in self.stages.items()}
         total = {k: sum(v[k] for v in per_stage.values()) for k in STAT_KEYS}
         return Result(params.name, self.variant, profile, chamfer, t, signals,
                       {n: units[n] for n in recorder.names}, run.stages, run.events, run.lockup,
