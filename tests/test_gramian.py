@@ -49,7 +49,7 @@ def test_gramian_reproduces_the_runs_own_clonk(lockup):
 
 
 def test_gramian_matches_metrics_clonk_from_random_lockup_states(lockup):
-    """Speeds perturbed by 2 rad/s and angles by 1 mrad (RMS): every element within 1% (issue 9 asks 10%; the
+    """Speeds perturbed by 2 rad/s and angles by 1 mrad (RMS): every element within 1% (the optimiser's verification asks 10%; the
     quadratic form applies the metric's own filter, measured within 0.05%)."""
     sim, res, seen, G = lockup
     m = sim.stages["engaged"].model

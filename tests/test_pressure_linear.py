@@ -1,4 +1,4 @@
-"""Line-pressure command to propshaft speeds: the blocking stage linearised (issue 9, item 6)."""
+"""Line-pressure command to propshaft speeds: the blocking stage linearised."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Tests of the robustness experiment (``dctctrl run robustness``, issue 9 item 7).
+"""Tests of the robustness experiment (``dctctrl run robustness``).
 
 The domination predicate, the bisection and the front selection are checked on
 hand-made numbers; the experiment itself in quick mode (about 10 s on two cores:
