@@ -342,28 +342,28 @@ def spread_figures(rows: list[dict], runs: list[dict], members: int) -> None:
     nearest constant that engages no faster); the share counts the members in which the
     row's clonk is below that constant's.
     """
-    by = {}
+    ok = {}  # (entry, variant) -> {member: its run}, the runs that succeeded
     for r in runs:
-        by.setdefault((r["entry"], r["variant"]), {})[r["member"]] = r
+        if r["status"] == "ok":
+            ok.setdefault((r["entry"], r["variant"]), {})[r["member"]] = r
+
+    def clonks(name, variant):
+        return {k: r["clonk_max_rad_s"] for k, r in ok.get((name, variant), {}).items()}
+
     nominal = {r["name"]: r["engagement_time_s"] for r in _ok(rows, "no-backlash")}
     for row in rows:
-        mine = by.get((row["name"], row["variant"]), {})
-        ok = {k: r for k, r in mine.items() if r["status"] == "ok"}
-        fig = {"members": members, "ok": len(ok), "clonk_max_rad_s": spread.describe(
-            r["clonk_max_rad_s"] for r in ok.values()), "engagement_time_s": spread.describe(
-            r["engagement_time_s"] for r in ok.values()), "baseline": None, "beats_baseline_share": None,
-            "paired": 0}
+        mine = ok.get((row["name"], row["variant"]), {})
+        fig = {"members": members, "ok": len(mine),
+               "clonk_max_rad_s": spread.describe(r["clonk_max_rad_s"] for r in mine.values()),
+               "engagement_time_s": spread.describe(r["engagement_time_s"] for r in mine.values()),
+               "baseline": None, **spread.paired({}, {})}
         t = nominal.get(row["name"])
         if row["kind"] != "constant" and t is not None:
             slower = sorted((nominal[c["name"]], c["name"]) for c in rows if c["kind"] == "constant"
                             and c["variant"] == row["variant"] and nominal.get(c["name"], -1.0) >= t)
             if slower:
                 fig["baseline"] = slower[0][1]
-                theirs = {k: r for k, r in by.get((slower[0][1], row["variant"]), {}).items() if r["status"] == "ok"}
-                both = sorted(set(ok) & set(theirs))
-                if both:
-                    fig.update(paired=len(both), beats_baseline_share=float(np.mean(
-                        [ok[k]["clonk_max_rad_s"] < theirs[k]["clonk_max_rad_s"] for k in both])))
+                fig.update(spread.paired(clonks(row["name"], row["variant"]), clonks(slower[0][1], row["variant"])))
         row["spread"] = fig
 
 

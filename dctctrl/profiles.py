@@ -702,7 +702,13 @@ class EventScheduled(Profile):
         object.__setattr__(self, "_starts", v[:n])
         object.__setattr__(self, "_p", v[n:2 * n])
         object.__setattr__(self, "_slopes", v[2 * n:])
-        object.__setattr__(self, "_breaks", tuple(float(s) for s in v[1:n] if s < NOT_YET_S))
+        object.__setattr__(self, "_breaks", self.breakpoints_at(starts))
+
+    def breakpoints_at(self, starts) -> tuple:
+        """:meth:`breakpoints` [s] with the segments started at ``starts`` (None: not yet): every knot after
+        the first of the segments started so far."""
+        v = self.realised_values(starts)
+        return tuple(float(s) for s in v[1:len(v) // 3] if s < NOT_YET_S)
 
     def realised_values(self, starts) -> np.ndarray:
         """:meth:`values` with the segments started at ``starts`` [s] (None: not yet).
@@ -714,11 +720,10 @@ class EventScheduled(Profile):
         for k, (seg, s0) in enumerate(zip(self.segments, starts)):
             s0 = NOT_YET_S if s0 is None else float(s0)
             nxt = starts[k + 1] if k + 1 < len(starts) and starts[k + 1] is not None else math.inf
-            for j, (tj, pj) in enumerate(zip(seg.times, seg.pressures)):
-                last = j + 1 == len(seg.times)
+            for tj, pj, gj in _linear_segments(seg):
                 S.append(min(s0 + tj, nxt) if s0 < NOT_YET_S else NOT_YET_S)
                 P.append(pj)
-                G.append(0.0 if last else (seg.pressures[j + 1] - pj) / (seg.times[j + 1] - tj))
+                G.append(gj)
         return np.array(S + P + G, dtype=float)
 
     def _levels(self):

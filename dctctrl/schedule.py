@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dctctrl.errors import InputError
-from dctctrl.profiles import NOT_YET_S, SENSED_SIGNALS, EventScheduled
+from dctctrl.profiles import SENSED_SIGNALS, EventScheduled
 
 
 @dataclass
@@ -48,9 +48,10 @@ class Detector:
 
     profile: EventScheduled
     command_delay: float = 0.0
-    starts: list = field(default_factory=list)
-    log: list = field(default_factory=list)
-    extremes: dict = field(default_factory=dict)
+    starts: list = field(init=False)
+    log: list = field(init=False, default_factory=list)
+    #: the lowest and highest value each segment's signal was sampled at, for the message of an event never seen
+    extremes: dict = field(init=False, default_factory=dict)
 
     def __post_init__(self):
         self.starts = [0.0] + [None] * (len(self.profile.segments) - 1)
@@ -84,9 +85,7 @@ class Detector:
 
     def breaks(self, t: float) -> tuple:
         """Physical times after ``t`` where the integration must stop: the command's knots, the next sample."""
-        v = self.values()
-        n = len(v) // 3
-        out = {float(s) + self.command_delay for s in v[1:n] if s < NOT_YET_S}
+        out = {s + self.command_delay for s in self.profile.breakpoints_at(self.starts)}
         if self.pending is not None:
             out.add(self.next_sample(t))
         return tuple(sorted(b for b in out if b > t + 1e-15))

@@ -36,7 +36,7 @@ from dctctrl.exact import ExactStage
 from dctctrl.events import EventLocator, OutputGrid, integrate_chunk
 from dctctrl.integrators import STAT_KEYS, Batched, Cvodes, StageODE
 from dctctrl.linear import lash_free_parameters, rigid_body_pattern, stiffness_jacobian
-from dctctrl.params import PowertrainParams, to_dict
+from dctctrl.params import PowertrainParams, flat, to_dict
 from dctctrl.powertrain import VARIANTS, build, propshaft_bodies
 from dctctrl.profiles import EventScheduled, Profile, check_limit
 from dctctrl.schedule import Detector
@@ -282,9 +282,9 @@ BUILT_IN = ("operating_point.throttle", "gear1.ratio", "gear2.ratio", "final_dri
 
 def _structure(params: PowertrainParams) -> dict:
     """What a build fixes: every field but the scalar floats, and the :data:`BUILT_IN` values."""
-    data = to_dict(params)
-    out = {f"{s}.{k}": v for s, sec in data.items() for k, v in sec.items() if not isinstance(v, float)}
-    return {**out, **{n: data[n.split(".")[0]][n.split(".")[1]] for n in BUILT_IN}}
+    fixed = {f"{s}.{k}": v for s, sec in to_dict(params).items() for k, v in sec.items() if not isinstance(v, float)}
+    values = flat(params)
+    return {**fixed, **{n: values[n] for n in BUILT_IN}}
 
 
 def _state_term(e: ca.SX, x: ca.SX, free: ca.SX):
@@ -474,8 +474,11 @@ class Simulator:
         the simulator's); each call returns a copy.
         """
         params = self.params if params is None else params
-        base = self.table.vector_of(params)
-        key = base.tobytes()
+        return self._initial_state(params, self.table.vector_of(params))
+
+    def _initial_state(self, params: PowertrainParams, base: np.ndarray) -> np.ndarray:
+        """:meth:`initial_state` of ``params``, whose stage parameter vector is ``base``."""
+        key = base.tobytes()  # the parameter vector, not the object: equal sets share their state
         if key not in self._x0:
             if len(self._x0) >= 8:
                 self._x0.pop(next(iter(self._x0)))
@@ -533,8 +536,9 @@ class Simulator:
         delay = params.actuator.command_delay
         detector = Detector(profile, delay) if isinstance(profile, EventScheduled) else None
         q = profile.values() if detector is None else detector.values()
-        run = _Run(self.table.initial, self.initial_state(params),
-                   self.table.initial_parameters(chamfer, self.table.vector_of(params)), 0.0, self.opts.t_max)
+        base = self.table.vector_of(params)
+        run = _Run(self.table.initial, self._initial_state(params, base),
+                   self.table.initial_parameters(chamfer, base), 0.0, self.opts.t_max)
         fns = self.stages[run.stage]
         audit = EnergyAudit(fns.model, run.x, run.params)
         recorder = Recorder(fns.out_names)

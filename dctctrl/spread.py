@@ -34,14 +34,13 @@ import hashlib
 import json
 import math
 import numbers
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from dctctrl import params as params_mod
-from dctctrl import profiles, studies, sweep
+from dctctrl import profiles, report, studies, sweep
 from dctctrl.errors import InputError
 from dctctrl.profiles import Profile
 
@@ -498,12 +497,16 @@ def make_plan(p: params_mod.PowertrainParams, named: list[tuple[str, Profile]], 
         base = params_mod.replace(p, fixed) if fixed else p
         for m in members:
             distribution.member_params(base, m)
-    by_key = {sweep.profile_key(prof): name for name, prof in named}
-    items, names = [], set()
+    by_key: dict = {}  # profile key -> the row that runs it (the first of its names)
     for name, prof in named:
-        if name in names:
+        if name in by_key.values():
             raise InputError(f"{prof.source}: profile name {name!r} is given twice")
-        names.add(name)
+        by_key.setdefault(sweep.profile_key(prof), name)
+    fixed_baseline = None
+    if baseline not in ("equal-time", "none"):
+        fixed_baseline = profiles.constant(profiles.parse_pressure(baseline, "--baseline"),
+                                           source=f"--baseline {baseline}")
+        profiles.check_limit(fixed_baseline, p.actuator.p_max, f"--baseline {baseline} (actuator.p_max of {p.source})")
     nominal = {}
     sims = {}
 
@@ -516,31 +519,29 @@ def make_plan(p: params_mod.PowertrainParams, named: list[tuple[str, Profile]], 
             nominal[key] = sims[shape].run(profile=prof).engagement_time_s
         return nominal[key]
 
-    extra = []
-    for name, prof in named:
-        base_name = ""
-        if baseline == "equal-time" and prof.kind != "constant":
+    items, extra = [], []
+
+    def baseline_of(name, prof) -> str:
+        """The row name of ``prof``'s baseline, added as a row of its own if no profile given is it."""
+        if fixed_baseline is not None:
+            base = fixed_baseline
+        elif baseline == "equal-time" and prof.kind != "constant":
             t = nominal_time(prof)
             if log:
                 log(f"{name}: nominal engagement {t * 1e3:.2f} ms; bisecting the constant of equal time")
             pc = round(ocp.constant_of_time(p, t) / 1e3) * 1e3  # to 1 kPa, a pressure a user can type
-            base_prof = profiles.constant(pc, source=f"the constant of {name}'s engagement time")
-            base_name = by_key.get(sweep.profile_key(base_prof), constant_label(pc))
-            if sweep.profile_key(base_prof) not in by_key:
-                by_key[sweep.profile_key(base_prof)] = base_name
-                extra.append(Item(base_name, base_prof, "", nominal_time(base_prof)))
-        elif baseline not in ("equal-time", "none"):
-            pc = profiles.parse_pressure(baseline, "--baseline")
-            base_prof = profiles.constant(pc, source=f"--baseline {baseline}")
-            profiles.check_limit(base_prof, p.actuator.p_max, f"--baseline {baseline} (actuator.p_max of {p.source})")
-            base_name = by_key.get(sweep.profile_key(base_prof), constant_label(pc))
-            if base_name == name:
-                base_name = ""
-            elif sweep.profile_key(base_prof) not in by_key:
-                by_key[sweep.profile_key(base_prof)] = base_name
-                extra.append(Item(base_name, base_prof, "", None))
-        first = next((it.name for it in items if sweep.profile_key(it.profile) == sweep.profile_key(prof)), "")
-        items.append(Item(name, prof, base_name, nominal_time(prof), first))
+            base = profiles.constant(pc, source=f"the constant of {name}'s engagement time")
+        else:
+            return ""
+        key = sweep.profile_key(base)
+        if key not in by_key:
+            by_key[key] = constant_label(base.p)
+            extra.append(Item(by_key[key], base, "", nominal_time(base)))
+        return "" if by_key[key] == name else by_key[key]
+
+    for name, prof in named:
+        first = by_key[sweep.profile_key(prof)]
+        items.append(Item(name, prof, baseline_of(name, prof), nominal_time(prof), "" if first == name else first))
     return Plan(p, distribution, tuple(items + extra), evaluations, members, seed, float(rtol), float(atol),
                 bool(compiled), text)
 
@@ -554,17 +555,26 @@ def describe(values) -> dict:
     if not v.size:
         return {"n": 0, "mean": None, "sem": None, "std": None, "median": None, "p90": None, "min": None,
                 "max": None}
-    std = float(np.std(v, ddof=1)) if v.size > 1 else None
-    return {"n": int(v.size), "mean": float(v.mean()), "sem": None if std is None else std / math.sqrt(v.size),
-            "std": std, "median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "min": float(v.min()),
+    out = studies.spread(v)
+    if v.size == 1:  # one value has no spread
+        out.update(std=None, sem=None)
+    return {**out, "median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "min": float(v.min()),
             "max": float(v.max())}
 
 
-def _num(v) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
+def paired(mine: dict, theirs: dict) -> dict:
+    """A profile against its baseline on the members both ran: ``{member: clonk}`` each.
+
+    Returns ``paired`` (how many members), ``beats_baseline_share`` (the fraction in which
+    ``mine`` is below ``theirs``) and ``clonk_ratio_to_baseline`` (the ratio of their means),
+    both None without a common member.
+    """
+    both = sorted(set(mine) & set(theirs))
+    if not both:
+        return {"paired": 0, "beats_baseline_share": None, "clonk_ratio_to_baseline": None}
+    a, b = np.array([mine[k] for k in both]), np.array([theirs[k] for k in both])
+    return {"paired": len(both), "beats_baseline_share": float(np.mean(a < b)),
+            "clonk_ratio_to_baseline": float(a.mean() / b.mean()) if b.mean() > 0 else None}
 
 
 def statistics(plan: Plan, rows: list[dict]) -> list[dict]:
@@ -584,20 +594,15 @@ def statistics(plan: Plan, rows: list[dict]) -> list[dict]:
             ok = {k: r for k, r in mine.items() if r["status"] == "ok"}
             entry = {"profile": it.name, "evaluation": ev, "members": len(plan.members), "ok": len(ok),
                      "failed": sorted(k for k, r in mine.items() if r["status"] != "ok"),
-                     "clonk_max_rad_s": describe(_num(r["clonk_max_rad_s"]) for r in ok.values()),
-                     "engagement_time_s": describe(_num(r["engagement_time_s"]) for r in ok.values()),
-                     "baseline": it.baseline or None, "beats_baseline_share": None, "clonk_ratio_to_baseline": None,
-                     "paired": 0}
+                     "clonk_max_rad_s": describe(sweep.number(r["clonk_max_rad_s"]) for r in ok.values()),
+                     "engagement_time_s": describe(sweep.number(r["engagement_time_s"]) for r in ok.values()),
+                     "baseline": it.baseline or None, **paired({}, {})}
             failures = [r["status"] for r in mine.values() if r["status"] != "ok"]
             entry["first_failure"] = failures[0] if failures else None
             if it.baseline:
-                theirs = {k: r for k, r in runs.get((it.baseline, ev), {}).items() if r["status"] == "ok"}
-                both = sorted(set(ok) & set(theirs))
-                if both:
-                    a = np.array([_num(ok[k]["clonk_max_rad_s"]) for k in both])
-                    b = np.array([_num(theirs[k]["clonk_max_rad_s"]) for k in both])
-                    entry.update(beats_baseline_share=float(np.mean(a < b)), paired=len(both),
-                                 clonk_ratio_to_baseline=float(a.mean() / b.mean()) if b.mean() > 0 else None)
+                theirs = runs.get((it.baseline, ev), {})
+                entry.update(paired(*({k: sweep.number(r["clonk_max_rad_s"]) for k, r in rs.items()
+                                       if r["status"] == "ok"} for rs in (ok, theirs))))
             out.append(entry)
     return out
 
@@ -617,10 +622,7 @@ def run(plan: Plan, out: str | Path, workers: int | None = None, scheduler: str 
         rows = {r["case_id"]: r for r in sweep.read_rows(table_path)[1] if r.get("case_id") in ids}
         return write_results(plan, [rows[c.case_id] for c in cases if c.case_id in rows], Path(out_dir),
                              {"resumed": len(resumed), "computed": len(new_rows), "wall_s": wall,
-                              "cpu_s": float(sum(_num(r.get("cpu_s")) for r in new_rows
-                                                 if not math.isnan(_num(r.get("cpu_s"))))),
-                              "engine": engine.kind if engine else None, "workers": engine.workers if engine else 0,
-                              "scheduler": engine.address if engine else None})
+                              **sweep.run_stats(new_rows, wall, engine)})
 
     return sweep.run_cases(cases, plan.header(), out, finish, workers, scheduler, progress, desc="spread",
                            table_name=SPREAD_CSV, summary_files=SUMMARY_FILES, order=lambda todo, w: todo)
@@ -647,8 +649,6 @@ def summary(plan: Plan, rows: list[dict], run_info: dict, out: Path) -> dict:
 
 def write_results(plan: Plan, rows: list[dict], out: Path, run_info: dict) -> dict:
     """``summary.json``, ``members.csv``, ``spread.png`` and ``report.md`` beside ``spread.csv``."""
-    from dctctrl import report
-
     s = summary(plan, rows, run_info, out)
     names = [e.name for e in plan.distribution.entries]
     fields_ = sorted({f for e in plan.distribution.entries for f in e.fields if f != CHAMFER})
@@ -657,19 +657,13 @@ def write_results(plan: Plan, rows: list[dict], out: Path, run_info: dict) -> di
         values = plan.distribution.overrides(plan.params, m)
         member_rows.append([m.index, "+" if m.chamfer > 0 else "-", *[m.draws[n] for n in names],
                             *[values[f] for f in fields_]])
-    _atomic(out / "members.csv", lambda tmp: report.write_csv(
+    sweep.atomic_write(out / "members.csv", lambda tmp: report.write_csv(
         tmp, ["member", "chamfer", *[f"{n} [{e.unit}]" for n, e in zip(names, plan.distribution.entries)],
               *fields_], member_rows))
-    _atomic(out / "spread.png", lambda tmp: plot(plan, rows, tmp))
-    _atomic(out / "report.md", lambda tmp: tmp.write_text(markdown(plan, s)))
-    _atomic(out / "summary.json", lambda tmp: report.write_json(tmp, s))
+    sweep.atomic_write(out / "spread.png", lambda tmp: plot(plan, rows, tmp))
+    sweep.atomic_write(out / "report.md", lambda tmp: tmp.write_text(markdown(plan, s)))
+    sweep.atomic_write(out / "summary.json", lambda tmp: report.write_json(tmp, s))
     return s
-
-
-def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 def plot(plan: Plan, rows: list[dict], path: Path | None = None):
@@ -686,7 +680,7 @@ def plot(plan: Plan, rows: list[dict], path: Path | None = None):
     for i, ev in enumerate(evs):
         for j, (key, scale, unit) in enumerate((("clonk_max_rad_s", 1.0, "clonk max [rad/s]"),
                                                 ("engagement_time_s", 1e3, "engagement time [ms]"))):
-            data = [[scale * _num(r[key]) for r in rows if r["label"] == runs_of[name] and r["evaluation"] == ev
+            data = [[scale * sweep.number(r[key]) for r in rows if r["label"] == runs_of[name] and r["evaluation"] == ev
                      and r["status"] == "ok"] for name in labels]
             ax = axes[i][j]
             ax.boxplot([d if d else [math.nan] for d in data], whis=(10, 90), showmeans=True, showfliers=True)
@@ -697,11 +691,7 @@ def plot(plan: Plan, rows: list[dict], path: Path | None = None):
     fig.suptitle(f"{plan.params.name} over the spread {Path(plan.distribution.source).name}: "
                  f"{len(plan.members)} members, seed {plan.seed}")
     fig.tight_layout()
-    if path is None:
-        return fig
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return None
+    return report.finish(fig, path)
 
 
 def _f(v, spec=".4g", scale=1.0) -> str:

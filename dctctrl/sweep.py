@@ -677,9 +677,11 @@ def _fsync_write(path: Path, header: list[str], rows: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
+def atomic_write(path: Path, write) -> None:
+    """``write(tmp)`` to a hidden sibling of ``path`` with its suffix (which picks a figure's format), then rename it
+    into place: a reader sees the old file or the new one, never a half-written one."""
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    write(tmp)
     os.replace(tmp, path)
 
 
@@ -855,11 +857,30 @@ def _done_ids(table_path: Path, ids: set) -> set:
     return {r["case_id"] for r in read_rows(table_path)[1] if r.get("status") == "ok" and r.get("case_id") in ids}
 
 
-def _num(v) -> float:
+def number(v) -> float:
+    """A table cell as a float; nan for an empty or non-numeric cell."""
     try:
         return float(v)
     except (TypeError, ValueError):
         return float("nan")
+
+
+def run_stats(new_rows: list, wall: float, engine) -> dict:
+    """The engine and the work of the runs just computed: ``engine``, ``scheduler``, ``workers``, ``cpu_s``
+    (summed over the workers) and ``worker_stats`` (runs, busy and CPU time per worker) [s]."""
+    stats = {}
+    for r in new_rows:
+        s = stats.setdefault(r.get("worker") or "?", {"runs": 0, "busy_s": 0.0, "cpu_s": 0.0})
+        s["runs"] += 1
+        s["busy_s"] += 0.0 if math.isnan(number(r.get("wall_s"))) else number(r["wall_s"])
+        s["cpu_s"] += 0.0 if math.isnan(number(r.get("cpu_s"))) else number(r["cpu_s"])
+    return {"engine": engine.kind if engine is not None else None,
+            "scheduler": engine.address if engine is not None else None,
+            "workers": engine.workers if engine is not None else 0,
+            "cpu_s": sum(s["cpu_s"] for s in stats.values()),
+            "worker_stats": [{"worker": w, **s, "busy_fraction": s["busy_s"] / wall if wall > 0 else None,
+                              "cpu_fraction": s["cpu_s"] / wall if wall > 0 else None}
+                             for w, s in sorted(stats.items())]}
 
 
 def _finish(grid: Grid, out: Path, table_path: Path, ids: set, resumed: set, new_rows: list, wall: float,
@@ -873,31 +894,21 @@ def _finish(grid: Grid, out: Path, table_path: Path, ids: set, resumed: set, new
     ok = [r for r in rows if r["status"] == "ok"]
     failed = [{"case_id": r["case_id"], "status": r["status"]} for r in rows if r["status"] != "ok"]
     computed = len(new_rows)
-    stats = {}
-    for r in new_rows:
-        s = stats.setdefault(r.get("worker") or "?", {"runs": 0, "busy_s": 0.0, "cpu_s": 0.0})
-        s["runs"] += 1
-        s["busy_s"] += 0.0 if math.isnan(_num(r.get("wall_s"))) else _num(r["wall_s"])
-        s["cpu_s"] += 0.0 if math.isnan(_num(r.get("cpu_s"))) else _num(r["cpu_s"])
-    worker_stats = [{"worker": w, **s, "busy_fraction": s["busy_s"] / wall if wall > 0 else None,
-                     "cpu_fraction": s["cpu_s"] / wall if wall > 0 else None} for w, s in sorted(stats.items())]
-    n_workers = engine.workers if engine is not None else 0
-    cpu_total = sum(s["cpu_s"] for s in stats.values())
+    st = run_stats(new_rows, wall, engine)
+    n_workers, cpu_total = st["workers"], st["cpu_s"]
     summary = {
         "model": grid.model, "source": grid.source, "grid": grid.describe(),
         "counts": {"total": len(order), "ok": len(ok), "failed": len(failed), "resumed": len(resumed),
                    "computed": computed},
         "wall_s": wall, "runs_per_second": computed / wall if computed and wall > 0 else None,
-        "engine": engine.kind if engine is not None else None,
-        "scheduler": engine.address if engine is not None else None, "workers": n_workers,
-        "cpu_s": cpu_total,
+        "engine": st["engine"], "scheduler": st["scheduler"], "workers": n_workers, "cpu_s": cpu_total,
         "cpu_utilisation": cpu_total / (wall * n_workers) if computed and n_workers and wall > 0 else None,
-        "worker_stats": worker_stats, "failed": failed,
+        "worker_stats": st["worker_stats"], "failed": failed,
         "files": [SWEEP_CSV, *SUMMARY_FILES], "results_dir": str(out),
     }
-    _plot(grid, ok, out / "sweep.png")
-    _atomic_text(out / "report.md", _report(grid, summary, rows))
-    _atomic_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write(out / "sweep.png", lambda tmp: _plot(grid, ok, tmp))
+    atomic_write(out / "report.md", lambda tmp: tmp.write_text(_report(grid, summary, rows)))
+    atomic_write(out / "summary.json", lambda tmp: tmp.write_text(json.dumps(summary, indent=2) + "\n"))
     return summary
 
 
@@ -906,9 +917,9 @@ def _series(grid: Grid, rows: list[dict]) -> dict:
     lines: OrderedDict = OrderedDict()
     for r in rows:
         label = f"{r['variant']}, chamfer {r['chamfer']}" + (f", {r['profile']}" if r.get("profile") else "") + "".join(
-            f", {n}={_num(r.get(n)):g}" for n in grid.sweep_params)
-        lines.setdefault(label, []).append((_num(r["pressure_pa"]) / 1e6, 1e3 * _num(r["engagement_time_s"]),
-                                            _num(r["clonk_max_rad_s"])))
+            f", {n}={number(r.get(n)):g}" for n in grid.sweep_params)
+        lines.setdefault(label, []).append((number(r["pressure_pa"]) / 1e6, 1e3 * number(r["engagement_time_s"]),
+                                            number(r["clonk_max_rad_s"])))
     return {k: tuple(np.array(v)[np.argsort(np.array(v)[:, 0])].T) for k, v in lines.items()}
 
 
@@ -929,10 +940,8 @@ def _plot(grid: Grid, ok: list[dict], path: Path) -> None:
     if ok:
         axes[0].legend(fontsize=7)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def _report(grid: Grid, summary: dict, rows: list[dict]) -> str:
@@ -943,13 +952,13 @@ def _report(grid: Grid, summary: dict, rows: list[dict]) -> str:
     shaped = ["profile"] if grid.profiles else []
 
     def bump(v):  # an empty cell: no second bump for this run
-        return "" if v in ("", None) else f"{_num(v):.3f}"
+        return "" if v in ("", None) else f"{number(v):.3f}"
 
-    table = [[r["variant"], r["chamfer"], f"{_num(r['pressure_pa']) / 1e6:g}", *[r.get(c, "") for c in shaped],
-              *[f"{_num(r.get(n)):g}" for n in pnames],
+    table = [[r["variant"], r["chamfer"], f"{number(r['pressure_pa']) / 1e6:g}", *[r.get(c, "") for c in shaped],
+              *[f"{number(r.get(n)):g}" for n in pnames],
               *(["", "", "", ""] if r["status"] != "ok" else
-                [f"{1e3 * _num(r['engagement_time_s']):.2f}", f"{_num(r['clonk_max_rad_s']):.4g}",
-                 f"{_num(r['lockup_impulse_nms']):.4g}", bump(r.get("second_bump_ratio"))]),
+                [f"{1e3 * number(r['engagement_time_s']):.2f}", f"{number(r['clonk_max_rad_s']):.4g}",
+                 f"{number(r['lockup_impulse_nms']):.4g}", bump(r.get("second_bump_ratio"))]),
               r["status"]] for r in rows]
     rps = summary["runs_per_second"]
     workers = markdown_table(["worker", "runs", "busy [s]", "CPU [s]", "busy / wall"],

@@ -300,3 +300,27 @@ def test_the_api_gives_the_command_lines_rows(quick, monkeypatch):
     cols = cmp.columns()
     assert cols["clonk_max [rad/s]"] == [r["clonk_max_rad_s"] for r in cmp.rows]
     assert len(cmp.plot().axes) == 1 and len(cmp.plot("pressures").axes) >= 4
+
+
+def test_spread_figures_pair_each_row_with_the_nearest_slower_constant():
+    """``--spread``: a row's figures over the sample, set member by member against the constant that engages
+    no faster and is nearest in nominal time (not the faster 5 MPa, not the slower 2 MPa)."""
+    def row(name, kind, t):
+        return {"name": name, "kind": kind, "variant": "no-backlash", "status": "ok", "clonk_max_rad_s": 1.0,
+                "engagement_time_s": t}
+
+    rows = [row("constant_2MPa", "constant", 0.066), row("constant_3MPa", "constant", 0.045),
+            row("constant_5MPa", "constant", 0.032), row("shaped", "table", 0.040)]
+    clonk = {"shaped": [0.5, 0.9, 0.6], "constant_3MPa": [0.8, 0.7, 0.9], "constant_5MPa": [0.1, 0.1, 0.1],
+             "constant_2MPa": [0.2, 0.2, 0.2]}
+    runs = [{"entry": n, "variant": "no-backlash", "member": k, "status": "ok", "clonk_max_rad_s": c,
+             "engagement_time_s": 0.04} for n, cs in clonk.items() for k, c in enumerate(cs)]
+    runs.append({"entry": "shaped", "variant": "no-backlash", "member": 3, "status": "solver error: x"})
+    compare.spread_figures(rows, runs, 4)
+    fig = rows[3]["spread"]
+    assert fig["baseline"] == "constant_3MPa" and fig["ok"] == 3 and fig["members"] == 4
+    assert fig["paired"] == 3 and fig["beats_baseline_share"] == pytest.approx(2 / 3)
+    assert fig["clonk_ratio_to_baseline"] == pytest.approx(2.0 / 2.4)
+    assert fig["clonk_max_rad_s"]["mean"] == pytest.approx(2.0 / 3) and fig["clonk_max_rad_s"]["p90"] == \
+        pytest.approx(np.percentile([0.5, 0.9, 0.6], 90))
+    assert rows[0]["spread"]["baseline"] is None and rows[0]["spread"]["beats_baseline_share"] is None
