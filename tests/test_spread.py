@@ -181,6 +181,10 @@ def test_spread_command_writes_every_run_and_resumes(tmp_path):
     (("spread", "nowhere"), "PROFILE 'nowhere': not a pressure, a profile in controllers/ or a file"),
     (("spread", "30MPa"), "exceeds the line-pressure limit"),
     (("spread", "3MPa", "--spread", "missing.toml"), "missing.toml: cannot read distribution file"),
+    (("spread", "two_level", "--baseline", "fast"), "--baseline: cannot read pressure 'fast'"),
+    (("spread", "two_level", "--baseline", "30MPa"), "--baseline 30MPa (actuator.p_max of"),
+    (("compare", "--spread", "1"), "--spread: '1': a spread needs at least 2 members (0: none)"),
+    (("compare", "--spread", "2", "--spread-file", "missing.toml"), "missing.toml: cannot read distribution file"),
 ])
 def test_spread_bad_input_is_exit_2_with_one_line(tmp_path, args, message):
     r = run_cli(*args, "--out", str(tmp_path / "o"), cwd=tmp_path)
