@@ -643,3 +643,131 @@ def spread(model=None, profiles=(), *, front: bool = False, spread_file: str | P
     summary = spread_mod.run(plan, out, workers=workers, scheduler=scheduler, progress=progress)
     rows = sweep.read_rows(out / spread_mod.SPREAD_CSV)[1]
     return SpreadStudy(plan, rows, out, summary)
+
+
+# ----------------------------------------------------------------------------- robust design
+
+
+@dataclass
+class RobustFront:
+    """Robust designs at constants' engagement-time bounds, verified on a sample they never saw.
+
+    Attributes
+    ----------
+    params : PowertrainParams
+    points : list of dctctrl.robust.FrontPoint
+        The designs (empty for a saved front).
+    out : Path
+        The results folder (``front.json``, ``profiles/``, ``verification/``).
+    data : dict
+        The ``--json`` object (:mod:`dctctrl.robust_front`).
+    """
+
+    params: params.PowertrainParams
+    points: list
+    out: Path
+    data: dict = field(repr=False, default_factory=dict)
+
+    def summary(self) -> dict:
+        return self.data
+
+    def columns(self) -> dict:
+        """One entry per design and evaluation of the verification sample (``front.csv``'s columns)."""
+        from dctctrl import robust_front
+
+        rows = [{"name": r["name"], "schedule": r["schedule"], "at_constant_pa": r["at_constant_pa"],
+                 "design_max_time_s": r["design_max_time_s"], "evaluation": ev, **f}
+                for r in self.data["front"] for ev, f in r["verification"].items()]
+        keys = [k for k in robust_front.FRONT_HEADER if k != "profile"]
+        return {k: np.array([np.nan if r[k] is None else r[k] for r in rows]) for k in keys}
+
+    def profile(self, i: int) -> pressure_profiles.Profile:
+        """The command of design ``i``."""
+        return pressure_profiles.load_profile(self.out / self.data["front"][i]["profile"])
+
+    def plot(self, path: str | Path | None = None):
+        """Mean clonk against the time quantile over the verification sample (``front.png``)."""
+        from dctctrl import robust_front
+
+        return robust_front.plot_front(self.data, path)
+
+
+ROBUST_PRESSURES_PA = (1e6, 2e6, 3e6, 4e6, 5e6, 10e6)
+
+
+def robust_optimize(model=None, *, at=ROBUST_PRESSURES_PA, design: str = "backlash-damped", schedule: str = "event",
+                    spread_file: str | Path | None = None, scenarios: int = 16, first: int = 64, seed: int = 1,
+                    generations: int = 10, popsize: int | None = None, risk_alpha: float = 0.75,
+                    risk_weight: float = 0.5, time_quantile: float = 0.9, verify_n: int = 64,
+                    verify_evaluations=("backlash-damped", "no-backlash"), workers: int = 2,
+                    scheduler: str | None = None, compiled: bool = False, out: str | Path | None = None,
+                    progress: bool | None = None) -> RobustFront:
+    """Robust line-pressure commands, as ``dctctrl optimize --design backlash-damped``.
+
+    At each constant pressure of ``at`` [Pa], the command of the ``schedule`` family
+    (``"event"``, ``"time"`` or ``"both"``; :mod:`dctctrl.families`) that minimises
+    ``(1 - risk_weight) mean + risk_weight CVaR_risk_alpha`` of the clonk over the design
+    scenarios (members ``first .. first + scenarios - 1`` of ``seed``, on the ``design``
+    evaluation), with the ``time_quantile`` quantile of the engagement time within the
+    constant's there; then every design and constant on the verification sample (members
+    ``0 .. verify_n - 1``) for ``verify_evaluations``. ``generations`` CMA-ES generations
+    of ``popsize`` commands each (:func:`dctctrl.robust.design`).
+
+    Raises
+    ------
+    InputError
+        Bad input (one line naming the option or the file).
+    """
+    from dctctrl import families, robust, robust_front, sweep
+    from dctctrl import risk as risk_mod
+    from dctctrl import spread as spread_mod
+    from dctctrl.progress import Progress
+
+    p = load_model(model)
+    dist = spread_mod.load(spread_mod.resolve(spread_file), p)
+    kinds = ("event", "time") if schedule == "both" else (schedule,)
+    for kind in kinds:
+        families.family(kind, p, 1.0)  # a bad --schedule stops before any work
+    pressures = [float(x) for x in at]
+    for x in pressures:
+        pressure_profiles.check_limit(pressure_profiles.constant(x), p.actuator.p_max, f"--at (actuator.p_max of {p.source})")
+    for name, value in (("--generations", generations), ("--verify", verify_n)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < (1 if name == "--generations" else 2):
+            raise InputError(f"{name} {value!r} must be an integer >= {1 if name == '--generations' else 2}")
+    if first < verify_n and seed == spread_mod.DEFAULT_SEED:
+        raise InputError(f"--first {first}: the design scenarios must not overlap the verification sample "
+                         f"(members 0..{verify_n - 1} of seed {seed}); use --first >= {verify_n}")
+    risk = risk_mod.RiskMeasure(risk_alpha, risk_weight)
+    robust.RobustObjective(1.0, time_quantile, risk)  # a bad --time-quantile stops here
+    scen = robust.Scenarios(p, dist, design, scenarios, first, seed, compiled)
+    for ev in verify_evaluations:
+        if ev not in spread_mod.MODEL_VARIANTS:
+            raise InputError(f"--verify-model-variant {ev!r} is not one of {', '.join(spread_mod.MODEL_VARIANTS)}")
+    out = Path(out) if out is not None else RESULTS_DIR / "optimize" / f"{p.name}-robust-{design}"
+    check_target(out)
+    engine = sweep.make_engine(workers, scheduler)
+    points = []
+    total = len(kinds) * len(pressures) * int(generations)
+    try:
+        runner = robust.ScenarioRunner(scen, engine)
+        with Progress(total, "robust design", "generation", enabled=progress is not False) as bar:
+            def report_gen(i, n, p_pa, g, gens, best):
+                bar.step(f"{kind} at {p_pa / 1e6:g} MPa: generation {g}/{gens}, risk {best.risk:.4f} rad/s, "
+                         f"time quantile {best.time_quantile_s * 1e3:.2f} ms")
+
+            for kind in kinds:
+                points += robust.front(lambda T, kind=kind: families.family(kind, p, T), runner, pressures, risk,
+                                       time_quantile, generations, popsize, seed, report_gen)
+    finally:
+        engine.close()
+    settings = {"evaluation": design, "distribution": str(dist.source),
+                "scenarios": {"n": scenarios, "first": first, "seed": seed}, "risk": risk.describe(),
+                "risk_alpha": risk.alpha, "risk_weight": risk.weight, "time_quantile": time_quantile,
+                "generations": generations, "popsize": popsize, "search": "CMA-ES (cma)"}
+    with report.results_folder(out) as tmp:
+        plan, rows, study = robust_front.verify(p, points, dist, tmp / "verification", n=verify_n, seed=seed,
+                                                evaluations=verify_evaluations, workers=workers,
+                                                scheduler=scheduler, compiled=compiled, progress=progress)
+        figures = robust_front.verification_figures(points, plan, rows, study)
+        data = robust_front.write(p, points, plan, figures, settings, tmp)
+    return RobustFront(p, points, out, data)

@@ -394,6 +394,8 @@ def cmd_spread(args) -> None:
 
 
 def cmd_optimize(args) -> None:
+    if args.design != "no-backlash" or args.spread is not None:
+        return _robust_optimize(args)
     p = _load(args.model)
     out = _out_dir(args, "optimize", p, "no-backlash")
     front = api.optimize(p, args.max_time, front=args.front, knots=args.knots, max_second_bump=args.max_second_bump,
@@ -406,6 +408,34 @@ def cmd_optimize(args) -> None:
              f"{t:.0f}"] for r, t in zip(summary["front"], summary["solve_time_s"])]
     _emit(args, summary, report.markdown_table(["bound [ms]", "time [ms]", "clonk [rad/s]", "predicted clonk",
                                                 "verified", "solve [s]"], rows) + f"results: {out}")
+
+
+def _robust_optimize(args) -> None:
+    """``optimize --design backlash-damped`` (or ``--spread``): robust commands, verified on an unseen sample."""
+    from dctctrl import sweep
+
+    if args.max_time is not None or args.front is not None:
+        raise InputError("--max-time and --front are the nominal optimiser's; a robust design takes its bounds "
+                         "from constants' engagement times over the scenarios: --at 5MPa")
+    p = _load(args.model)
+    at = [profiles.parse_pressure(x, "--at") for x in sweep.split_list(args.at, "--at")]
+    evaluations = sweep.split_list(args.verify_model_variant, "--verify-model-variant")
+    front = api.robust_optimize(p, at=at, design=args.design, schedule=args.schedule, spread_file=args.spread,
+                                scenarios=args.scenarios, first=args.first, seed=args.seed,
+                                generations=args.generations, popsize=args.popsize, risk_alpha=args.risk_alpha,
+                                risk_weight=args.risk_weight, time_quantile=args.time_quantile,
+                                verify_n=args.verify, verify_evaluations=evaluations, workers=args.workers,
+                                scheduler=args.scheduler, compiled=args.compiled,
+                                out=_out(args, RESULTS_DIR / "optimize" / f"{p.name}-robust-{args.design}"),
+                                progress=args.progress)
+    data = front.summary()
+    rows = [[r["name"], ev, f"{f['clonk_mean_rad_s']:.4f}", f"{f['clonk_p90_rad_s']:.4f}",
+             f"{f['time_p90_s'] * 1e3:.2f}", f"{f['mean_ratio']:.2f}", f"{f['p90_ratio']:.2f}",
+             "yes" if f["dominates"] else "no", f"{r['design']['wall_s']:.0f}"]
+            for r in data["front"] for ev, f in r["verification"].items()]
+    _emit(args, {**data, "results_dir": str(front.out)},
+          report.markdown_table(["design", "evaluation", "clonk mean", "p90", "time p90 [ms]", "mean / constant",
+                                 "p90 / constant", "dominates", "solve [s]"], rows) + f"results: {front.out}")
 
 
 def cmd_compare(args) -> None:
@@ -587,8 +617,40 @@ def make_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_spread)
 
     sp = sub.add_parser("optimize", help="optimal line-pressure profiles: the verified front of engagement time "
-                        "against post-lockup clonk (no backlash)")
+                        "against post-lockup clonk (nominal, no backlash; or robust over the spread with "
+                        "--design backlash-damped)")
     common(sp, variant=False)
+    sp.add_argument("--design", default="no-backlash", choices=("no-backlash", "backlash-damped", "backlash"),
+                    help="the model the design runs on: no-backlash (default; without --spread the nominal "
+                    "optimiser), backlash-damped (robust design over the spread's scenarios) or backlash")
+    sp.add_argument("--spread", help="robust design over this distribution (file or name in models/; default "
+                    "spread with --design backlash-damped)")
+    sp.add_argument("--schedule", default="event", choices=("event", "time", "both"),
+                    help="robust design: the command family, phases started on sensed events (default) or at "
+                    "fixed times, or both")
+    sp.add_argument("--at", default="1MPa,2MPa,3MPa,4MPa,5MPa,10MPa",
+                    help="robust design: one design at each of these constants' engagement-time quantile over "
+                    "the scenarios, comma-separated (default 1MPa,2MPa,3MPa,4MPa,5MPa,10MPa)")
+    sp.add_argument("--scenarios", type=_positive_int, default=16, help="robust design: scenarios (default 16)")
+    sp.add_argument("--first", type=int, default=64,
+                    help="robust design: first scenario's member number (default 64, after the verification sample)")
+    sp.add_argument("--seed", type=int, default=1, help="robust design: seed of scenarios and sample (default 1)")
+    sp.add_argument("--generations", type=_positive_int, default=10,
+                    help="robust design: CMA-ES generations per design (default 10)")
+    sp.add_argument("--popsize", type=_positive_int, default=None,
+                    help="robust design: commands per generation (default CMA-ES's, 10 for 8 parameters)")
+    sp.add_argument("--risk-alpha", type=float, default=0.75,
+                    help="robust design: level of the clonk's tail, CVaR at this level (default 0.75)")
+    sp.add_argument("--risk-weight", type=float, default=0.5,
+                    help="robust design: weight of the tail against the mean (default 0.5)")
+    sp.add_argument("--time-quantile", type=float, default=0.9,
+                    help="robust design: quantile of the engagement time held within the bound (default 0.9)")
+    sp.add_argument("--verify", type=_neighbour_count, default=64,
+                    help="robust design: members of the verification sample (default 64)")
+    sp.add_argument("--verify-model-variant", default="backlash-damped,no-backlash",
+                    help="robust design: evaluations of the verification (default backlash-damped,no-backlash)")
+    sp.add_argument("--scheduler", help="robust design: run on a Dask distributed cluster (scheduler address)")
+    _compiled_option(sp)
     sp.add_argument("--max-time", type=_time_option, default=None, metavar="T",
                     help="one optimum: minimum clonk with engagement time <= T (e.g. 40ms)")
     sp.add_argument("--front", type=_positive_int, default=None, metavar="N",

@@ -762,6 +762,11 @@ def run_sweep(grid: Grid, out: str | Path, workers: int | None = None, scheduler
     return run_cases(grid.cases(), grid.header(), out, lambda *a: _finish(grid, *a), workers, scheduler, progress)
 
 
+def make_engine(workers: int, scheduler: str | None = None):
+    """A pool of ``workers`` local processes, or the Dask cluster whose scheduler is at ``scheduler``."""
+    return _DaskEngine(scheduler) if scheduler else LocalEngine(workers)
+
+
 def run_cases(cases: list[Case], header: list[str], out: str | Path, finish, workers: int | None = None,
               scheduler: str | None = None, progress: bool | None = None, desc: str = "sweep",
               table_name: str = SWEEP_CSV, summary_files: tuple = SUMMARY_FILES, order=None) -> dict:
@@ -789,7 +794,7 @@ def run_cases(cases: list[Case], header: list[str], out: str | Path, finish, wor
     todo_count = len(ids - _done_ids(table_path, ids))
     engine = None
     if todo_count:  # connect first: an unreachable scheduler is bad input, reported before anything is written
-        engine = _DaskEngine(scheduler) if scheduler else LocalEngine(min(workers, todo_count))
+        engine = make_engine(min(workers, todo_count), scheduler)
     try:
         return _execute(cases, header, finish, ids, out, table_path, engine, progress, desc, summary_files,
                         order or _order)

@@ -1,0 +1,141 @@
+"""Robust design: risk measures, command families and the search, against known answers."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dctctrl import families, params, profiles, robust
+from dctctrl.errors import InputError
+from dctctrl.risk import RiskMeasure, cvar, quantile
+
+
+# ----------------------------------------------------------------------------- risk measures
+
+
+def test_cvar_known_values():
+    c = [1.0, 2.0, 3.0, 4.0]
+    assert cvar(c, 0.0) == pytest.approx(2.5)
+    assert cvar(c, 0.5) == pytest.approx(3.5)
+    assert cvar(c, 0.75) == pytest.approx(4.0)
+    # a tail of 1.6 scenarios: the worst whole, the next counted 0.6
+    assert cvar(c, 0.6) == pytest.approx((4.0 + 0.6 * 3.0) / 1.6)
+    assert quantile(c, 0.5) == pytest.approx(2.5)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0.0, 10.0), min_size=2, max_size=30), st.floats(0.0, 0.95))
+def test_cvar_is_the_rockafellar_uryasev_minimum(values, alpha):
+    """CVaR = min over eta of eta + E[(c - eta)+] / (1 - alpha); the minimum lies at one of the values."""
+    v = np.asarray(values)
+    ru = min(eta + np.mean(np.maximum(v - eta, 0.0)) / (1.0 - alpha) for eta in v)
+    assert cvar(v, alpha) == pytest.approx(ru, rel=1e-9, abs=1e-12)
+    assert v.mean() - 1e-12 <= cvar(v, alpha) <= v.max() + 1e-12
+
+
+def test_risk_measure_blends_mean_and_tail():
+    c = [1.0, 2.0, 3.0, 4.0]
+    assert RiskMeasure(0.75, 0.0)(c) == pytest.approx(2.5)
+    assert RiskMeasure(0.75, 1.0)(c) == pytest.approx(4.0)
+    assert RiskMeasure(0.5, 0.5)(c) == pytest.approx(0.5 * 2.5 + 0.5 * 3.5)
+    for bad in ({"alpha": 1.0}, {"alpha": -0.1}, {"weight": 1.5}, {"weight": math.nan}):
+        with pytest.raises(InputError):
+            RiskMeasure(**bad)
+
+
+# ----------------------------------------------------------------------------- the search
+
+
+def _two_scenarios(thetas, bound_slope=1.0):
+    """Clonk of two scenarios 1 + (x - 0.2)^2 + (y - 0.3)^2 and 1 + 4 (x - 0.8)^2 + (y - 0.3)^2; time x."""
+    out = []
+    for x, y in thetas:
+        c = np.array([1 + (x - 0.2) ** 2 + (y - 0.3) ** 2, 1 + 4 * (x - 0.8) ** 2 + (y - 0.3) ** 2])
+        out.append((c, np.array([bound_slope * x, bound_slope * x])))
+    return out
+
+
+UNIT_BOX = families.Family("test", ("x", "y"), ("-", "-"), (0.0, 0.0), (1.0, 1.0), 1.0)
+
+
+@pytest.mark.parametrize("risk, expected_x", [
+    (RiskMeasure(0.5, 1.0), 0.6),   # CVaR at 0.5 of two scenarios is their worst: where the two are equal
+    (RiskMeasure(0.5, 0.0), 0.68),  # the mean: (0.2 + 4 * 0.8) / 5
+])
+def test_design_finds_the_known_optimum_of_two_scenarios(risk, expected_x):
+    obj = robust.RobustObjective(10.0, 1.0, risk)
+    d = robust.design(UNIT_BOX, obj, _two_scenarios, start=[0.5, 0.5], generations=60, sigma0=0.3, seed=3)
+    assert d.feasible
+    assert d.best.theta[0] == pytest.approx(expected_x, abs=2e-3)
+    assert d.best.theta[1] == pytest.approx(0.3, abs=2e-3)
+    assert d.best.merit <= d.start.merit
+
+
+def test_design_holds_the_time_quantile_bound():
+    """With the time quantile bounded at 0.5 the worst-case optimum (0.6) is cut to the bound."""
+    obj = robust.RobustObjective(0.5, 0.9, RiskMeasure(0.5, 1.0))
+    d = robust.design(UNIT_BOX, obj, _two_scenarios, start=[0.3, 0.5], generations=60, sigma0=0.3, seed=3)
+    assert d.feasible and d.best.time_quantile_s <= 0.5
+    assert d.best.theta[0] == pytest.approx(0.5, abs=3e-3)
+    assert d.best.risk == pytest.approx(1 + 4 * 0.3 ** 2, abs=1e-2)
+
+
+def test_a_failed_scenario_is_infeasible():
+    obj = robust.RobustObjective(1.0)
+    ev = obj.score(robust.Evaluation(np.zeros(2), np.array([1.0, np.nan]), np.array([0.1, 0.1])))
+    assert ev.failed == 1 and ev.merit == robust.FAILED_MERIT and not obj.feasible(ev)
+
+
+# ----------------------------------------------------------------------------- families
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return params.load(params.MODELS_DIR / "reference.toml")
+
+
+def _slopes(prof, t_end=0.2):
+    t = np.unique(np.concatenate([np.linspace(0, t_end, 4001), np.asarray(prof.breakpoints(), float)]))
+    p = np.array([prof.value(x) for x in t])
+    return np.diff(p) / np.diff(t)
+
+
+@pytest.mark.parametrize("kind", ["event", "time"])
+def test_family_commands_are_within_the_regulator_limits(kind, reference):
+    fam = families.family(kind, reference, 0.043)
+    rng = np.random.default_rng(5)
+    shapes = set()
+    for _ in range(20):
+        prof = fam.profile(fam.from_unit(rng.uniform(0, 1, fam.dim)))
+        shapes.add(prof.n_segments)
+        profiles.check_limit(prof, reference.actuator.p_max)
+        if kind == "time":  # the event family's knots are realised in the simulator; see the next test
+            assert np.all(np.abs(_slopes(prof)) <= reference.actuator.p_rate_max * (1 + 1e-9))
+    assert len(shapes) == 1  # one build runs the whole family
+
+
+def test_event_family_segments_ramp_at_the_rate_limit(reference):
+    fam = families.EventFamily.of(reference)
+    prof = fam.profile(fam.clip([8e6, 2e-3, 4e6, 5.0, 1e6, 0.5, 5e-3, 2e6]))
+    rate = reference.actuator.p_rate_max
+    for seg in prof.segments[1:]:
+        (t0, t1), (p0, p1) = seg.times, seg.pressures
+        assert abs(p1 - p0) / (t1 - t0) <= rate * (1 + 1e-9)
+    assert prof.segments[2].pressures == (4e6, 1e6)
+    assert (prof.segments[2].times[1] - prof.segments[2].times[0]) == pytest.approx(3e6 / (0.5 * rate))
+
+
+@pytest.mark.parametrize("kind", ["event", "time"])
+def test_family_constant_is_the_constant(kind, reference):
+    fam = families.family(kind, reference, 0.043)
+    prof = fam.profile(fam.constant(5e6))
+    assert all(prof.value(t) == pytest.approx(5e6) for t in np.linspace(0, 0.1, 50))
+
+
+def test_bad_family_input(reference):
+    with pytest.raises(InputError, match="schedule"):
+        families.family("weekly", reference, 0.04)
+    with pytest.raises(InputError, match="8 finite parameters"):
+        families.EventFamily.of(reference).profile([1.0, 2.0])
