@@ -8,6 +8,8 @@ call                                           returns               command lin
 ``compare(model, profiles, quick=...)``        :class:`Comparison`   ``dctctrl compare``
 ``saved_front(model)``                         :class:`Front`        (the front ``compare`` uses)
 ``spread(model, profiles, n=..., front=...)``  :class:`SpreadStudy`  ``dctctrl spread``
+``robust_optimize(model, at=..., ...)``        :class:`RobustFront`  ``dctctrl optimize --design backlash-damped``
+``saved_robust_front(model)``                  :class:`RobustFront`  (the robust front ``compare`` shows)
 =============================================  ====================  ==================
 
 Each function takes the arguments of its command, under the option's name
@@ -419,6 +421,34 @@ def saved_front(model=None, path: str | Path | None = None) -> Front:
                      "run dctctrl optimize")
 
 
+def saved_robust_front(model=None, path: str | Path | None = None) -> RobustFront | None:
+    """The robust front ``dctctrl compare`` shows: saved by ``dctctrl optimize --design backlash-damped`` here,
+    or shipped (``controllers/robust/<model>/``); None when there is none for these parameter values.
+
+    Raises
+    ------
+    InputError
+        ``path`` is given and is not a robust front of this model (one line naming the file).
+    """
+    from dctctrl import optimize as optimize_mod
+    from dctctrl import robust_front
+    from dctctrl.resources import package_dir
+
+    p = load_model(model)
+    candidates = [Path(path)] if path is not None else [
+        RESULTS_DIR / "optimize" / f"{p.name}-robust-backlash-damped" / "front.json",
+        package_dir("dctctrl.controllers") / "robust" / p.name / "front.json"]
+    for candidate in candidates:
+        if not candidate.is_file():
+            continue
+        data = robust_front.read(candidate)
+        if data.get("model") == p.name and data.get("model_sha256") == optimize_mod.model_digest(p):
+            return RobustFront(p, [], candidate.parent, data)
+        if path is not None:
+            raise InputError(f"{candidate}: a robust front of another model or other parameter values")
+    return None
+
+
 def _front_files(p: params.PowertrainParams) -> list[Path]:
     from dctctrl.resources import package_dir
 
@@ -516,7 +546,14 @@ def compare(model=None, profiles=(), *, quick: bool = False, neighbours: int | N
                          "(saved_front, or one written by Front.write)")
     found = [compare_mod.OptimalProfile(f"optimal_{Path(r['profile']).stem}", Path(r["profile"]), bool(r["verified"]))
              for r in (front.rows[:1] if quick else front.rows)]
+    robust = None if quick else saved_robust_front(p)
+    if robust is not None:
+        found += [compare_mod.OptimalProfile(r["name"], robust.out / r["profile"],
+                                             all(f["dominates"] for f in r["verification"].values()), "robust")
+                  for r in robust.data["front"]]
     plan = compare_mod.make_plan(p, found, quick=quick, neighbours=neighbours, options=opts, extra=extra, **sample)
+    if robust is not None:
+        plan = replace(plan, robust_front={**robust.data, "path": str(robust.out / "front.json")})
     if variants is not None:
         unknown = [v for v in variants if v not in compare_mod.VARIANTS]
         if unknown or not variants:
@@ -655,7 +692,7 @@ class RobustFront:
     Attributes
     ----------
     params : PowertrainParams
-    points : list of dctctrl.robust.FrontPoint
+    points : list of dctctrl.ocp.robust.FrontPoint
         The designs (empty for a saved front).
     out : Path
         The results folder (``front.json``, ``profiles/``, ``verification/``).
@@ -696,8 +733,8 @@ ROBUST_PRESSURES_PA = (1e6, 2e6, 3e6, 4e6, 5e6, 10e6)
 
 
 def robust_optimize(model=None, *, at=ROBUST_PRESSURES_PA, design: str = "backlash-damped", schedule: str = "event",
-                    spread_file: str | Path | None = None, scenarios: int = 16, first: int = 64, seed: int = 1,
-                    generations: int = 10, popsize: int | None = None, risk_alpha: float = 0.75,
+                    spread_file: str | Path | None = None, scenarios: int = 12, first: int = 64, seed: int = 1,
+                    generations: int = 12, popsize: int | None = None, risk_alpha: float = 0.75,
                     risk_weight: float = 0.5, time_quantile: float = 0.9, verify_n: int = 64,
                     verify_evaluations=("backlash-damped", "no-backlash"), workers: int = 2,
                     scheduler: str | None = None, compiled: bool = False, out: str | Path | None = None,
@@ -705,21 +742,22 @@ def robust_optimize(model=None, *, at=ROBUST_PRESSURES_PA, design: str = "backla
     """Robust line-pressure commands, as ``dctctrl optimize --design backlash-damped``.
 
     At each constant pressure of ``at`` [Pa], the command of the ``schedule`` family
-    (``"event"``, ``"time"`` or ``"both"``; :mod:`dctctrl.families`) that minimises
+    (``"event"``, ``"time"`` or ``"both"``; :mod:`dctctrl.ocp.families`) that minimises
     ``(1 - risk_weight) mean + risk_weight CVaR_risk_alpha`` of the clonk over the design
     scenarios (members ``first .. first + scenarios - 1`` of ``seed``, on the ``design``
     evaluation), with the ``time_quantile`` quantile of the engagement time within the
     constant's there; then every design and constant on the verification sample (members
     ``0 .. verify_n - 1``) for ``verify_evaluations``. ``generations`` CMA-ES generations
-    of ``popsize`` commands each (:func:`dctctrl.robust.design`).
+    of ``popsize`` commands each (:func:`dctctrl.ocp.robust.design`).
 
     Raises
     ------
     InputError
         Bad input (one line naming the option or the file).
     """
-    from dctctrl import families, robust, robust_front, sweep
-    from dctctrl import risk as risk_mod
+    from dctctrl import robust_front, sweep
+    from dctctrl.ocp import families, robust
+    from dctctrl.ocp import risk as risk_mod
     from dctctrl import spread as spread_mod
     from dctctrl.progress import Progress
 
@@ -734,7 +772,9 @@ def robust_optimize(model=None, *, at=ROBUST_PRESSURES_PA, design: str = "backla
     for name, value in (("--generations", generations), ("--verify", verify_n)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (1 if name == "--generations" else 2):
             raise InputError(f"{name} {value!r} must be an integer >= {1 if name == '--generations' else 2}")
-    if first < verify_n and seed == spread_mod.DEFAULT_SEED:
+    if isinstance(first, bool) or not isinstance(first, int) or first < 0:
+        raise InputError(f"--first {first!r} must be an integer >= 0")
+    if first < verify_n:
         raise InputError(f"--first {first}: the design scenarios must not overlap the verification sample "
                          f"(members 0..{verify_n - 1} of seed {seed}); use --first >= {verify_n}")
     risk = risk_mod.RiskMeasure(risk_alpha, risk_weight)
@@ -769,5 +809,5 @@ def robust_optimize(model=None, *, at=ROBUST_PRESSURES_PA, design: str = "backla
                                                 evaluations=verify_evaluations, workers=workers,
                                                 scheduler=scheduler, compiled=compiled, progress=progress)
         figures = robust_front.verification_figures(points, plan, rows, study)
-        data = robust_front.write(p, points, plan, figures, settings, tmp)
+        data = robust_front.write(p, points, plan, figures, settings, tmp, rows)
     return RobustFront(p, points, out, data)

@@ -620,9 +620,10 @@ def make_parser() -> argparse.ArgumentParser:
                         "against post-lockup clonk (nominal, no backlash; or robust over the spread with "
                         "--design backlash-damped)")
     common(sp, variant=False)
-    sp.add_argument("--design", default="no-backlash", choices=("no-backlash", "backlash-damped", "backlash"),
+    sp.add_argument("--design", default="no-backlash", choices=("no-backlash", "backlash-damped"),
                     help="the model the design runs on: no-backlash (default; without --spread the nominal "
-                    "optimiser), backlash-damped (robust design over the spread's scenarios) or backlash")
+                    "optimiser, with --spread a robust design) or backlash-damped (robust design over the "
+                    "spread's scenarios on the backlash model with damped contacts)")
     sp.add_argument("--spread", help="robust design over this distribution (file or name in models/; default "
                     "spread with --design backlash-damped)")
     sp.add_argument("--schedule", default="event", choices=("event", "time", "both"),
@@ -631,12 +632,12 @@ def make_parser() -> argparse.ArgumentParser:
     sp.add_argument("--at", default="1MPa,2MPa,3MPa,4MPa,5MPa,10MPa",
                     help="robust design: one design at each of these constants' engagement-time quantile over "
                     "the scenarios, comma-separated (default 1MPa,2MPa,3MPa,4MPa,5MPa,10MPa)")
-    sp.add_argument("--scenarios", type=_positive_int, default=16, help="robust design: scenarios (default 16)")
+    sp.add_argument("--scenarios", type=_positive_int, default=12, help="robust design: scenarios (default 12)")
     sp.add_argument("--first", type=int, default=64,
                     help="robust design: first scenario's member number (default 64, after the verification sample)")
     sp.add_argument("--seed", type=int, default=1, help="robust design: seed of scenarios and sample (default 1)")
-    sp.add_argument("--generations", type=_positive_int, default=10,
-                    help="robust design: CMA-ES generations per design (default 10)")
+    sp.add_argument("--generations", type=_positive_int, default=12,
+                    help="robust design: CMA-ES generations per design (default 12)")
     sp.add_argument("--popsize", type=_positive_int, default=None,
                     help="robust design: commands per generation (default CMA-ES's, 10 for 8 parameters)")
     sp.add_argument("--risk-alpha", type=float, default=0.75,

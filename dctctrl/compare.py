@@ -88,12 +88,16 @@ class OptimalProfile:
     profile_path : Path
         Its profile TOML (written by ``dctctrl optimize``; loadable by :func:`dctctrl.profiles.load_profile`).
     verified : bool
-        Whether the optimiser's re-simulation agreed with its prediction (BRIEF section 5).
+        Whether the optimiser's re-simulation agreed with its prediction (BRIEF section 5); for a
+        robust design, whether it dominated its constant over the verification sample.
+    kind : str
+        ``"optimal"`` (the nominal front) or ``"robust"`` (the robust front, :mod:`dctctrl.robust_front`).
     """
 
     name: str
     profile_path: Path
     verified: bool
+    kind: str = "optimal"
 
 
 @dataclass(frozen=True)
@@ -105,7 +109,7 @@ class Entry:
     name : str
         Row name, unique in the plan.
     kind : str
-        ``constant``, ``step``, ``ramp``, ``two-level``, ``table`` or ``optimal``.
+        ``constant``, ``step``, ``ramp``, ``two-level``, ``table``, ``optimal`` or ``robust``.
     profile : Profile
         The nominal line-pressure profile [Pa over s].
     source : str
@@ -152,6 +156,8 @@ class Plan:
     sample: tuple = ()
     distribution: spread.Distribution | None = None
     seed: int = spread.DEFAULT_SEED
+    #: the saved robust front whose designs are rows of kind ``robust`` (its ``front.json``), shown first
+    robust_front: dict | None = field(default=None, repr=False)
 
     def members(self, variant: str) -> int:
         """Runs of one evaluation: 1 without backlash (deterministic), else the ensemble size."""
@@ -253,7 +259,7 @@ def make_plan(p: params_mod.PowertrainParams, optimal=(), quick: bool = False, n
         entries.append(_entry(Path(name).stem, KIND_NAMES.get(prof.kind, prof.kind), prof, p))
     for o in optimal:
         prof = profiles.load_profile(Path(o.profile_path))
-        entries.append(_entry(o.name, "optimal", prof, p, bool(o.verified)))
+        entries.append(_entry(o.name, o.kind, prof, p, bool(o.verified)))
     seen = set()
     for e in entries:
         if e.name in seen:
@@ -483,7 +489,7 @@ def run(plan: Plan, workers: int = 2, progress: bool | None = None) -> Compariso
 #: Marker and colour of each row kind in ``plane.png``.
 KIND_STYLE = {"constant": ("o", "C0"), "step": ("s", "C1"), "ramp": ("^", "C2"), "two-level": ("D", "C3"),
               "table": ("v", "C4"), "optimal": ("*", "C5"), "piecewise-constant": ("P", "C6"),
-              "piecewise-linear": ("X", "C7"), "event-scheduled": ("h", "C8")}
+              "piecewise-linear": ("X", "C7"), "event-scheduled": ("h", "C8"), "robust": ("p", "C9")}
 
 #: ``compare.csv`` columns (SI units in the headers) and the row key of each.
 CSV_COLUMNS = [("name", "name"), ("kind", "kind"), ("variant", "variant"), ("pressure [Pa]", "pressure_pa"),
@@ -559,9 +565,10 @@ def plot_plane(cmp: Comparison, path: Path | None = None):
             x = [1e3 * r["engagement_time_s"] for r in sel]
             y = [r["clonk_max_rad_s"] for r in sel]
             sem = [r["clonk_sem_rad_s"] or 0.0 for r in sel]
-            line = "-" if kind in ("optimal", "constant") else "none"
-            ax.errorbar(x, y, yerr=sem, marker=marker, color=color, ls=line, lw=0.9, ms=7 if kind == "optimal" else 5,
-                        capsize=2.5, label="optimal (front)" if kind == "optimal" else kind)
+            line = "-" if kind in ("optimal", "constant", "robust") else "none"
+            ax.errorbar(x, y, yerr=sem, marker=marker, color=color, ls=line, lw=0.9,
+                        ms=7 if kind in ("optimal", "robust") else 5, capsize=2.5,
+                        label={"optimal": "optimal (front)", "robust": "robust (front)"}.get(kind, kind))
             if kind == "constant":
                 for r, xi, yi in zip(sel, x, y):
                     ax.annotate(f"{r['pressure_pa'] / 1e6:g} MPa", (xi, yi), textcoords="offset points",
@@ -743,6 +750,28 @@ def spread_section(cmp: Comparison, rows: list[dict]) -> str:
             + "\n")
 
 
+def robust_section(cmp: Comparison) -> str:
+    """The report's first section: the robust front's verification-sample figures (empty without one)."""
+    data = cmp.plan.robust_front
+    if not data:
+        return ""
+    v = data["verification_sample"]
+    rows = [[r["name"], ev, f"{f['clonk_mean_rad_s']:.3f}", f"{f['clonk_p90_rad_s']:.3f}",
+             f"{1e3 * f['time_p90_s']:.1f}", f"{f['constant_clonk_mean_rad_s']:.3f}",
+             f"{1e3 * f['constant_time_p90_s']:.1f}", f"{f['mean_ratio']:.2f}", f"{f['p90_ratio']:.2f}",
+             "yes" if f["dominates"] else "no"]
+            for r in data["front"] for ev, f in r["verification"].items()]
+    return (f"## Robust design over the production spread\n\nThe robust front (`{data.get('path', 'front.json')}`): "
+            f"each design minimises {data['risk']} of the clonk over {data['scenarios']['n']} scenarios of the "
+            f"{data['evaluation']} model, with the {data['time_quantile']:g} quantile of its engagement time within "
+            f"a constant's. Figures over the verification sample, members {v['first']}..{v['first'] + v['n'] - 1} "
+            "of the distribution, which the design never saw (as `dctctrl optimize --design` measured them; the "
+            "rows `robust_*` below are the same commands at nominal parameters):\n\n"
+            + report.markdown_table(["design", "evaluation", "clonk mean", "p90", "time p90 [ms]",
+                                     "constant's mean", "constant's time p90 [ms]", "mean ratio", "p90 ratio",
+                                     "dominates"], rows) + "\n")
+
+
 def summary(cmp: Comparison, out: Path) -> dict:
     """The JSON contract of ``dctctrl compare --json`` (``profile``: the row's TOML in ``out``)."""
     rows = [{**r, "profile": str(Path(out) / PROFILES_DIR / f"{r['name']}.toml")} for r in cmp.rows]
@@ -753,6 +782,7 @@ def summary(cmp: Comparison, out: Path) -> dict:
             "neighbours": cmp.plan.neighbours, "pressure_step_rel": studies.ENSEMBLE_STEP,
             "damped_contacts": dict(studies.DAMPED_CONTACTS), "options": studies.options_dict(cmp.plan.options),
             "compiled": cmp.plan.options.compiled, "counts": counts, "wall_s": cmp.wall_s, "cpu_s": cmp.cpu_s,
+            "robust_front": None if not cmp.plan.robust_front else cmp.plan.robust_front.get("path"),
             "spread": None if not cmp.plan.sample else {"members": len(cmp.plan.sample), "seed": cmp.plan.seed,
                                                          "distribution": cmp.plan.distribution.source},
             "workers": cmp.workers,
@@ -800,6 +830,7 @@ def write_report(cmp: Comparison, folder: Path, out: Path) -> dict:
         f"atol {cmp.plan.options.atol:g}. {len(cmp.plan.entries)} profiles x {len(cmp.plan.variants)} evaluations "
         f"in {cmp.wall_s:.0f} s on {cmp.workers} worker processes ({cmp.cpu_s:.0f} s of CPU)"
         + (f"; **{len(failed)} row(s) failed** (see status)" if failed else "") + ".\n\n"
+        + robust_section(cmp)
         + "".join(f"* **{v}**: {explain[v]}\n" for v in cmp.plan.variants) + "\n"
         "![engagement time against clonk](plane.png)\n\n"
         + report.markdown_table(TABLE_HEADER, table_rows(s["profiles"]))

@@ -17,7 +17,8 @@ and writes:
 * ``profiles/<name>.toml`` -- every design, loadable by ``dctctrl simulate --profile``;
 * ``front.png`` -- mean clonk against the time quantile over the verification sample,
   designs beside constants, one panel per evaluation;
-* ``report.md``; ``verification/`` -- the verification study (``dctctrl spread``'s outputs).
+* ``report.md``; ``verification/`` -- the verification study (``dctctrl spread``'s outputs), and
+  ``verification/runs.csv``, every run's member, engagement time and clonk.
 
 Units: SI (s, Pa, rad/s) in the files; the report and figure show ms and MPa.
 """
@@ -31,6 +32,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dctctrl import profiles, report, spread, sweep
+from dctctrl.errors import InputError
 from dctctrl.optimize import model_digest
 
 FRONT_HEADER = ["name", "schedule", "at_constant_pa", "design_max_time_s", "evaluation", "members_ok",
@@ -120,9 +122,19 @@ def summary(p, points, plan: spread.Plan, figures: list[dict], settings: dict) -
             "front": front}
 
 
-def write(p, points, plan: spread.Plan, figures: list[dict], settings: dict, tmp: Path) -> dict:
-    """Every output but ``verification/`` (already in ``tmp``) into ``tmp``; returns the summary."""
+RUNS_HEADER = ["label", "evaluation", "member", "chamfer", "engagement_time_s", "clonk_max_rad_s", "status"]
+
+
+def write(p, points, plan: spread.Plan, figures: list[dict], settings: dict, tmp: Path, rows=()) -> dict:
+    """Every output but ``verification/`` (already in ``tmp``) into ``tmp``; returns the summary.
+
+    ``rows`` (the verification's runs) also go to ``verification/runs.csv``: each run's member,
+    engagement time and clonk, the figures every statistic is computed from, in a file small
+    enough to ship beside the front.
+    """
     data = summary(p, points, plan, figures, settings)
+    if rows:
+        report.write_csv(tmp / "verification" / "runs.csv", RUNS_HEADER, [[r[k] for k in RUNS_HEADER] for r in rows])
     (tmp / "profiles").mkdir(exist_ok=True)
     for pt, row in zip(points, data["front"]):
         d, v = pt.design, row["verification"]
@@ -223,5 +235,25 @@ def markdown(data: dict) -> str:
 
 
 def read(path: Path) -> dict:
-    """A saved robust ``front.json`` (as :func:`write` wrote it)."""
-    return json.loads(Path(path).read_text(encoding="utf-8"))
+    """A saved robust ``front.json`` (as :func:`write` wrote it), checked.
+
+    Raises
+    ------
+    InputError
+        Not readable JSON, or not a robust front: one line naming the file and the field.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(data, dict) or data.get("kind") != "robust" or not isinstance(data.get("front"), list):
+        raise InputError(f"{path}: not a robust front (kind = 'robust' and a 'front' list of designs)")
+    for key in ("model", "model_sha256", "risk", "evaluation", "time_quantile", "scenarios", "verification_sample"):
+        if key not in data:
+            raise InputError(f"{path}: missing '{key}'")
+    for i, row in enumerate(data["front"]):
+        for key in ("name", "profile", "verification"):
+            if not isinstance(row, dict) or key not in row:
+                raise InputError(f"{path}: front[{i}].{key}: missing")
+    return data

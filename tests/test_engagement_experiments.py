@@ -148,3 +148,10 @@ def test_spread_cost(tmp_path):
     s = _run("spread_cost", tmp_path)
     _files(tmp_path, "spread_cost.md", "spread/spread.csv")
     assert s["runs"] == 2 and s["cpu_s"] > 0 and s["cpu_per_run_s"] > 0
+
+
+@slow
+def test_robust_solve(tmp_path):
+    s = _run("robust_solve", tmp_path)
+    _files(tmp_path, "robust_solve.md", "robust/front.json", "robust/verification/spread.csv")
+    assert s["runs"] == 6 and 0 < s["simulation_share"] <= 1 and s["design_wall_s"] > 0

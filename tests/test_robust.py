@@ -1,15 +1,20 @@
 """Robust design: risk measures, command families and the search, against known answers."""
 
+import csv
+import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dctctrl import families, params, profiles, robust
+from dctctrl import params, profiles
+from dctctrl.ocp import families, robust
 from dctctrl.errors import InputError
-from dctctrl.risk import RiskMeasure, cvar, quantile
+from dctctrl.ocp.risk import RiskMeasure, cvar, quantile
 
 
 # ----------------------------------------------------------------------------- risk measures
@@ -139,3 +144,53 @@ def test_bad_family_input(reference):
         families.family("weekly", reference, 0.04)
     with pytest.raises(InputError, match="8 finite parameters"):
         families.EventFamily.of(reference).profile([1.0, 2.0])
+
+
+# ----------------------------------------------------------------------------- the command
+
+
+def run_cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "dctctrl.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--at", "20MPa"), "exceeds the line-pressure limit"),
+    (("--at", "fast"), "--at: cannot read pressure 'fast'"),
+    (("--first", "10"), "--first 10: the design scenarios must not overlap the verification sample"),
+    (("--risk-alpha", "1"), "risk alpha = 1.0 must be in [0, 1)"),
+    (("--risk-weight", "2"), "risk weight = 2.0 must be in [0, 1]"),
+    (("--time-quantile", "0"), "--time-quantile 0.0 must be in (0, 1]"),
+    (("--max-time", "40ms"), "--max-time and --front are the nominal optimiser's"),
+    (("--spread", "missing.toml"), "missing.toml: cannot read distribution file"),
+    (("--verify-model-variant", "rigid"), "--verify-model-variant 'rigid' is not one of"),
+])
+def test_robust_optimize_bad_input_is_exit_2_with_one_line(tmp_path, args, message):
+    r = run_cli("optimize", "--design", "backlash-damped", *args, "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_robust_optimize_writes_a_verified_front(tmp_path):
+    """A tiny design (2 scenarios, one generation of 2 commands), verified on 2 unseen members."""
+    out = tmp_path / "r"
+    r = run_cli("optimize", "--design", "backlash-damped", "--at", "5MPa", "--scenarios", "2", "--generations", "1",
+                "--popsize", "2", "--verify", "2", "--verify-model-variant", "backlash-damped", "--out", str(out),
+                "--json", "--no-progress", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["kind"] == "robust" and data["scenarios"] == {"n": 2, "first": 64, "seed": 1}
+    (point,) = data["front"]
+    d = point["design"]
+    assert d["evaluations"] == 3 and d["runs"] == 6  # the start and one generation of two, on two scenarios
+    assert d["risk_rad_s"] <= d["start_risk_rad_s"]
+    v = point["verification"]["backlash-damped"]
+    assert v["members_ok"] == 2 and v["mean_ratio"] == pytest.approx(v["clonk_mean_rad_s"] / v["constant_clonk_mean_rad_s"])
+    with open(out / "verification" / "spread.csv") as fh:
+        rows = [row for row in csv.DictReader(fh) if row["label"] == point["name"]]
+    assert sorted(int(row["member"]) for row in rows) == [0, 1]
+    assert np.mean([float(row["clonk_max_rad_s"]) for row in rows]) == pytest.approx(v["clonk_mean_rad_s"], rel=1e-12)
+    prof = profiles.load_profile(out / point["profile"])
+    assert prof.kind == "event_scheduled"
+    for name in ("front.csv", "history.csv", "front.png", "report.md"):
+        assert (out / name).stat().st_size > 0

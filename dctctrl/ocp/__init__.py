@@ -47,6 +47,14 @@ annotations only, under ``TYPE_CHECKING``):
   :func:`minimum_time`, :func:`constant_of_time`, :func:`bisect_pressure`);
 * :mod:`dctctrl.ocp.verification`: :func:`verify` on the full simulator, :func:`dominates`;
 * :mod:`dctctrl.ocp.pareto`: the epsilon-constraint front (:func:`front`, :func:`boost_starts`).
+
+Robust design, over a scenario set of the production spread on the backlash model, where
+neither the Gramian nor the shooting's derivatives apply:
+
+* :mod:`dctctrl.ocp.risk`: risk measures of a clonk sample (CVaR, mean plus tail) and quantiles;
+* :mod:`dctctrl.ocp.families`: the event- and time-scheduled command families it searches;
+* :mod:`dctctrl.ocp.robust`: the scenarios, the robust objective, the CMA-ES search and the
+  robust front (import it as ``from dctctrl.ocp import robust``).
 """
 
 from dctctrl.ocp.shooting import FORCE_WINDOWS, P_SCALE, HybridShooting, force_peaks

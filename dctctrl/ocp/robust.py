@@ -1,7 +1,7 @@
 """Robust design: a command family searched on a risk measure of the clonk over a scenario set.
 
-The problem. Choose the parameters ``theta`` of a command family (:mod:`dctctrl.families`)
-that minimise a risk measure (:class:`dctctrl.risk.RiskMeasure`) of the clonk [rad/s]
+The problem. Choose the parameters ``theta`` of a command family (:mod:`dctctrl.ocp.families`)
+that minimise a risk measure (:class:`dctctrl.ocp.risk.RiskMeasure`) of the clonk [rad/s]
 over ``S`` scenarios drawn from the parameter distribution (:mod:`dctctrl.spread`), on
 one evaluation of the model (by default the backlash model with damped contacts),
 subject to the ``time_quantile`` quantile of the engagement time over the scenarios
@@ -22,7 +22,8 @@ The scenarios are members ``first .. first + S - 1`` of the distribution's sampl
 The merit of a command is ``rho(clonk) + penalty * max(0, q_T / max_time - 1)`` where
 ``q_T`` is the time quantile; a scenario that fails (an event that never comes, a
 solver failure) counts as infeasible (:data:`FAILED_MERIT`). The search starts from the
-family's constant at the pressure of the bound, which meets it by construction.
+family's constant at the pressure of the bound, which meets it by construction, or, along a
+front, from the shorter bound's design where that is better (:func:`front`).
 """
 
 from __future__ import annotations
@@ -34,15 +35,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dctctrl import params as params_mod
-from dctctrl import risk as risk_mod
 from dctctrl import spread, sweep
 from dctctrl.errors import InputError
-from dctctrl.families import Family
+from dctctrl.ocp import risk as risk_mod
+from dctctrl.ocp.families import Family
 from dctctrl.profiles import Profile
 
 #: Members of the design scenarios (after the default verification sample ``0 .. 63``).
 DESIGN_FIRST = 64
-DESIGN_SCENARIOS = 16
+DESIGN_SCENARIOS = 12
 #: Merit of a command for which a scenario failed [rad/s]: worse than any clonk seen.
 FAILED_MERIT = 100.0
 #: Merit per unit relative excess of the time quantile over the bound [rad/s].
@@ -114,7 +115,7 @@ class RobustObjective:
         Bound on the ``time_quantile`` quantile of the engagement time over the scenarios [s].
     time_quantile : float
         [-], 0.9 by default.
-    risk : :class:`dctctrl.risk.RiskMeasure`
+    risk : :class:`dctctrl.ocp.risk.RiskMeasure`
     """
 
     max_time_s: float
@@ -266,7 +267,7 @@ def design(family: Family, objective: RobustObjective, evaluate, start, generati
             if _better(objective, ev, best):
                 best = ev
         history.append({"generation": g + 1, "evaluations": count, "best_merit": best.merit,
-                        "best_risk": best.risk, "best_time_quantile_s": best.time_quantile_s,
+                        "best_risk_rad_s": best.risk, "best_time_quantile_s": best.time_quantile_s,
                         "sigma": float(es.sigma)})
         if progress:
             progress(g + 1, int(generations), best)
@@ -316,23 +317,26 @@ class FrontPoint:
 
 
 def front(family_of, runner: ScenarioRunner, pressures_pa, risk: risk_mod.RiskMeasure | None = None,
-          time_quantile: float = 0.9, generations: int = 10, popsize: int | None = None, seed: int = 1,
+          time_quantile: float = 0.9, generations: int = 12, popsize: int | None = None, seed: int = 1,
           progress=None) -> list[FrontPoint]:
     """A robust optimum at the engagement-time bound of each constant pressure in ``pressures_pa`` [Pa].
 
     Each bound is the ``time_quantile`` quantile of the constant's engagement time over the
-    scenarios; the design starts from that constant (the family's :meth:`Family.constant`),
-    which meets its bound. ``family_of(bound_s)`` gives the family at a bound (the time
-    family's starts scale with it). ``progress(i, n, pressure_pa, generation, generations,
-    best)`` reports.
+    scenarios. Bounds are designed shortest first (highest pressure first), and each design
+    starts from the better of the family's constant at that pressure (which meets its bound
+    by construction) and the previous bound's optimum (which meets the longer bound too).
+    ``family_of(bound_s)`` gives the family at a bound (the time family's starts scale with
+    it). ``progress(i, n, pressure_pa, generation, generations, best)`` reports. The points
+    are returned in the order of ``pressures_pa``.
     """
     from dctctrl import profiles
 
     risk = risk or risk_mod.RiskMeasure()
     pressures = [float(p) for p in pressures_pa]
-    figures = runner([profiles.constant(p) for p in pressures])
-    points = []
-    for i, (p_pa, (c, t)) in enumerate(zip(pressures, figures)):
+    figures = dict(zip(pressures, runner([profiles.constant(p) for p in pressures])))
+    points, previous = {}, None
+    for i, p_pa in enumerate(sorted(pressures, reverse=True)):
+        c, t = figures[p_pa]
         scored = RobustObjective(1.0, time_quantile, risk).score(Evaluation(np.full(0, np.nan), c, t))
         if scored.failed:
             raise InputError(f"constant {p_pa / 1e6:g} MPa failed on {scored.failed} of the design scenarios: "
@@ -341,8 +345,16 @@ def front(family_of, runner: ScenarioRunner, pressures_pa, risk: risk_mod.RiskMe
         constant = objective.score(scored)
         fam = family_of(objective.max_time_s)
         evaluate = FamilyEvaluator(fam, runner)
+        start = fam.constant(p_pa)
+        if previous is not None:
+            candidates = [start, fam.clip(previous)]
+            scored_starts = [objective.score(Evaluation(th, np.asarray(cc), np.asarray(tt)))
+                             for th, (cc, tt) in zip(candidates, evaluate(candidates))]
+            if _better(objective, scored_starts[1], scored_starts[0]):
+                start = candidates[1]
         report = (lambda g, n, best, i=i, p_pa=p_pa: progress(i, len(pressures), p_pa, g, n, best)) if progress else None
-        d = design(fam, objective, evaluate, fam.constant(p_pa), generations=generations, popsize=popsize,
-                   seed=seed, progress=report)
-        points.append(FrontPoint(p_pa, constant, d))
-    return points
+        d = design(fam, objective, evaluate, start, generations=generations, popsize=popsize, seed=seed,
+                   progress=report)
+        points[p_pa] = FrontPoint(p_pa, constant, d)
+        previous = d.best.theta
+    return [points[p] for p in pressures]
