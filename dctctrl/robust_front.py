@@ -13,7 +13,8 @@ and writes:
   slower at the time quantile) and the share of members in which it is quieter than
   the constant of equal nominal engagement time;
 * ``front.csv`` -- the same figures, one row per point and evaluation;
-* ``history.csv`` -- the search, one row per point and generation;
+* ``history.csv`` -- the search, one row per point and generation; ``evaluations.csv`` -- every
+  command it ran, with its parameters and design-set figures;
 * ``profiles/<name>.toml`` -- every design, loadable by ``dctctrl simulate --profile``;
 * ``front.png`` -- mean clonk against the time quantile over the verification sample,
   designs beside constants, one panel per evaluation;
@@ -167,6 +168,14 @@ def write(p, points, plan: spread.Plan, figures: list[dict], settings: dict, tmp
     report.write_csv(tmp / "history.csv", HISTORY_HEADER,
                      [[point_name(pt), *[h[k] for k in HISTORY_HEADER[1:]]] for pt in points
                       for h in pt.design.history])
+    kinds = {pt.design.family.kind for pt in points}
+    names = (points[0].design.family.names if len(kinds) == 1
+             else [f"theta_{k + 1}" for k in range(points[0].design.family.dim)]) if points else []
+    report.write_csv(tmp / "evaluations.csv", ["name", "evaluation", *names, "merit", "risk_rad_s",
+                                               "clonk_mean_rad_s", "time_quantile_s", "failed"],
+                     [[point_name(pt), k, *ev.theta, ev.merit, ev.risk,
+                       float(np.mean(ev.clonk)) if not ev.failed else "", ev.time_quantile_s, ev.failed]
+                      for pt in points for k, ev in enumerate(pt.design.evaluated)])
     report.write_json(tmp / "front.json", data)
     plot_front(data, tmp / "front.png")
     (tmp / "report.md").write_text(markdown(data))

@@ -5,6 +5,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -194,3 +195,67 @@ def test_robust_optimize_writes_a_verified_front(tmp_path):
     assert prof.kind == "event_scheduled"
     for name in ("front.csv", "history.csv", "front.png", "report.md"):
         assert (out / name).stat().st_size > 0
+
+
+# ----------------------------------------------------------------------------- the shipped front
+
+SHIPPED = Path(__file__).resolve().parents[1] / "controllers" / "robust" / "reference"
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    from dctctrl import robust_front
+
+    return robust_front.read(SHIPPED / "front.json")
+
+
+def _runs(label, evaluation):
+    with open(SHIPPED / "verification" / "runs.csv") as fh:
+        return {int(r["member"]): r for r in csv.DictReader(fh) if r["label"] == label and r["evaluation"] == evaluation}
+
+
+def test_the_shipped_robust_front_is_current_and_its_figures_are_its_runs(shipped, reference):
+    """compare shows it; every reported statistic is that of the shipped per-member runs."""
+    from dctctrl import api
+
+    assert api.saved_robust_front(reference) is not None
+    assert shipped["scenarios"]["first"] >= shipped["verification_sample"]["n"]  # disjoint samples
+    for row in shipped["front"]:
+        for ev, f in row["verification"].items():
+            runs = _runs(row["name"], ev)
+            clonk = [float(r["clonk_max_rad_s"]) for r in runs.values()]
+            time_s = [float(r["engagement_time_s"]) for r in runs.values()]
+            assert len(runs) == f["members_ok"] == shipped["verification_sample"]["n"]
+            assert np.mean(clonk) == pytest.approx(f["clonk_mean_rad_s"], rel=1e-9)
+            assert np.quantile(clonk, 0.9) == pytest.approx(f["clonk_p90_rad_s"], rel=1e-9)
+            assert np.quantile(time_s, 0.9) == pytest.approx(f["time_p90_s"], rel=1e-9)
+            const = [float(r["clonk_max_rad_s"]) for r in _runs(f"constant_{row['at_constant_pa'] / 1e6:g}MPa",
+                                                                 ev).values()]
+            assert f["mean_ratio"] == pytest.approx(np.mean(clonk) / np.mean(const), rel=1e-9)
+
+
+@pytest.mark.slow
+def test_a_shipped_robust_design_resimulated_from_its_toml_reproduces_its_sample_figures(shipped, reference):
+    """The 5 MPa design from its TOML on the whole verification sample, without backlash and damped."""
+    from dctctrl import spread
+
+    row = next(r for r in shipped["front"] if r["name"] == "robust_5MPa")
+    prof = profiles.load_profile(SHIPPED / row["profile"])
+    dist = spread.load(spread.DEFAULT_SPREAD, reference)
+    members = dist.sample(shipped["verification_sample"]["n"], shipped["verification_sample"]["seed"])
+    for ev, rel in (("no-backlash", 1e-6), ("backlash-damped", 1e-3)):
+        from dctctrl.simulate import Options, Simulator
+
+        variant, fixed = spread.MODEL_VARIANTS[ev]
+        base = params.replace(reference, dict(fixed)) if fixed else reference
+        sim = Simulator(base, prof, variant, Options())
+        runs = _runs(row["name"], ev)
+        clonk, time_s = [], []
+        for m in members:
+            r = sim.run(chamfer=m.chamfer, params=dist.member_params(base, m), profile=prof)
+            clonk.append(r.clonk().max_rad_s)
+            time_s.append(r.engagement_time_s)
+            assert clonk[-1] == pytest.approx(float(runs[m.index]["clonk_max_rad_s"]), rel=rel)
+        f = row["verification"][ev]
+        assert np.mean(clonk) == pytest.approx(f["clonk_mean_rad_s"], rel=rel)
+        assert np.quantile(time_s, 0.9) == pytest.approx(f["time_p90_s"], rel=1e-6)

@@ -187,6 +187,8 @@ class Design:
         The warm start's.
     history : list of dict
         One row per generation: evaluations so far, best merit, best risk, its time quantile.
+    evaluated : list of Evaluation
+        Every command the search ran, in order (the start first).
     evaluations, runs : int
     wall_s, simulation_wall_s : float
         Wall time of the design and of its batches of engagements [s].
@@ -201,6 +203,7 @@ class Design:
     runs: int
     wall_s: float
     simulation_wall_s: float
+    evaluated: list = field(default_factory=list, repr=False)
 
     @property
     def profile(self) -> Profile:
@@ -257,10 +260,11 @@ def design(family: Family, objective: RobustObjective, evaluate, start, generati
                 for th, (c, t) in zip(thetas, evaluate(thetas))]
 
     first = batch([family.from_unit(x0)])[0]
-    best, history, count = first, [], 1
+    best, history, count, evaluated = first, [], 1, [first]
     for g in range(int(generations)):
         xs = es.ask()
         evs = batch([family.from_unit(x) for x in xs])
+        evaluated += evs
         count += len(evs)
         es.tell(xs, [ev.merit for ev in evs])
         for ev in evs:
@@ -273,7 +277,7 @@ def design(family: Family, objective: RobustObjective, evaluate, start, generati
             progress(g + 1, int(generations), best)
     sim = getattr(evaluate, "wall_s", math.nan) - sim0
     runs = getattr(evaluate, "runs", 0) - runs0
-    return Design(family, objective, best, first, history, count, runs, time.perf_counter() - t0, sim)
+    return Design(family, objective, best, first, history, count, runs, time.perf_counter() - t0, sim, evaluated)
 
 
 class FamilyEvaluator:
