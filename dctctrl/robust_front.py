@@ -240,7 +240,8 @@ def markdown(data: dict) -> str:
                                      f"{r['design']['wall_s']:.0f}", f"{r['design']['simulation_wall_s']:.0f}"]
                                     for r in data["front"]])
     return head + table + "\n![front](front.png)\n\n## The searches\n\n" + solves + "\nParameters: `front.json`; " \
-        "the search per generation: `history.csv`; every verification run: `verification/spread.csv`.\n"
+        "the search per generation: `history.csv`, every command it ran: `evaluations.csv`; every verification " \
+        "run: `verification/runs.csv` (member, engagement time, clonk; `verification/spread.csv` has every column).\n"
 
 
 def read(path: Path) -> dict:

@@ -259,3 +259,19 @@ def test_a_shipped_robust_design_resimulated_from_its_toml_reproduces_its_sample
         f = row["verification"][ev]
         assert np.mean(clonk) == pytest.approx(f["clonk_mean_rad_s"], rel=rel)
         assert np.quantile(time_s, 0.9) == pytest.approx(f["time_p90_s"], rel=1e-6)
+
+
+def test_compare_shows_the_robust_front_first(shipped, reference):
+    """Its designs are rows of kind robust, and the report opens with their verification table."""
+    from types import SimpleNamespace
+
+    from dctctrl import compare
+
+    found = [compare.OptimalProfile(r["name"], SHIPPED / r["profile"], True, "robust") for r in shipped["front"]]
+    plan = compare.make_plan(reference, found, quick=True)
+    robust_rows = [e for e in plan.entries if e.kind == "robust"]
+    assert [e.name for e in robust_rows] == [r["name"] for r in shipped["front"]]
+    text = compare.robust_section(SimpleNamespace(plan=SimpleNamespace(robust_front=shipped)))
+    assert text.startswith("## Robust design over the production spread")
+    for r in shipped["front"]:
+        assert f"| {r['name']} | backlash-damped |" in text
