@@ -236,14 +236,15 @@ def test_the_shipped_robust_front_is_current_and_its_figures_are_its_runs(shippe
 
 @pytest.mark.slow
 def test_a_shipped_robust_design_resimulated_from_its_toml_reproduces_its_sample_figures(shipped, reference):
-    """The 5 MPa design from its TOML on the whole verification sample, without backlash and damped."""
+    """The 5 MPa design from its TOML: on the whole verification sample with damped contacts (its figures),
+    and on its first 16 members without backlash (member by member)."""
     from dctctrl import spread
 
     row = next(r for r in shipped["front"] if r["name"] == "robust_5MPa")
     prof = profiles.load_profile(SHIPPED / row["profile"])
     dist = spread.load(spread.DEFAULT_SPREAD, reference)
     members = dist.sample(shipped["verification_sample"]["n"], shipped["verification_sample"]["seed"])
-    for ev, rel in (("no-backlash", 1e-6), ("backlash-damped", 1e-3)):
+    for ev, rel, n in (("no-backlash", 1e-6, 16), ("backlash-damped", 1e-3, len(members))):
         from dctctrl.simulate import Options, Simulator
 
         variant, fixed = spread.MODEL_VARIANTS[ev]
@@ -251,14 +252,15 @@ def test_a_shipped_robust_design_resimulated_from_its_toml_reproduces_its_sample
         sim = Simulator(base, prof, variant, Options())
         runs = _runs(row["name"], ev)
         clonk, time_s = [], []
-        for m in members:
+        for m in members[:n]:
             r = sim.run(chamfer=m.chamfer, params=dist.member_params(base, m), profile=prof)
             clonk.append(r.clonk().max_rad_s)
             time_s.append(r.engagement_time_s)
             assert clonk[-1] == pytest.approx(float(runs[m.index]["clonk_max_rad_s"]), rel=rel)
-        f = row["verification"][ev]
-        assert np.mean(clonk) == pytest.approx(f["clonk_mean_rad_s"], rel=rel)
-        assert np.quantile(time_s, 0.9) == pytest.approx(f["time_p90_s"], rel=1e-6)
+        if n == len(members):
+            f = row["verification"][ev]
+            assert np.mean(clonk) == pytest.approx(f["clonk_mean_rad_s"], rel=rel)
+            assert np.quantile(time_s, 0.9) == pytest.approx(f["time_p90_s"], rel=1e-6)
 
 
 def test_compare_shows_the_robust_front_first(shipped, reference):

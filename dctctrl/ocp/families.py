@@ -11,8 +11,11 @@ of the family. Both families share the phases of an engagement:
 * ``p_dog`` [Pa]: the pressure the sleeve meets the dog teeth with, and holds.
 
 Each change of level is a ramp at the regulator's rate limit ``actuator.p_rate_max``
-(times the family's ``ramp`` fraction for the release), so that every command
-the design returns is one the line-pressure regulator follows.
+(times the family's ``ramp`` fraction for the release). In the time family the ramps never
+overlap, so its commands stay within the rate limit. In the event family a segment that
+starts before the previous segment's ramp has ended starts from its own first knot, so the
+command jumps there (an event-scheduled segment's knots are fixed when it is defined, not
+when it starts): the designs say so where it happens (docs/robust.md).
 
 * :class:`EventFamily` starts each phase on an event a transmission controller senses
   (:class:`dctctrl.profiles.EventScheduled`): the fork position before cone contact, the
