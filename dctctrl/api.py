@@ -806,7 +806,8 @@ def robust_optimize(model=None, *, at=ROBUST_PRESSURES_PA, design: str = "backla
                 "generations": generations, "popsize": popsize, "search": "CMA-ES (cma)"}
     with report.results_folder(out) as tmp:
         plan, rows, study = robust_front.verify(p, points, dist, tmp / "verification", n=verify_n, seed=seed,
-                                                evaluations=verify_evaluations, workers=workers,
+                                                evaluations=verify_evaluations,
+                                                workers=None if scheduler else workers,
                                                 scheduler=scheduler, compiled=compiled, progress=progress)
         figures = robust_front.verification_figures(points, plan, rows, study)
         data = robust_front.write(p, points, plan, figures, settings, tmp, rows)

@@ -845,7 +845,8 @@ def _execute(cases, header, finish, ids, out, table_path, engine, progress, desc
         bar.close()
         table.close()
         engine.abort()
-        kept = len(resumed) + sum(r["status"] == "ok" for r in new_rows)
+        # counted on disk, not in new_rows: the interrupt may land between a row's write and its bookkeeping
+        kept = len(_done_ids(table_path, ids))
         where = f"{kept} of {total} runs are kept in {table_path}; run the same command again to resume"
         if isinstance(exc, KeyboardInterrupt):
             raise SweepStopped(f"interrupted: {where}", 130, kept, total) from None
