@@ -98,9 +98,14 @@ class Family:
     def profile(self, theta, source: str = "<robust design>") -> Profile:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def constant(self, p_pa: float) -> np.ndarray:  # pragma: no cover - abstract
-        """The parameters whose command is (closest to) the constant ``p_pa`` [Pa]."""
-        raise NotImplementedError
+    def constant(self, p_pa: float) -> np.ndarray:
+        """The parameters whose command is the constant ``p_pa`` [Pa]: every pressure at ``p_pa``, the release
+        ramp at the full rate limit, the thresholds and times mid-range (they change nothing then)."""
+        theta = 0.5 * (np.asarray(self.lower) + np.asarray(self.upper))
+        for n in PRESSURE_NAMES:
+            theta[self.names.index(n)] = p_pa
+        theta[self.names.index("ramp")] = 1.0
+        return self.clip(theta)
 
 
 PRESSURE_NAMES = ("p_fill", "p_cone", "p_release", "p_dog")
@@ -146,14 +151,6 @@ class EventFamily(Family):
         return profiles.from_dict({"kind": "event_scheduled", "sample_period": SAMPLE_PERIOD_S,
                                    "delay_samples": DELAY_SAMPLES, "segments": segs}, source=source)
 
-    def constant(self, p_pa: float) -> np.ndarray:
-        mid = 0.5 * (np.asarray(self.lower) + np.asarray(self.upper))
-        theta = mid.copy()
-        for n in PRESSURE_NAMES:
-            theta[self.names.index(n)] = p_pa
-        theta[self.names.index("ramp")] = 1.0
-        return self.clip(theta)
-
 
 @dataclass(frozen=True)
 class TimeFamily(Family):
@@ -184,13 +181,6 @@ class TimeFamily(Family):
         t5 = max(d["t_dog"], t4 + MIN_RAMP_S)
         t6 = t5 + self.ramp_s(r, g)
         return profiles.piecewise_linear([0.0, t1, t2, t3, t4, t5, t6], [f, f, c, c, r, r, g], source=source)
-
-    def constant(self, p_pa: float) -> np.ndarray:
-        theta = 0.5 * (np.asarray(self.lower) + np.asarray(self.upper))
-        for n in PRESSURE_NAMES:
-            theta[self.names.index(n)] = p_pa
-        theta[self.names.index("ramp")] = 1.0
-        return self.clip(theta)
 
 
 def family(kind: str, p: PowertrainParams, horizon_s: float) -> Family:

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -73,6 +74,7 @@ class Scenarios:
     seed: int = spread.DEFAULT_SEED
     compiled: bool = False
     members: tuple = field(init=False, repr=False)
+    model_toml: str = field(init=False, repr=False)
 
     def __post_init__(self):
         if self.evaluation not in spread.MODEL_VARIANTS:
@@ -80,13 +82,14 @@ class Scenarios:
         if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 2:
             raise InputError(f"--scenarios {self.n!r}: a robust design needs at least 2 scenarios")
         object.__setattr__(self, "members", tuple(self.distribution.sample(self.n, self.seed, self.first)))
+        # the workers rebuild the model from this text; read once, not for every batch
+        object.__setattr__(self, "model_toml", Path(self.params.source).read_text(encoding="utf-8"))
 
     def plan(self, named: list[tuple[str, Profile]]) -> spread.Plan:
         """The spread plan that runs every named command on every scenario (no baselines)."""
         items = tuple(spread.Item(name, prof) for name, prof in named)
-        text = open(self.params.source, encoding="utf-8").read()
         return spread.Plan(self.params, self.distribution, items, (self.evaluation,), self.members, self.seed,
-                           compiled=self.compiled, model_toml=text)
+                           compiled=self.compiled, model_toml=self.model_toml)
 
 
 @dataclass
