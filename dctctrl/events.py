@@ -25,6 +25,10 @@ import numpy as np
 from scipy.optimize import brentq
 
 
+#: A breakpoint this close to a grid sample [s] is that sample (the grid is ``t0 + k dt_out`` in floating point).
+BREAK_ON_GRID_S = 1e-13
+
+
 @dataclass
 class Chunk:
     """One integrated chunk of a stage.
@@ -137,17 +141,25 @@ def integrate_chunk(fns, x, params, t: float, t_stop: float, grid: OutputGrid, l
     tg = t + grid.dt_out * np.arange(1, nb + 1)
     brk = grid.next_break(t)
     k = int(np.searchsorted(tg, brk)) if brk is not None and brk < tg[-1] - 1e-15 else nb
-    # a stage without guards takes its whole horizon as one chunk (the engaged stage: the
-    # post-lockup window), so its grid stops at the breakpoint instead of running past it
-    if k == 0 and not fns.has_guards:
-        X, Q = np.empty((x.size, 0)), np.empty((3, 0))
-    else:
-        X, Q = fns.integ.grid(x, p_t, nb if fns.has_guards else k)
-    if k < nb:
-        # stop the chunk exactly at a profile breakpoint
-        xb, qb = fns.integ.advance(x, p_t, brk - t)
-        X, Q = np.column_stack([X[:, :k], xb]), np.column_stack([Q[:, :k], qb])
+    if k < nb and abs(tg[k] - brk) <= BREAK_ON_GRID_S:
+        # the breakpoint is a grid sample (a whole number of samples from the chunk start)
+        X, Q = fns.integ.grid(x, p_t, k + 1)
         tg = np.concatenate([tg[:k], [brk]])
+    elif k < nb:
+        # stop the chunk exactly at a profile breakpoint: the grid samples before it, then
+        # one hop from the last of them (integrating the whole chunk and then again from
+        # its start to the breakpoint would cost three times the span)
+        if k:
+            X, Q = fns.integ.grid(x, p_t, k)
+            x_last, t_last, q_last = X[:, -1], tg[k - 1], Q[:, -1]
+        else:
+            X, Q = np.empty((x.size, 0)), np.empty((3, 0))
+            x_last, t_last, q_last = x, t, np.zeros(3)
+        xb, qb = fns.integ.advance(x_last, np.concatenate([params, [t_last]]), brk - t_last)
+        X, Q = np.column_stack([X, xb]), np.column_stack([Q, q_last + qb])
+        tg = np.concatenate([tg[:k], [brk]])
+    else:
+        X, Q = fns.integ.grid(x, p_t, nb)
     fired = None
     if fns.has_guards:
         G = fns.g_batch(np.column_stack([x, X]), params, np.concatenate([[0.0], tg - t]), t)

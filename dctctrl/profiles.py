@@ -635,6 +635,12 @@ class Segment:
         Knot times since the segment's start [s]: the first is 0, strictly increasing.
     pressures : tuple of float
         Line pressure at each knot [Pa]; linear between them, the last held.
+    rate : float
+        0 (default): the segment starts at its first knot, so the command jumps there if
+        the command before it had another value. Positive [Pa/s]: the segment starts from
+        the command's value at its start and ramps at this rate to ``pressures[0]``; its
+        knots follow the ramp (the command stays continuous, for a regulator with a rate
+        limit, whatever the segment before it was doing when the event came).
     """
 
     start: str
@@ -642,17 +648,33 @@ class Segment:
     threshold: float
     times: tuple
     pressures: tuple
+    rate: float = 0.0
 
     def describe(self) -> str:
         if self.start == COMMAND_START:
             return "at the command"
         unit = SENSED_SIGNALS[self.start][1]
-        return f"when {self.start} is {self.direction} {self.threshold:g} {unit}"
+        ramp = f", ramping from the command at {self.rate / 1e6:g} MPa/s" if self.rate else ""
+        return f"when {self.start} is {self.direction} {self.threshold:g} {unit}{ramp}"
+
+    def pieces(self, p_now: float) -> list:
+        """``(time since the start [s], pressure [Pa], slope [Pa/s])`` of each piece, the command being
+        ``p_now`` [Pa] at the start: the ramp first when :attr:`rate` is set (zero width if none is needed)."""
+        knots = _linear_segments(self)
+        if not self.rate:
+            return knots
+        p0 = self.pressures[0]
+        d = abs(p0 - p_now) / self.rate
+        if d == 0.0:
+            return [(0.0, p0, 0.0)] + knots
+        return [(0.0, p_now, math.copysign(self.rate, p0 - p_now))] + [(t + d, p, g) for t, p, g in knots]
 
     def to_dict(self) -> dict:
         out: dict[str, Any] = {"start": self.start}
         if self.start != COMMAND_START:
             out[self.direction] = self.threshold
+        if self.rate:
+            out["rate"] = self.rate
         return {**out, "times": list(self.times), "pressures": list(self.pressures)}
 
 
@@ -714,13 +736,20 @@ class EventScheduled(Profile):
         """:meth:`values` with the segments started at ``starts`` [s] (None: not yet).
 
         Knots of a segment that lie at or after the start of the next one are cut
-        there (zero width), so the starts stay sorted and the structure is fixed.
+        there (zero width), so the starts stay sorted and the structure is fixed. A
+        segment with a :attr:`Segment.rate` ramps from the command's value just before
+        its start (the left limit, whatever started there).
         """
         S, P, G = [], [], []
         for k, (seg, s0) in enumerate(zip(self.segments, starts)):
             s0 = NOT_YET_S if s0 is None else float(s0)
             nxt = starts[k + 1] if k + 1 < len(starts) and starts[k + 1] is not None else math.inf
-            for tj, pj, gj in _linear_segments(seg):
+            if s0 < NOT_YET_S and seg.rate:
+                i = max([j for j in range(len(S)) if S[j] < s0], default=0)  # the piece just before s0
+                p_now = P[i] + G[i] * (s0 - S[i]) if G[i] and S[i] < s0 else P[i]
+            else:
+                p_now = seg.pressures[0]
+            for tj, pj, gj in seg.pieces(p_now):
                 S.append(min(s0 + tj, nxt) if s0 < NOT_YET_S else NOT_YET_S)
                 P.append(pj)
                 G.append(gj)
@@ -733,7 +762,8 @@ class EventScheduled(Profile):
     def scaled(self, factor: float) -> "EventScheduled":
         if not (math.isfinite(factor) and factor > 0):
             raise InputError(f"{self.source}: pressure scale factor must be positive and finite, got {factor!r}")
-        segs = tuple(replace(g, pressures=tuple(p * factor for p in g.pressures)) for g in self.segments)
+        segs = tuple(replace(g, pressures=tuple(p * factor for p in g.pressures), rate=g.rate * factor)
+                     for g in self.segments)
         return replace(self, segments=segs)
 
     def describe(self) -> str:
@@ -751,6 +781,8 @@ class EventScheduled(Profile):
             lines += ["", "[[profile.segments]]", f'start = "{g.start}"']
             if g.start != COMMAND_START:
                 lines.append(f"{g.direction} = {g.threshold!r}  # {SENSED_SIGNALS[g.start][1]}")
+            if g.rate:
+                lines.append(f"rate = {g.rate!r}  # Pa/s, from the command's value at the start")
             lines.append(f"times = [{', '.join(repr(x) for x in g.times)}]  # s")
             lines.append(f"pressures = [{', '.join(repr(x) for x in g.pressures)}]  # Pa")
         return "\n".join(lines) + "\n"
@@ -766,7 +798,7 @@ def _segment(data: Any, k: int, src: str) -> Segment:
     if start not in allowed:
         raise InputError(f"{where}.start = {start!r} must be {' or '.join(repr(a) for a in allowed)}"
                          + (" (the first segment starts at the command)" if k == 0 else ""))
-    keys = {"start", "times", "pressures"} | ({"above", "below"} if start != COMMAND_START else set())
+    keys = {"start", "times", "pressures"} | ({"above", "below", "rate"} if start != COMMAND_START else set())
     for key in data:
         if key not in keys:
             raise InputError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(keys))})")
@@ -794,7 +826,12 @@ def _segment(data: Any, k: int, src: str) -> Segment:
     pressures = tuple(_check_pressure(v, f"{where}.pressures[{i}]")
                       for i, v in enumerate(_check_list(data["pressures"], f"{where}.pressures", "Pa")))
     _check_knots(_Knots(times, pressures, where), "the segment", linear=True)
-    return Segment(start, direction, threshold, times, pressures)
+    rate = data.get("rate", 0.0)
+    if "rate" in data and (isinstance(rate, bool) or not isinstance(rate, numbers.Real)
+                           or not (math.isfinite(rate) and rate > 0)):
+        raise InputError(f"{where}.rate = {rate!r} must be a positive number [Pa/s] (the ramp from the "
+                         "command's value at the segment's start)")
+    return Segment(start, direction, threshold, times, pressures, float(rate))
 
 
 @dataclass(frozen=True)

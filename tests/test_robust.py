@@ -5,6 +5,7 @@ import json
 import math
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -122,15 +123,28 @@ def test_family_commands_are_within_the_regulator_limits(kind, reference):
     assert len(shapes) == 1  # one build runs the whole family
 
 
-def test_event_family_segments_ramp_at_the_rate_limit(reference):
+def _realised(prof, starts):
+    """The event-scheduled command's pieces ``(start [s], pressure [Pa], slope [Pa/s])`` for segment ``starts``."""
+    v = prof.realised_values(starts)
+    n = len(v) // 3
+    return v[:n], v[n:2 * n], v[2 * n:]
+
+
+@pytest.mark.parametrize("starts_ms", [(0, 2, 40, 45), (0, 2, 3, 3.5), (0, 1, 1, 1)])
+def test_event_family_commands_are_continuous_and_rate_limited_however_the_events_fall(reference, starts_ms):
+    """Each segment ramps from the command's value when its event comes, also in the middle of the ramp before
+    it (the events 1 ms apart while the ramps take several) or at the same sample."""
     fam = families.EventFamily.of(reference)
-    prof = fam.profile(fam.clip([8e6, 2e-3, 4e6, 5.0, 1e6, 0.5, 5e-3, 2e6]))
+    prof = fam.profile(fam.clip([8e6, 2e-3, 10e6, 5.0, 1e6, 0.5, 5e-3, 6e6]))
     rate = reference.actuator.p_rate_max
-    for seg in prof.segments[1:]:
-        (t0, t1), (p0, p1) = seg.times, seg.pressures
-        assert abs(p1 - p0) / (t1 - t0) <= rate * (1 + 1e-9)
-    assert prof.segments[2].pressures == (4e6, 1e6)
-    assert (prof.segments[2].times[1] - prof.segments[2].times[0]) == pytest.approx(3e6 / (0.5 * rate))
+    S, P, G = _realised(prof, [1e-3 * s for s in starts_ms])
+    assert np.all(np.diff(S) >= 0) and np.all(np.abs(G) <= rate * (1 + 1e-9))
+    live = [k for k in range(len(S)) if k == len(S) - 1 or S[k + 1] > S[k]]  # pieces of nonzero width
+    for j, k in zip(live, live[1:]):  # each ends where the next begins
+        assert P[k] == pytest.approx(P[j] + G[j] * (S[k] - S[j]), rel=1e-12), (k, S[k])
+    assert (P[live[-1]], G[live[-1]]) == (6e6, 0.0)  # the dog-teeth pressure, reached and held
+    assert 0.5 * rate in np.abs(G)  # the release ramp at half the rate limit, from wherever the command was
+    assert profiles.from_dict(tomllib.loads(prof.to_toml())["profile"]) == prof  # the rates written and read
 
 
 @pytest.mark.parametrize("kind", ["event", "time"])

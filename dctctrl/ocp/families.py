@@ -11,11 +11,10 @@ of the family. Both families share the phases of an engagement:
 * ``p_dog`` [Pa]: the pressure the sleeve meets the dog teeth with, and holds.
 
 Each change of level is a ramp at the regulator's rate limit ``actuator.p_rate_max``
-(times the family's ``ramp`` fraction for the release). In the time family the ramps never
-overlap, so its commands stay within the rate limit. In the event family a segment that
-starts before the previous segment's ramp has ended starts from its own first knot, so the
-command jumps there (an event-scheduled segment's knots are fixed when it is defined, not
-when it starts): the designs say so where it happens (docs/robust.md).
+(times the family's ``ramp`` fraction for the release), so every command of either family
+is continuous and within the rate limit. In the time family the ramps never overlap; in the
+event family each segment ramps from the command's value when its event comes
+(:attr:`dctctrl.profiles.Segment.rate`), also when the ramp before it has not ended.
 
 * :class:`EventFamily` starts each phase on an event a transmission controller senses
   (:class:`dctctrl.profiles.EventScheduled`): the fork position before cone contact, the
@@ -141,13 +140,12 @@ class EventFamily(Family):
     def profile(self, theta, source: str = "<robust design>") -> Profile:
         d = self.as_dict(theta)
         f, c, r, g = d["p_fill"], d["p_cone"], d["p_release"], d["p_dog"]
+        R = self.rate_pa_s
         segs = [{"start": "command", "times": [0.0, MIN_RAMP_S], "pressures": [f, f]},
-                {"start": "fork_position", "above": d["x_cone"], "times": [0.0, self.ramp_s(f, c)],
-                 "pressures": [f, c]},
-                {"start": "slip", "below": d["slip_release"], "times": [0.0, self.ramp_s(c, r, d["ramp"])],
-                 "pressures": [c, r]},
-                {"start": "fork_position", "above": d["x_dog"], "times": [0.0, self.ramp_s(r, g)],
-                 "pressures": [r, g]}]
+                {"start": "fork_position", "above": d["x_cone"], "rate": R, "times": [0.0], "pressures": [c]},
+                {"start": "slip", "below": d["slip_release"], "rate": d["ramp"] * R, "times": [0.0],
+                 "pressures": [r]},
+                {"start": "fork_position", "above": d["x_dog"], "rate": R, "times": [0.0], "pressures": [g]}]
         return profiles.from_dict({"kind": "event_scheduled", "sample_period": SAMPLE_PERIOD_S,
                                    "delay_samples": DELAY_SAMPLES, "segments": segs}, source=source)
 
