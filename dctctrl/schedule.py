@@ -5,23 +5,9 @@ its sensors (:data:`dctctrl.profiles.SENSED_SIGNALS`: the shift-fork position, t
 slip between the two speed sensors, the line pressure); once the signal of the next
 pending segment is at or beyond its threshold, that segment starts ``delay_samples``
 periods later (the time to act on a sample). A :class:`Detector` is that controller
-for one run of an :class:`~dctctrl.profiles.EventScheduled` command: the simulator
-stops its integration at a sample instant, reads the signal from the stage's outputs
-there and hands it to :meth:`Detector.observe`.
-
-Stopping at every sample would restart the integrator every period (CVODES starts
-again at first order with a small step, which doubled the cost of the stages before
-lock-up). So the detector screens: the simulator integrates a chunk as if no segment
-were pending, and :meth:`Detector.screen` reads the pending signal on the chunk's
-output grid (every ``dt_out``) and names the first sample instant at which the signal
-may be at or beyond the threshold: its value interpolated between the grid samples
-either side, widened by their difference and by the second differences there (a bound
-on the interpolation error for a signal that does not oscillate within two grid
-periods: the model's band ends at 5 kHz, the grid is 100 kHz). The simulator then
-re-integrates the chunk to stop at that instant and reads the signal exactly. A sample
-the screen passes over is one whose reading could not have started the segment, so
-the detections are those of stopping at every sample (``screen=False``, the reference
-the tests compare with).
+for one run of an :class:`~dctctrl.profiles.EventScheduled` command; the simulator
+stops its integration at every sample instant while a segment is pending, reads the
+signal from the stage's outputs, and hands it to :meth:`Detector.observe`.
 
 Time: the command's own clock reads ``t - command_delay`` (``actuator.command_delay``,
 the executed command's lag behind its schedule), so the controller samples at the
@@ -48,8 +34,6 @@ class Detector:
     profile : EventScheduled
     command_delay : float
         ``actuator.command_delay`` [s]: the controller's clock is this far behind the physical time.
-    screen : bool
-        Stop only at the samples :meth:`screen` names (default), or at every sample.
 
     Attributes
     ----------
@@ -64,9 +48,6 @@ class Detector:
 
     profile: EventScheduled
     command_delay: float = 0.0
-    screen: bool = True
-    #: the sample instant [s] the integration stops at for an exact reading (screened runs), or None
-    stop: float | None = field(init=False, default=None)
     starts: list = field(init=False)
     log: list = field(init=False, default_factory=list)
     #: the lowest and highest value each segment's signal was sampled at, for the message of an event never seen
@@ -103,61 +84,11 @@ class Detector:
         return k >= 0 and abs(self.command_delay + k * Ts - t) < 1e-9
 
     def breaks(self, t: float) -> tuple:
-        """Physical times after ``t`` where the integration must stop: the command's knots and the sample
-        to read (the next one, or the one :meth:`screen` named)."""
+        """Physical times after ``t`` where the integration must stop: the command's knots, the next sample."""
         out = {s + self.command_delay for s in self.profile.breakpoints_at(self.starts)}
-        if self.pending is not None and not self.screen:
+        if self.pending is not None:
             out.add(self.next_sample(t))
-        elif self.pending is not None and self.stop is not None:
-            out.add(self.stop)
         return tuple(sorted(b for b in out if b > t + 1e-15))
-
-    def reads(self, t: float) -> bool:
-        """Whether the controller reads its sensor at ``t`` [s], the end of a chunk."""
-        if self.pending is None:
-            return False
-        return self.is_sample(t) if not self.screen else self.stop is not None and abs(t - self.stop) < 1e-9
-
-    def screen_chunk(self, T: np.ndarray, S: np.ndarray) -> float | None:
-        """The first sample instant in ``(T[0], T[-1]]`` whose reading may start the pending segment.
-
-        Parameters
-        ----------
-        T : (n,) array
-            The chunk's start and its output samples [s], increasing.
-        S : (n,) array
-            The pending segment's signal there (:attr:`signal`, in its SI unit).
-
-        Returns
-        -------
-        float or None
-            That instant [s] (physical time), or None when no sample of the chunk can
-            reach the threshold. Sets :attr:`stop` to it.
-        """
-        self.stop = None
-        k = self.pending
-        if k is None or not self.screen or len(T) < 2 or T[-1] <= T[0]:
-            return None
-        seg, Ts = self.profile.segments[k], self.profile.sample_period
-        first = self.next_sample(T[0])
-        n = int(np.floor((T[-1] + 1e-9 - first) / Ts)) + 1
-        if n <= 0:
-            return None
-        ts = first + Ts * np.arange(n)
-        j = np.clip(np.searchsorted(T, ts, side="right") - 1, 0, len(T) - 2)
-        d1 = np.diff(S)
-        d2 = np.abs(np.diff(S, 2)) if len(S) > 2 else np.zeros(1)
-        curv = np.maximum(d2[np.clip(j - 1, 0, len(d2) - 1)], d2[np.clip(j, 0, len(d2) - 1)])
-        w = (ts - T[j]) / (T[j + 1] - T[j])
-        v = S[j] + w * d1[j]
-        margin = np.abs(d1[j]) + curv + 1e-9 * (abs(seg.threshold) + np.abs(v))
-        lo, hi = self.extremes.get(k, (float(v.min()), float(v.max())))
-        self.extremes[k] = (min(lo, float(v.min())), max(hi, float(v.max())))
-        may = v + margin >= seg.threshold if seg.direction == "above" else v - margin <= seg.threshold
-        if not may.any():
-            return None
-        self.stop = float(ts[np.argmax(may)])
-        return self.stop
 
     def observe(self, t: float, value: float) -> bool:
         """The controller's sample at ``t`` [s] read ``value`` of :attr:`signal`; True when a segment starts."""
@@ -168,7 +99,6 @@ class Detector:
         lo, hi = self.extremes.get(k, (value, value))
         self.extremes[k] = (min(lo, value), max(hi, value))
         hit = value >= seg.threshold if seg.direction == "above" else value <= seg.threshold
-        self.stop = None
         if not hit:
             return False
         Ts = self.profile.sample_period

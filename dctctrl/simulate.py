@@ -68,10 +68,6 @@ class Options:
         indicators, outputs) as C compiled once per machine (:func:`dctctrl.integrators.compiled`);
         same results, about 2x faster runs, after 15-20 s of compiling the first time a model
         variant is simulated on a machine (the profile's values are parameters, not code).
-    screen_samples : an event-scheduled command's controller samples are read where the
-        output grid says a reading may start a segment (default), or at every sample
-        (False: the reference, which restarts the integrator every sample period); the
-        detections are the same (:class:`dctctrl.schedule.Detector`).
     """
 
     rtol: float = 1e-8
@@ -87,7 +83,6 @@ class Options:
     zeno_window: float = 1e-6
     compiled: bool = False
     engaged: str = "cvodes"
-    screen_samples: bool = True
 
     def __post_init__(self):
         if self.engaged not in ENGAGED_METHODS:
@@ -539,7 +534,7 @@ class Simulator:
         for each in self.stages.values():
             each.integ.reset()
         delay = params.actuator.command_delay
-        detector = Detector(profile, delay, self.opts.screen_samples) if isinstance(profile, EventScheduled) else None
+        detector = Detector(profile, delay) if isinstance(profile, EventScheduled) else None
         q = profile.values() if detector is None else detector.values()
         base = self.table.vector_of(params)
         run = _Run(self.table.initial, self._initial_state(params, base),
@@ -563,16 +558,6 @@ class Simulator:
                 raise SolverError(f"integration failed in stage {run.stage} after t = {run.t:.6f} s "
                                   f"({str(exc).splitlines()[0]}); try a looser --rtol/--atol or a smoother "
                                   "pressure profile") from None
-            if detector is not None and detector.screen and detector.pending is not None and detector.stop is None:
-                T = np.concatenate([[run.t], chunk.t])
-                S = fns.outputs(np.column_stack([run.x, chunk.X]), pv, T - chunk.t0, chunk.t0)[
-                    fns.out_names.index(detector.signal)]
-                ts = detector.screen_chunk(T, S)
-                if ts is not None and (ts < chunk.t[-1] - 1e-9 or chunk.guard is not None):
-                    # a sample inside the chunk may start a segment: integrate again, to stop there
-                    loop[run.stage]["loop_wall_s"] += time.perf_counter() - w0
-                    loop[run.stage]["loop_cpu_s"] += time.process_time() - c0
-                    continue
             recorder.add(fns, chunk.X, pv, chunk.t, chunk.t0)
             loop[run.stage]["loop_wall_s"] += time.perf_counter() - w0
             loop[run.stage]["loop_cpu_s"] += time.process_time() - c0
@@ -582,7 +567,7 @@ class Simulator:
                 self._switch(run, chunk.guard, q, audit)
                 fns = self.stages[run.stage]
                 recorder.add(fns, run.x.reshape(-1, 1), np.concatenate([run.params, q]), np.array([run.t]), run.t)
-            if detector is not None and detector.reads(run.t):
+            if detector is not None and detector.pending is not None and detector.is_sample(run.t):
                 pv = np.concatenate([run.params, q])
                 value = fns.outputs(run.x.reshape(-1, 1), pv, np.zeros(1), run.t)[fns.out_names.index(
                     detector.signal), 0]

@@ -16,8 +16,13 @@ def test_refined_propshaft_keeps_total_inertia_and_compliance():
 
 
 @pytest.mark.slow
-def test_quick_benchmark_reports_every_field():
-    res = bench.run(params.reference(), quick=True, progress=lambda msg: None)
+def test_quick_benchmark_with_a_full_run_reports_every_field(monkeypatch):
+    """One quick benchmark run (each takes about a minute): every field of the summary, the full-run path of
+    the paper's method with a fast stand-in for it so that it fits in a test, and the engaged stage by both
+    methods (which the benchmark includes)."""
+    monkeypatch.setitem(bench.PAPER, "no-backlash", bench.Scipy("LSODA", rtol=1e-6, atol=1e-8))
+    monkeypatch.setitem(bench.REFERENCE_RTOL, "no-backlash", 1e-10)
+    res = bench.run(params.reference(), quick=True, progress=lambda msg: None, full_paper=True)
     s = res["summary"]
     key = "no-backlash@10MPa"
     for field in ("speedup_vs_paper_method", "speedup_vs_best_scipy", "realtime_factor", "accuracy"):
@@ -33,11 +38,27 @@ def test_quick_benchmark_reports_every_field():
     # the limit is the step count at the measured cost: the integrator alone is never slower than the run
     assert lim["integrator_only_s"] <= ours["wall_s"] and lim["rt_limit"] >= s["realtime_factor"][key]
     assert any(r["method"].startswith("limit:") for r in res["rows"] if r["case"] == key)
-    # over its timed window the paper's max-step-bound RK45 is accurate, and so are we, against rtol 1e-12
+    # over its timed window the paper's max-step-bound RK45 is accurate, and so are we
     win = s["accuracy_paper_window"][key]
     assert 0 < win["paper_window_state_rel"] < 1e-6 and 0 < win["dctctrl_window_state_rel"] < 1e-6
-    assert s["paper_method_basis"][key].startswith("extrapolated")  # quick mode: no full run of the paper's method
     assert s["reuse"]["build_s"] > 0 and len(s["reuse"]["run_s"]) == 3
+    # the full run: LSODA at rtol 1e-6 is less accurate than our loosest level, so that level is the comparison
+    eq = s["paper_equal_accuracy"][key]
+    assert s["paper_method_basis"][key].startswith("measured full run")
+    assert eq["dctctrl"]["rtol"] == bench.LADDER[0] and bench._as_accurate(eq["dctctrl"]["accuracy"], eq["paper"])
+    assert s["speedup_vs_paper_method"][key] > 0
+    assert any(r["method"].endswith("(full run)") for r in res["rows"])
+    # the engaged stage, exact against CVODES
+    engaged = s["engaged_stage"]
+    rows = {(r["case"], r["method"]): r for r in engaged["rows"]}
+    for case in ("no-backlash@10MPa", "backlash-damped@10MPa"):
+        cv, ex = rows[(case, "engaged cvodes")], rows[(case, "engaged exact")]
+        for r in (cv, ex):
+            assert r["pre_lockup_wall_s"] > 0 and r["engaged_wall_s"] > 0 and r["realtime_factor"] > 0
+        assert ex["engaged_speedup"] == cv["engaged_wall_s"] / ex["engaged_wall_s"]
+        assert engaged["equality"]["single_run"][case]["engagement_time_rel"] == 0.0
+    assert rows[("backlash-damped@10MPa", "engaged exact")]["events"] > 0
+    assert abs(engaged["equality"]["single_run"]["no-backlash@10MPa@rtol1e-10"]["clonk_rel"]) < 1e-5
 
 
 def test_limit_is_steps_times_cost_per_step():
@@ -63,30 +84,3 @@ def test_equal_accuracy_finds_the_loosest_tolerance_as_accurate_as_a_target():
     assert not bench._as_accurate(bench._accuracy(loose, ref), target)  # the default is not that accurate
 
 
-@pytest.mark.slow
-def test_full_run_comparison_reports_the_equal_accuracy_speedup(monkeypatch):
-    """The full-run path, with a fast stand-in for the paper's method so that it fits in a test."""
-    monkeypatch.setitem(bench.PAPER, "no-backlash", bench.Scipy("LSODA", rtol=1e-6, atol=1e-8))
-    monkeypatch.setitem(bench.REFERENCE_RTOL, "no-backlash", 1e-10)
-    res = bench.run(params.reference(), quick=True, progress=lambda msg: None, full_paper=True)
-    s, key = res["summary"], "no-backlash@10MPa"
-    eq = s["paper_equal_accuracy"][key]
-    assert s["paper_method_basis"][key].startswith("measured full run")
-    # LSODA at rtol 1e-6 is less accurate than our loosest level: that level is the comparison
-    assert eq["dctctrl"]["rtol"] == bench.LADDER[0] and bench._as_accurate(eq["dctctrl"]["accuracy"], eq["paper"])
-    assert s["speedup_vs_paper_method"][key] > 0
-    assert any(r["method"].endswith("(full run)") for r in res["rows"])
-
-
-@pytest.mark.slow
-def test_engaged_stage_benchmark_reports_both_methods():
-    res = bench.engaged_stage(quick=True, progress=lambda msg: None)
-    rows = {(r["case"], r["method"]): r for r in res["rows"]}
-    for case in ("no-backlash@10MPa", "backlash-damped@10MPa"):
-        cv, ex = rows[(case, "engaged cvodes")], rows[(case, "engaged exact")]
-        for r in (cv, ex):
-            assert r["pre_lockup_wall_s"] > 0 and r["engaged_wall_s"] > 0 and r["realtime_factor"] > 0
-        assert ex["engaged_speedup"] == cv["engaged_wall_s"] / ex["engaged_wall_s"]
-        assert res["equality"]["single_run"][case]["engagement_time_rel"] == 0.0
-    assert rows[("backlash-damped@10MPa", "engaged exact")]["events"] > 0
-    assert abs(res["equality"]["single_run"]["no-backlash@10MPa@rtol1e-10"]["clonk_rel"]) < 1e-5

@@ -142,9 +142,10 @@ def test_shipped_front_is_of_the_reference_model_and_reproduces():
     for pt in data["front"]:
         prof = profiles.load_profile(folder / pt["profile"])
         res = Simulator(REF, prof).run(+1)
-        # not to the bit: on another platform (libm, BLAS) the same run locates lock-up up to 2e-7
-        # relative away (measured: 18.753652 against 18.753649 ms), far inside verification's 2%
-        assert res.engagement_time_s == pytest.approx(pt["engagement_time_s"], rel=1e-6, abs=0)
+        # not to the bit: where the integration restarts (profile knots, chunk ends) moves lock-up by what
+        # the default tolerances allow. T31.77ms converged (rtol 1e-11): 18.753582 ms; as shipped 18.753649,
+        # with the current chunking 18.753629 (3.6e-6 and 2.5e-6 from it), far inside verification's 2%
+        assert res.engagement_time_s == pytest.approx(pt["engagement_time_s"], rel=5e-6, abs=0)
         assert res.engagement_time_s <= pt["max_time_s"] * (1 + 1e-4)
         pred = pt["predicted"]
         ok = (abs(pt["engagement_time_s"] / pred["engagement_time_s"] - 1) <= ocp.TIME_TOL

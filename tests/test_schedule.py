@@ -1,7 +1,6 @@
 """Event-scheduled commands, the regulator's static error and the command's timing: physics of the input side.
 
-* the detector sees each sensed event within one sample period of the true stage change it stands for,
-  and its screened readings detect what reading every sample does;
+* the detector sees each sensed event within one sample period of the true stage change it stands for;
 * under a friction change, an event-scheduled command switches after the same physical event, while the
   time-scheduled command of the same nominal shape switches before it;
 * the line pressure the actuator receives is ``gain * command + offset`` on the command's clock ``t - delay``;
@@ -13,7 +12,7 @@ import pytest
 
 from dctctrl import params, profiles
 from dctctrl.errors import InputError
-from dctctrl.simulate import Options, Simulator
+from dctctrl.simulate import Simulator
 
 TS = 1e-3  # the controller's sample period [s]
 
@@ -53,22 +52,6 @@ def test_detections_lie_within_one_sample_period_of_the_stage_changes(ref, sim4)
     p_L = res.signals["p_L"]
     first = res.schedule[0]["t_start_s"]
     assert np.all(p_L[res.t < first - 1e-9] == 5e6) and np.all(p_L[res.t > first + 1e-9] == 4e6)
-
-
-def test_screened_readings_detect_what_reading_every_sample_detects(ref, sim4):
-    """The simulator reads the controller's sensor only at the samples the output grid says may start a
-    segment; reading at every sample (the reference, one integrator restart per period) detects the same
-    samples, with the controller's clock off the output grid (a command delay of 0.37 ms) as well."""
-    sim, prof = sim4
-    late = params.replace(ref, {"actuator.command_delay": 3.7e-4, "synchronizer.mu_dynamic": 0.09})
-    every = Simulator(ref, prof, options=Options(screen_samples=False))
-    for p in (ref, late):
-        screened, reference = sim.run(profile=prof, params=p), every.run(profile=prof, params=p)
-        assert [(d["segment"], d["t_detected_s"], d["t_start_s"]) for d in screened.schedule] == [
-            (d["segment"], d["t_detected_s"], d["t_start_s"]) for d in reference.schedule]
-        assert screened.engagement_time_s == pytest.approx(reference.engagement_time_s, rel=1e-6)
-        assert screened.clonk().max_rad_s == pytest.approx(reference.clonk().max_rad_s, rel=1e-4)
-        assert screened.solver_stats["total"]["calls"] < reference.solver_stats["total"]["calls"]
 
 
 def _slip_at(res, t):
