@@ -692,8 +692,8 @@ class EventScheduled(Profile):
 
     As a :class:`Profile` (``value``, ``expr``, ``values``) it is the command before
     any event: the first segment held for ever. Its ``values`` keep one entry per
-    knot of every segment, so one simulator built for it runs it through every event
-    (``fixed_shape``).
+    knot of every segment (and one for the ramp of a segment with a ``rate``), so one
+    simulator built for it runs it through every event (``fixed_shape``).
     """
 
     kind: ClassVar[str] = "event_scheduled"
