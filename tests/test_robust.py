@@ -264,7 +264,7 @@ def test_a_shipped_robust_design_resimulated_from_its_toml_reproduces_its_runs(s
     prof = profiles.load_profile(SHIPPED / row["profile"])
     dist = spread.load(spread.DEFAULT_SPREAD, reference)
     members = dist.sample(shipped["verification_sample"]["n"], shipped["verification_sample"]["seed"])
-    for ev, rel, n in (("no-backlash", 1e-6, 8), ("backlash-damped", 1e-3, 8)):
+    for ev, rel in (("no-backlash", 1e-6), ("backlash-damped", 1e-3)):
         from dctctrl.simulate import Options, Simulator
 
         variant, fixed = spread.MODEL_VARIANTS[ev]
@@ -272,7 +272,7 @@ def test_a_shipped_robust_design_resimulated_from_its_toml_reproduces_its_runs(s
         sim = Simulator(base, prof, variant, Options())
         runs = _runs(row["name"], ev)
         clonk, time_s = [], []
-        for m in members[:n]:
+        for m in members[:8]:
             r = sim.run(chamfer=m.chamfer, params=dist.member_params(base, m), profile=prof)
             clonk.append(r.clonk().max_rad_s)
             time_s.append(r.engagement_time_s)

@@ -141,8 +141,7 @@ def test_falling_pressure_during_the_cone_phases_engages_without_chatter(ref, va
     """Two- and three-level profiles that drop the pressure in blocking, cone lock and ring unblocking:
     every one engages, the energy audit closes, and every stage is visited. With backlash (three times the
     cost of a run) the two-level drops go to 0.5 MPa only, the deepest."""
-    two = _grid_profiles(2) if variant == "no-backlash" else _grid_profiles(2)[::2]
-    assert all(p.p_low == 0.5e6 for p in two) or variant == "no-backlash"
+    two = [p for p in _grid_profiles(2) if variant == "no-backlash" or p.p_low == 0.5e6]
     assert _engages(ref, variant, two + _grid_profiles(3)) == set(STAGES)
 
 
