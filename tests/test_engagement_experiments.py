@@ -155,3 +155,14 @@ def test_robust_solve(tmp_path):
     s = _run("robust_solve", tmp_path)
     _files(tmp_path, "robust_solve.md", "robust/front.json", "robust/verification/spread.csv")
     assert s["runs"] == 6 and 0 < s["simulation_share"] <= 1 and s["design_wall_s"] > 0
+
+
+@slow
+def test_member_oracle(tmp_path):
+    """One member's own design: never louder than its start, the constant; a rerun keeps the finished member."""
+    s = _run("member_oracle", tmp_path)
+    _files(tmp_path, "member_oracle.csv", "member_oracle.md")
+    assert s["members"] == 1 and s["mean_ratio"] == pytest.approx(s["optimum_clonk_mean_rad_s"] / s["constant_clonk_mean_rad_s"])
+    assert 0 < s["mean_ratio"] <= 1.0 + 0.15  # the start is the family's constant, within the event path's noise
+    before = (tmp_path / "member_oracle.csv").read_text()
+    assert _run("member_oracle", tmp_path) == s and (tmp_path / "member_oracle.csv").read_text() == before

@@ -79,8 +79,8 @@ class Scenarios:
     def __post_init__(self):
         if self.evaluation not in spread.MODEL_VARIANTS:
             raise InputError(f"--design {self.evaluation!r} is not one of {', '.join(spread.MODEL_VARIANTS)}")
-        if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 2:
-            raise InputError(f"--scenarios {self.n!r}: a robust design needs at least 2 scenarios")
+        if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
+            raise InputError(f"--scenarios {self.n!r} must be a positive integer")
         object.__setattr__(self, "members", tuple(self.distribution.sample(self.n, self.seed, self.first)))
         # the workers rebuild the model from this text; read once, not for every batch
         object.__setattr__(self, "model_toml", Path(self.params.source).read_text(encoding="utf-8"))
