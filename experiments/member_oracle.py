@@ -16,16 +16,13 @@ member's design also fits that member's numerical noise. If that ratio is above 
 command of the family halves the constant's mean clonk.
 
 Written: ``member_oracle.csv`` (one row per member: constant's and optimum's clonk
-[rad/s] and engagement time [s], the optimum's parameters), ``member_oracle.md``. Each
-member's row is written as soon as its search ends, and a rerun into the same folder
-keeps the members it finds there.
+[rad/s] and engagement time [s], the optimum's parameters), ``member_oracle.md``.
 
 Quick mode: 1 member, one generation of 2 commands, no compiled code.
 """
 
 from __future__ import annotations
 
-import csv
 import time
 from pathlib import Path
 
@@ -58,32 +55,23 @@ def _member_design(p, dist, member: int, engine, compiled: bool, generations: in
 def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
     """One design per member into ``out``; returns the summary."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     p = params.reference()
     dist = spread.load(spread.DEFAULT_SPREAD, p)
     members = range(FIRST, FIRST + (1 if quick else MEMBERS))
-    table = out / TABLE
-    rows = []
-    if table.exists():
-        with open(table, newline="") as fh:
-            rows = [r for r in csv.DictReader(fh) if int(r["member"]) in members]
-    done = {int(r["member"]) for r in rows}
-    E.log(f"member_oracle: {len(members)} members at constant {PRESSURE_PA / 1e6:g} MPa's time, "
-          f"{len(done)} already in {table}")
+    E.log(f"member_oracle: {len(members)} members, each within its constant {PRESSURE_PA / 1e6:g} MPa's time")
     engine = sweep.make_engine(workers)
+    rows = []
     try:
         for m in members:
-            if m in done:
-                continue
             t0 = time.perf_counter()
             rows.append(_member_design(p, dist, m, engine, not quick, 1 if quick else 12, 2 if quick else None))
-            report.write_csv(table, list(rows[0]), [[r[k] for k in rows[0]] for r in rows])
-            E.log(f"member_oracle: member {m}: {float(rows[-1]['ratio']):.3f} of the constant's clonk, "
+            E.log(f"member_oracle: member {m}: {rows[-1]['ratio']:.3f} of the constant's clonk, "
                   f"{time.perf_counter() - t0:.0f} s")
     finally:
         engine.close()
-    const = np.array([float(r["constant_clonk_rad_s"]) for r in rows])
-    best = np.array([float(r["optimum_clonk_rad_s"]) for r in rows])
+    report.write_csv(out / TABLE, list(rows[0]), [list(r.values()) for r in rows])
+    const = np.array([r["constant_clonk_rad_s"] for r in rows])
+    best = np.array([r["optimum_clonk_rad_s"] for r in rows])
     s = {"members": len(rows), "pressure_pa": PRESSURE_PA, "constant_clonk_mean_rad_s": float(const.mean()),
          "optimum_clonk_mean_rad_s": float(best.mean()), "mean_ratio": float(best.mean() / const.mean()),
          "median_member_ratio": float(np.median(best / const)), "worst_member_ratio": float(np.max(best / const)),

@@ -159,10 +159,9 @@ def test_robust_solve(tmp_path):
 
 @slow
 def test_member_oracle(tmp_path):
-    """One member's own design: never louder than its start, the constant; a rerun keeps the finished member."""
+    """One member's own design, started from the family's constant."""
     s = _run("member_oracle", tmp_path)
     _files(tmp_path, "member_oracle.csv", "member_oracle.md")
-    assert s["members"] == 1 and s["mean_ratio"] == pytest.approx(s["optimum_clonk_mean_rad_s"] / s["constant_clonk_mean_rad_s"])
+    assert s["members"] == 1
+    assert s["mean_ratio"] == pytest.approx(s["optimum_clonk_mean_rad_s"] / s["constant_clonk_mean_rad_s"])
     assert 0 < s["mean_ratio"] <= 1.0 + 0.15  # the start is the family's constant, within the event path's noise
-    before = (tmp_path / "member_oracle.csv").read_text()
-    assert _run("member_oracle", tmp_path) == s and (tmp_path / "member_oracle.csv").read_text() == before
