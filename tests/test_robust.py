@@ -84,9 +84,20 @@ def test_design_holds_the_time_quantile_bound():
     """With the time quantile bounded at 0.5 the worst-case optimum (0.6) is cut to the bound."""
     obj = robust.RobustObjective(0.5, 0.9, RiskMeasure(0.5, 1.0))
     d = robust.design(UNIT_BOX, obj, _two_scenarios, start=[0.3, 0.5], generations=60, sigma0=0.3, seed=3)
-    assert d.feasible and d.best.time_quantile_s <= 0.5
+    assert d.feasible and d.best.time_quantile_s <= 0.5 * (1 + robust.TIME_RTOL)
     assert d.best.theta[0] == pytest.approx(0.5, abs=3e-3)
     assert d.best.risk == pytest.approx(1 + 4 * 0.3 ** 2, abs=1e-2)
+
+
+def test_a_time_within_the_integration_paths_agreement_meets_the_bound():
+    """The family's constant at 1 MPa on 36 design scenarios measured 2.4e-7 over the constant's own time
+    quantile; a start that meets the bound by construction must not lose to a louder one for that."""
+    obj = robust.RobustObjective(0.146)
+    hair, over = (obj.score(robust.Evaluation(np.zeros(2), np.array([0.2, 0.3]), np.full(2, 0.146 * (1 + e))))
+                  for e in (2.4e-7, 1e-3))
+    assert obj.feasible(hair) and not obj.feasible(over)
+    louder = obj.score(robust.Evaluation(np.zeros(2), np.array([0.4, 0.5]), np.full(2, 0.1)))
+    assert robust._better(obj, hair, louder) and robust._better(obj, louder, over)
 
 
 def test_a_failed_scenario_is_infeasible():

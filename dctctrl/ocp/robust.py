@@ -49,6 +49,11 @@ DESIGN_SCENARIOS = 12
 FAILED_MERIT = 100.0
 #: Merit per unit relative excess of the time quantile over the bound [rad/s].
 TIME_PENALTY = 20.0
+#: Relative excess of the time quantile over the bound that still meets it [-]. An engagement
+#: time reproduces to a few 1e-6 between integration paths (the same command run as a constant
+#: and as an event-scheduled one, whose sensor readings restart the integration), so a stricter
+#: test would reject the family's constant, the start that meets its bound by construction.
+TIME_RTOL = 1e-5
 
 
 @dataclass(frozen=True)
@@ -142,7 +147,7 @@ class RobustObjective:
         return ev
 
     def feasible(self, ev: Evaluation) -> bool:
-        return not ev.failed and ev.time_quantile_s <= self.max_time_s * (1 + 1e-9)
+        return not ev.failed and ev.time_quantile_s <= self.max_time_s * (1 + TIME_RTOL)
 
 
 class ScenarioRunner:
