@@ -4,8 +4,8 @@ Run: ``dctctrl run member_oracle [--quick]``. For each of 16 members of the dist
 sample (numbers 64..79 of seed 1, the robust front's design pool, disjoint from the
 verification sample), the event-scheduled command (:class:`dctctrl.ocp.families.EventFamily`)
 is searched on that one member alone, on the backlash model with damped contacts: the
-same search as the robust front (:func:`dctctrl.ocp.robust.design`, CMA-ES, 12 generations
-from the constant), with the engagement time held within constant 5 MPa's on that member.
+same search as the robust front (:func:`dctctrl.ocp.robust.front` at one bound, CMA-ES, 12
+generations from the constant), with the engagement time held within constant 5 MPa's on that member.
 
 Why. A command designed for the spread must serve every member at once; a command designed
 for one member only has to serve that member. So the members' own optima, put together, are
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dctctrl import params, profiles, report, spread, sweep
+from dctctrl import params, report, spread, sweep
 from dctctrl import studies as E
 from dctctrl.ocp import families, robust
 
@@ -39,16 +39,14 @@ TABLE = "member_oracle.csv"
 
 def _member_design(p, dist, member: int, engine, compiled: bool, generations: int, popsize: int | None) -> dict:
     scen = robust.Scenarios(p, dist, "backlash-damped", 1, member, spread.DEFAULT_SEED, compiled)
-    runner = robust.ScenarioRunner(scen, engine)
-    (c, t), = runner([profiles.constant(PRESSURE_PA)])
-    objective = robust.RobustObjective(float(t[0]), 1.0)
     fam = families.EventFamily.of(p)
-    d = robust.design(fam, objective, robust.FamilyEvaluator(fam, runner), fam.constant(PRESSURE_PA),
-                      generations=generations, popsize=popsize)
+    (point,) = robust.front(lambda _bound: fam, robust.ScenarioRunner(scen, engine), [PRESSURE_PA],
+                            time_quantile=1.0, generations=generations, popsize=popsize)
+    c, d = point.constant, point.design
     b = d.best
-    return {"member": member, "constant_clonk_rad_s": float(c[0]), "constant_time_s": float(t[0]),
+    return {"member": member, "constant_clonk_rad_s": float(c.clonk[0]), "constant_time_s": float(c.time_s[0]),
             "optimum_clonk_rad_s": float(b.clonk[0]), "optimum_time_s": float(b.time_s[0]),
-            "ratio": float(b.clonk[0] / c[0]), "feasible": d.feasible, "runs": d.runs, "wall_s": d.wall_s,
+            "ratio": float(b.clonk[0] / c.clonk[0]), "feasible": d.feasible, "runs": d.runs, "wall_s": d.wall_s,
             **{f"theta_{k}": v for k, v in fam.as_dict(b.theta).items()}}
 
 
