@@ -189,6 +189,7 @@ def run_cli(*args, cwd):
     (("--max-time", "40ms"), "--max-time and --front are the nominal optimiser's"),
     (("--spread", "missing.toml"), "missing.toml: cannot read distribution file"),
     (("--verify-model-variant", "rigid"), "--verify-model-variant 'rigid' is not one of"),
+    (("--scenarios", "0"), "argument --scenarios: '0' must be a positive integer"),
 ])
 def test_robust_optimize_bad_input_is_exit_2_with_one_line(tmp_path, monkeypatch, capsys, args, message):
     from dctctrl.cli import main
