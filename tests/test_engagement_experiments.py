@@ -8,6 +8,7 @@ minute for the file): they are marked ``slow`` (``pytest -m "not slow"`` skips t
 
 from __future__ import annotations
 
+import csv
 import importlib
 import json
 import math
@@ -159,9 +160,17 @@ def test_robust_solve(tmp_path):
 
 @slow
 def test_member_oracle(tmp_path):
-    """One member's own design, started from the family's constant."""
+    """Each member's own design, started from the family's constant; checked at a tighter tolerance and on
+    the other member."""
     s = _run("member_oracle", tmp_path)
-    _files(tmp_path, "member_oracle.csv", "member_oracle.md")
-    assert s["members"] == 1
+    _files(tmp_path, "member_oracle.csv", "member_oracle_transfer.csv", "member_oracle.md")
+    assert s["members"] == 2
     assert s["mean_ratio"] == pytest.approx(s["optimum_clonk_mean_rad_s"] / s["constant_clonk_mean_rad_s"])
     assert 0 < s["mean_ratio"] <= 1.0 + 0.15  # the start is the family's constant, within the event path's noise
+    # the transfer's run of a design on its own member is the design's run again: the same figures
+    assert s["own_rerun_max_rel_diff"] < 1e-9
+    with open(tmp_path / "member_oracle_transfer.csv", newline="") as fh:
+        matrix = list(csv.DictReader(fh))
+    assert len(matrix) == 4 and {(int(r["design_member"]), int(r["run_member"])) for r in matrix} == {
+        (64, 64), (64, 65), (65, 64), (65, 65)}
+    assert 0 < s["transfer_mean_ratio"] and 0 < s["check_mean_ratio"] <= 1.0 + 0.15

@@ -69,6 +69,8 @@ class Scenarios:
         A key of :data:`dctctrl.spread.MODEL_VARIANTS`.
     n, first, seed : int
         Members ``first .. first + n - 1`` of ``seed``.
+    rtol, atol : float
+        The integrator's tolerances (default: a spread study's).
     """
 
     params: params_mod.PowertrainParams
@@ -78,6 +80,8 @@ class Scenarios:
     first: int = DESIGN_FIRST
     seed: int = spread.DEFAULT_SEED
     compiled: bool = False
+    rtol: float = spread.Plan.rtol
+    atol: float = spread.Plan.atol
     members: tuple = field(init=False, repr=False)
     model_toml: str = field(init=False, repr=False)
 
@@ -94,7 +98,7 @@ class Scenarios:
         """The spread plan that runs every named command on every scenario (no baselines)."""
         items = tuple(spread.Item(name, prof) for name, prof in named)
         return spread.Plan(self.params, self.distribution, items, (self.evaluation,), self.members, self.seed,
-                           compiled=self.compiled, model_toml=self.model_toml)
+                           self.rtol, self.atol, self.compiled, self.model_toml)
 
 
 @dataclass
