@@ -4,13 +4,15 @@ Run: ``dctctrl run member_oracle [--quick]``. For each of 16 members of the dist
 sample (numbers 64..79 of seed 1, the robust front's design pool, disjoint from the
 verification sample), the event-scheduled command (:class:`dctctrl.ocp.families.EventFamily`)
 is searched on that one member alone, on the backlash model with damped contacts: the
-same search as the robust front (:func:`dctctrl.ocp.robust.front` at one bound, CMA-ES, 12
-generations from the constant), with the engagement time held within constant 5 MPa's on that member.
+search of the robust front (:func:`dctctrl.ocp.robust.front` at one bound, CMA-ES from the
+constant) with three times its generations (``GENERATIONS``: from 12 to 36 generations the
+optima of members 64..67 still fell by 15% in mean clonk), the engagement time held within
+constant 5 MPa's on that member.
 
 Why. A command designed for the spread must serve every member at once; a command designed
 for one member only has to serve that member. So the members' own optima, put together, are
 what a single command of the family could at best reach over these members (up to the reach
-of the search, which is the same in both), and their mean clonk over the constant's mean
+of the search), and their mean clonk over the constant's mean
 is a bound on the robust design's mean ratio at 5 MPa's bound. If that ratio is above 0.5,
 no command of the family halves the constant's mean clonk.
 
@@ -45,6 +47,8 @@ from dctctrl.ocp import families, robust
 
 PRESSURE_PA = 5e6
 FIRST, MEMBERS = 64, 16
+#: CMA-ES generations per member (the robust front's 12, three times over).
+GENERATIONS = 36
 #: Tolerances of the noise check (the design's are the spread study's, rtol 1e-8, atol 1e-10).
 CHECK_RTOL, CHECK_ATOL = 1e-10, 1e-12
 TABLE, TRANSFER = "member_oracle.csv", "member_oracle_transfer.csv"
@@ -80,7 +84,8 @@ def _check(p, dist, rows: list[dict], engine, compiled: bool, rtol: float, atol:
 
 
 def _transfer(p, dist, rows: list[dict], engine, compiled: bool) -> list[dict]:
-    """Every member's optimum on every member; each row gets its mean over the others (``transfer_*``)."""
+    """Every member's optimum on every member (at least two); each row gets its mean over the others
+    (``transfer_*``)."""
     fam = families.EventFamily.of(p)
     scen = robust.Scenarios(p, dist, "backlash-damped", len(rows), rows[0]["member"], spread.DEFAULT_SEED, compiled)
     figures = robust.ScenarioRunner(scen, engine)([fam.profile(_theta(fam, r)) for r in rows])
@@ -90,10 +95,9 @@ def _transfer(p, dist, rows: list[dict], engine, compiled: bool) -> list[dict]:
     for i, (r, (c, t)) in enumerate(zip(rows, figures)):
         others = np.arange(len(rows)) != i
         within = t[others] <= const_t[others] * (1 + robust.TIME_RTOL)
-        r.update({"transfer_clonk_mean_rad_s": float(np.mean(c[others])) if others.any() else np.nan,
-                  "transfer_ratio": float(np.mean(c[others]) / np.mean(const_c[others])) if others.any() else np.nan,
-                  "transfer_within_time": float(np.mean(within)) if others.any() else np.nan,
-                  "own_rerun_clonk_rad_s": float(c[i])})
+        r.update({"transfer_clonk_mean_rad_s": float(np.mean(c[others])),
+                  "transfer_ratio": float(np.mean(c[others]) / np.mean(const_c[others])),
+                  "transfer_within_time": float(np.mean(within)), "own_rerun_clonk_rad_s": float(c[i])})
         matrix += [{"design_member": r["member"], "run_member": s["member"], "clonk_rad_s": float(c[j]),
                     "engagement_time_s": float(t[j]), "constant_clonk_rad_s": float(const_c[j]),
                     "constant_time_s": float(const_t[j])} for j, s in enumerate(rows)]
@@ -113,7 +117,8 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
     try:
         for m in members:
             t0 = time.perf_counter()
-            rows.append(_member_design(p, dist, m, engine, not quick, 1 if quick else 12, 2 if quick else None))
+            rows.append(_member_design(p, dist, m, engine, not quick, 1 if quick else GENERATIONS,
+                                       2 if quick else None))
             E.log(f"member_oracle: member {m}: {rows[-1]['ratio']:.3f} of the constant's clonk, "
                   f"{time.perf_counter() - t0:.0f} s")
         E.log(f"member_oracle: the constants and optima again at rtol {rtol:g}")
