@@ -12,8 +12,8 @@ constant 5 MPa's on that member.
 Why. A command designed for the spread must serve every member at once; a command designed
 for one member only has to serve that member. So the members' own optima, put together, are
 what a single command of the family could at best reach over these members (up to the reach
-of the search), and their mean clonk over the constant's mean
-is a bound on the robust design's mean ratio at 5 MPa's bound. If that ratio is above 0.5,
+of the search), and their mean clonk over the constant's mean is a bound on the robust
+design's mean ratio at 5 MPa's bound. If that ratio is above 0.5,
 no command of the family halves the constant's mean clonk.
 
 Two checks of what the optima are:
