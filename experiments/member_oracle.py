@@ -13,8 +13,8 @@ Why. A command designed for the spread must serve every member at once; a comman
 for one member only has to serve that member. So the members' own optima, put together, are
 what a single command of the family could at best reach over these members (up to the reach
 of the search), and their mean clonk over the constant's mean is a bound on the robust
-design's mean ratio at 5 MPa's bound. If that ratio is above 0.5,
-no command of the family halves the constant's mean clonk.
+design's mean ratio at 5 MPa's bound. If that ratio is above 0.5, no command of the family
+halves the constant's mean clonk.
 
 Two checks of what the optima are:
 
@@ -54,9 +54,9 @@ CHECK_RTOL, CHECK_ATOL = 1e-10, 1e-12
 TABLE, TRANSFER = "member_oracle.csv", "member_oracle_transfer.csv"
 
 
-def _member_design(p, dist, member: int, engine, compiled: bool, generations: int, popsize: int | None) -> dict:
+def _member_design(p, dist, fam, member: int, engine, compiled: bool, generations: int,
+                   popsize: int | None) -> dict:
     scen = robust.Scenarios(p, dist, "backlash-damped", 1, member, spread.DEFAULT_SEED, compiled)
-    fam = families.EventFamily.of(p)
     (point,) = robust.front(lambda _bound: fam, robust.ScenarioRunner(scen, engine), [PRESSURE_PA],
                             time_quantile=1.0, generations=generations, popsize=popsize)
     c, d = point.constant, point.design
@@ -71,9 +71,8 @@ def _theta(fam, row: dict) -> np.ndarray:
     return np.array([row[f"theta_{n}"] for n in fam.names])
 
 
-def _check(p, dist, rows: list[dict], engine, compiled: bool, rtol: float, atol: float) -> None:
+def _check(p, dist, fam, rows: list[dict], engine, compiled: bool, rtol: float, atol: float) -> None:
     """Each member's constant and optimum again at ``rtol``/``atol``, into its row."""
-    fam = families.EventFamily.of(p)
     for r in rows:
         scen = robust.Scenarios(p, dist, "backlash-damped", 1, r["member"], spread.DEFAULT_SEED, compiled,
                                 rtol=rtol, atol=atol)
@@ -83,10 +82,9 @@ def _check(p, dist, rows: list[dict], engine, compiled: bool, rtol: float, atol:
                   "ratio_check": float(o[0] / c[0])})
 
 
-def _transfer(p, dist, rows: list[dict], engine, compiled: bool) -> list[dict]:
+def _transfer(p, dist, fam, rows: list[dict], engine, compiled: bool) -> list[dict]:
     """Every member's optimum on every member (at least two); each row gets its mean over the others
     (``transfer_*``)."""
-    fam = families.EventFamily.of(p)
     scen = robust.Scenarios(p, dist, "backlash-damped", len(rows), rows[0]["member"], spread.DEFAULT_SEED, compiled)
     figures = robust.ScenarioRunner(scen, engine)([fam.profile(_theta(fam, r)) for r in rows])
     const_c = np.array([r["constant_clonk_rad_s"] for r in rows])
@@ -109,6 +107,7 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
     out = Path(out)
     p = params.reference()
     dist = spread.load(spread.DEFAULT_SPREAD, p)
+    fam = families.EventFamily.of(p)
     members = range(FIRST, FIRST + (2 if quick else MEMBERS))
     rtol, atol = (1e-9, 1e-11) if quick else (CHECK_RTOL, CHECK_ATOL)
     E.log(f"member_oracle: {len(members)} members, each within its constant {PRESSURE_PA / 1e6:g} MPa's time")
@@ -117,14 +116,14 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
     try:
         for m in members:
             t0 = time.perf_counter()
-            rows.append(_member_design(p, dist, m, engine, not quick, 1 if quick else GENERATIONS,
+            rows.append(_member_design(p, dist, fam, m, engine, not quick, 1 if quick else GENERATIONS,
                                        2 if quick else None))
             E.log(f"member_oracle: member {m}: {rows[-1]['ratio']:.3f} of the constant's clonk, "
                   f"{time.perf_counter() - t0:.0f} s")
         E.log(f"member_oracle: the constants and optima again at rtol {rtol:g}")
-        _check(p, dist, rows, engine, not quick, rtol, atol)
+        _check(p, dist, fam, rows, engine, not quick, rtol, atol)
         E.log(f"member_oracle: each optimum on all {len(rows)} members")
-        matrix = _transfer(p, dist, rows, engine, not quick)
+        matrix = _transfer(p, dist, fam, rows, engine, not quick)
     finally:
         engine.close()
     report.write_csv(out / TABLE, list(rows[0]), [list(r.values()) for r in rows])
