@@ -5,9 +5,9 @@ sample (numbers 64..79 of seed 1, the robust front's design pool, disjoint from 
 verification sample), the event-scheduled command (:class:`dctctrl.ocp.families.EventFamily`)
 is searched on that one member alone, on the backlash model with damped contacts: the
 search of the robust front (:func:`dctctrl.ocp.robust.front` at one bound, CMA-ES from the
-constant) with three times its generations (``GENERATIONS``: from 12 to 36 generations the
-optima of members 64..67 still fell by 15% in mean clonk), the engagement time held within
-constant 5 MPa's on that member.
+constant) with three times its generations (``GENERATIONS``: the optima's mean clonk over the
+constant's is 0.625 at 12 generations and 0.488 at 36, so the search's reach sets it), the
+engagement time held within constant 5 MPa's on that member.
 
 Why. A command designed for the spread must serve every member at once; a command designed
 for one member only has to serve that member. So the members' own optima, put together, are
