@@ -34,7 +34,7 @@ import hashlib
 import json
 import math
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -197,6 +197,47 @@ class Distribution:
             return params_mod.replace(p, self.overrides(p, member))
         except InputError as exc:
             raise InputError(f"{self.source}: member {member.index} of the sample is refused: {exc}") from None
+
+    def given(self, member: Member, vary: dict) -> "Distribution":
+        """The distribution of the shifts of one gearbox: ``member`` with only the entries in ``vary`` drawn.
+
+        An entry named in ``vary`` with ``None`` keeps its whole range (a variable that is new
+        at every shift, such as where a dog tooth lands); with a number ``h`` it is drawn
+        uniformly in ``member``'s value +- ``h``, inside the entry's range (a variable that
+        drifts about the gearbox's value, in the entry's unit). Every other entry is fixed at
+        ``member``'s draw.
+
+        Raises
+        ------
+        InputError
+            A name in ``vary`` that is no entry, or a half-width that is not positive.
+        """
+        names = {e.name for e in self.entries}
+        unknown = sorted(set(vary) - names)
+        if unknown:
+            raise InputError(f"{self.source}: no entry named {unknown[0]!r} (entries: {', '.join(sorted(names))})")
+        out = []
+        for e in self.entries:
+            v = member.draws[e.name]
+            if e.name not in vary:
+                out.append(_fixed(e, v))
+            elif vary[e.name] is None:
+                out.append(e)
+            else:
+                h = _number(vary[e.name], f"{self.source}: half-width of '{e.name}'")
+                if h <= 0:
+                    raise InputError(f"{self.source}: half-width of '{e.name}' must be positive, got {h:g}")
+                lo, hi = min(e.extremes()), max(e.extremes())
+                out.append(_fixed(e, v) if e.distribution == "discrete" else
+                           replace(e, distribution="uniform", low=max(lo, v - h), high=min(hi, v + h),
+                                   mean=math.nan, std=math.nan))
+        return Distribution(tuple(out), self.source, f"member {member.index} of {self.source}, shift to shift")
+
+
+def _fixed(e: Entry, v: float) -> Entry:
+    """``e`` with the single value ``v`` (its fields and transform kept, so it applies ``v`` as ``e`` does)."""
+    return replace(e, distribution="discrete", values=(float(v),), weights=(1.0,), low=math.nan, high=math.nan,
+                   mean=math.nan, std=math.nan)
 
 
 def _number(v, where: str) -> float:

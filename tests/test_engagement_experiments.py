@@ -174,3 +174,20 @@ def test_member_oracle(tmp_path):
     assert len(matrix) == 4 and {(int(r["design_member"]), int(r["run_member"])) for r in matrix} == {
         (64, 64), (64, 65), (65, 64), (65, 65)}
     assert 0 < s["transfer_mean_ratio"] and 0 < s["check_mean_ratio"] <= 1.0 + 0.15
+
+
+@slow
+def test_shift_to_shift(tmp_path):
+    """Each member's optimum and its adapted command on the member's own shifts, against the constant there."""
+    s = _run("shift_to_shift", tmp_path)
+    _files(tmp_path, "shift_to_shift.csv", "shift_to_shift_runs.csv", "shift_to_shift.md")
+    assert s["members"] == 2 and s["shifts_per_member"] == 2
+    with open(tmp_path / "shift_to_shift_runs.csv", newline="") as fh:
+        runs = list(csv.DictReader(fh))
+    const = [float(r["constant_clonk_rad_s"]) for r in runs]
+    adapted = [float(r["adapted_clonk_rad_s"]) for r in runs]
+    assert {(int(r["member"]), int(r["shift"])) for r in runs} == {(64, 1000), (64, 1001), (65, 1000), (65, 1001)}
+    assert s["shifts_adapted_mean_ratio"] == pytest.approx(sum(adapted) / sum(const))
+    # the searches start from the constant: one generation of two commands keeps them near it
+    assert 0 < s["shifts_adapted_mean_ratio"] <= 1.0 + 0.15 and 0 < s["shifts_optimum_mean_ratio"] <= 1.0 + 0.3
+    assert s["adapted_within_time_share"] == 1.0

@@ -69,6 +69,32 @@ def test_members_apply_their_draws_to_the_nominal_values(ref):
     assert q.gear1.lash == q.gear2.lash == pytest.approx(ref.gear2.lash * m.draws["gear-mesh lash"])
 
 
+
+def test_a_gearboxs_shifts_fix_every_entry_but_the_varied_ones(ref):
+    d = spread.load(spread.DEFAULT_SPREAD, ref)
+    m = d.sample(1, seed=2, first=5)[0]
+    shifts = d.given(m, {"dog tooth landing": None, "oil temperature": 5.0, "chamfer alignment": None})
+    drawn = shifts.sample(200, seed=9)
+    gearbox = d.overrides(ref, m)
+    for s in drawn:
+        over = shifts.overrides(ref, s)
+        # what the gearbox is (its lash, damping, regulator, friction, timing) is the member's, exactly
+        for f in ("gear2.lash", "sync2.lash", "gear2.mesh_c", "actuator.regulator_gain", "synchronizer.mu_dynamic",
+                  "actuator.command_delay"):
+            assert over[f] == gearbox[f], f
+        assert 0.2 <= s.draws["dog tooth landing"] <= 0.8
+        t = m.draws["oil temperature"]
+        assert max(60.0, t - 5) <= s.draws["oil temperature"] <= min(110.0, t + 5)
+    assert {s.chamfer for s in drawn} == {1, -1}
+    assert np.ptp([s.draws["dog tooth landing"] for s in drawn]) > 0.5
+    # a distribution of one gearbox fixed everywhere reproduces that gearbox
+    same = d.given(m, {}).sample(1, seed=3)[0]
+    assert d.given(m, {}).overrides(ref, same) == gearbox and same.chamfer == m.chamfer
+    with pytest.raises(InputError, match="no entry named 'oil temp'"):
+        d.given(m, {"oil temp": 5.0})
+    with pytest.raises(InputError, match="half-width of 'cone friction' must be positive"):
+        d.given(m, {"cone friction": 0.0})
+
 def test_a_drawn_set_outside_a_fields_range_is_refused_not_clipped(tmp_path, ref):
     """Each end of the range is a valid model, but friction scaled apart crosses mu_static >= mu_dynamic."""
     text = ENTRY.replace('["synchronizer.mu_static", "synchronizer.mu_dynamic"]', '["synchronizer.mu_dynamic"]') \

@@ -1,0 +1,186 @@
+"""Whether a command learnt on one gearbox keeps its advantage from one shift to the next.
+
+Run: ``dctctrl run shift_to_shift [--quick]``. ``member_oracle`` found that the event-scheduled
+command (:class:`dctctrl.ocp.families.EventFamily`) searched on one member alone halves that
+member's clonk, but not the other members': what the search finds belongs to the gearbox. A
+transmission controller could learn it on its own gearbox. This study asks whether the gain
+survives what changes between two shifts of the same gearbox.
+
+What changes from shift to shift (``SHIFT_VARIATION``, the entries of ``models/spread.toml``
+that a gearbox does not fix; everything else -- lash, contact damping, regulator -- stays the
+member's):
+
+* **chamfer alignment** and **dog tooth landing**, drawn anew over their whole range: where the
+  sleeve's teeth meet the gear's is set by the random angle between them at contact;
+* **command timing**, anew over 0..1 ms: the phase of the controller's 1 ms task against the
+  physical start;
+* **oil temperature**, within +-5 degC of the member's: a controller that reads the sump
+  temperature can keep one command per 10 degC band;
+* **cone friction**, within +-0.03 of the member's factor: the lining's temperature and
+  sliding history between shifts.
+
+For each of ``MEMBERS`` members (numbers 64.. of seed 1, the robust designs' pool), on the
+backlash model with damped contacts, at constant 5 MPa's engagement time:
+
+1. **The member's own optimum**, searched on the member alone as ``member_oracle`` does
+   (``GENERATIONS`` generations of CMA-ES from the constant).
+2. **That optimum on the member's shifts**: ``CHECK_SHIFTS`` shifts drawn for the member
+   (their own random streams, seed ``SHIFT_SEED + member``), against the constant on the
+   same shifts.
+3. **A command adapted to the member's shifts**: the family searched on ``DESIGN_SHIFTS``
+   other shifts of the member for the least mean clonk (the adaptation's objective), its
+   engagement time's 90% quantile held within the constant's there, started from the
+   better of the constant and step 1's optimum; then run on step 2's shifts, which its
+   search never saw.
+
+The ratio of step 3's mean clonk to the constant's on the checked shifts is what learning a
+command on each gearbox could reach at best (up to the search's reach), if the controller
+cannot sense the shift-to-shift variables.
+
+Written: ``shift_to_shift.csv`` (one row per member, rewritten as each member finishes, so
+an interrupted study keeps its finished members), ``shift_to_shift_runs.csv`` (every checked
+shift: the constant, the member's optimum and the adapted command) and ``shift_to_shift.md``.
+
+Quick mode: 2 members, one generation of 2 commands per search, 2 shifts each, no compiled code.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dctctrl import params, profiles, report, spread, sweep
+from dctctrl import studies as E
+from dctctrl.experiments import member_oracle
+from dctctrl.ocp import families, risk, robust
+
+PRESSURE_PA = member_oracle.PRESSURE_PA
+FIRST, MEMBERS = member_oracle.FIRST, 8
+GENERATIONS = member_oracle.GENERATIONS
+ADAPT_GENERATIONS = 12
+DESIGN_SHIFTS, CHECK_SHIFTS = 6, 16
+#: Shifts of member ``m`` are drawn with seed ``SHIFT_SEED + m``; the checked ones from ``CHECK_FIRST`` on.
+SHIFT_SEED, CHECK_FIRST = 1000, 1000
+TIME_QUANTILE = 0.9
+#: Entry of ``models/spread.toml`` -> its variation from shift to shift (None: the whole range anew;
+#: a number: +- that much about the gearbox's value, in the entry's unit).
+SHIFT_VARIATION = {"chamfer alignment": None, "dog tooth landing": None, "command timing": None,
+                   "oil temperature": 5.0, "cone friction": 0.03}
+TABLE, RUNS = "shift_to_shift.csv", "shift_to_shift_runs.csv"
+
+
+def _shifts(p, shift_dist, member: int, n: int, first: int, compiled: bool) -> robust.Scenarios:
+    return robust.Scenarios(p, shift_dist, "backlash-damped", n, first, SHIFT_SEED + member, compiled)
+
+
+def _adapt(fam, runner: robust.ScenarioRunner, own_theta, generations: int, popsize) -> tuple[robust.Design, float]:
+    """The family's command of least mean clonk on ``runner``'s shifts, within the constant's time quantile there;
+    and the constant's mean clonk there [rad/s]."""
+    ((c, t),) = runner([profiles.constant(PRESSURE_PA)])
+    objective = robust.RobustObjective(risk.quantile(t, TIME_QUANTILE), TIME_QUANTILE, risk.RiskMeasure(weight=0.0))
+    evaluate = robust.FamilyEvaluator(fam, runner)
+    starts = [fam.constant(PRESSURE_PA), fam.clip(own_theta)]
+    scored = [objective.score(robust.Evaluation(th, np.asarray(cc), np.asarray(tt)))
+              for th, (cc, tt) in zip(starts, evaluate(starts))]
+    start = starts[1] if robust._better(objective, scored[1], scored[0]) else starts[0]
+    return robust.design(fam, objective, evaluate, start, generations=generations, popsize=popsize), float(np.mean(c))
+
+
+def _member(p, dist, fam, m: spread.Member, engine, quick: bool) -> tuple[dict, list[dict]]:
+    compiled, popsize = not quick, (2 if quick else None)
+    own = member_oracle._member_design(p, dist, fam, m.index, engine, compiled, 1 if quick else GENERATIONS,
+                                       popsize)
+    own_theta = member_oracle._theta(fam, own)
+    shift_dist = dist.given(m, SHIFT_VARIATION)
+    n_design, n_check = (2, 2) if quick else (DESIGN_SHIFTS, CHECK_SHIFTS)
+    design_runner = robust.ScenarioRunner(_shifts(p, shift_dist, m.index, n_design, 0, compiled), engine)
+    adapted, design_constant = _adapt(fam, design_runner, own_theta, 1 if quick else ADAPT_GENERATIONS, popsize)
+    check = robust.ScenarioRunner(_shifts(p, shift_dist, m.index, n_check, CHECK_FIRST, compiled), engine)
+    commands = {"constant": profiles.constant(PRESSURE_PA), "own_optimum": fam.profile(own_theta),
+                "adapted": fam.profile(adapted.best.theta)}
+    figures = dict(zip(commands, check(list(commands.values()))))
+    (cc, ct), (oc, ot), (ac, at) = figures["constant"], figures["own_optimum"], figures["adapted"]
+    bound = risk.quantile(ct, TIME_QUANTILE)
+    row = {"member": m.index, "member_constant_clonk_rad_s": own["constant_clonk_rad_s"],
+           "member_optimum_clonk_rad_s": own["optimum_clonk_rad_s"], "member_ratio": own["ratio"],
+           "shifts_constant_clonk_mean_rad_s": float(np.mean(cc)),
+           "shifts_optimum_clonk_mean_rad_s": float(np.mean(oc)), "shifts_optimum_ratio": float(np.mean(oc) / np.mean(cc)),
+           "shifts_optimum_quieter": float(np.mean(oc < cc)),
+           "adapted_design_ratio": float(adapted.best.risk / design_constant),
+           "shifts_adapted_clonk_mean_rad_s": float(np.mean(ac)), "shifts_adapted_ratio": float(np.mean(ac) / np.mean(cc)),
+           "shifts_adapted_quieter": float(np.mean(ac < cc)),
+           "shifts_constant_time_p90_s": bound, "shifts_adapted_time_p90_s": risk.quantile(at, TIME_QUANTILE),
+           "shifts_optimum_time_p90_s": risk.quantile(ot, TIME_QUANTILE), "adapted_feasible": adapted.feasible,
+           "runs": own["runs"] + 1 + design_runner.runs + check.runs, "failed_checks": int(np.sum(~np.isfinite(ac + oc + cc))),
+           **{f"own_{k}": v for k, v in fam.as_dict(own_theta).items()},
+           **{f"adapted_{k}": v for k, v in fam.as_dict(adapted.best.theta).items()}}
+    runs = [{"member": m.index, "shift": s.index, "chamfer": s.chamfer,
+             **{f"{name}_clonk_rad_s": float(figures[name][0][j]) for name in commands},
+             **{f"{name}_time_s": float(figures[name][1][j]) for name in commands}}
+            for j, s in enumerate(check.scenarios.members)]
+    return row, runs
+
+
+def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
+    """Each member's optimum and its adapted command on the member's shifts, into ``out``; returns the summary."""
+    out = Path(out)
+    p = params.reference()
+    dist = spread.load(spread.DEFAULT_SPREAD, p)
+    fam = families.EventFamily.of(p)
+    members = dist.sample(2 if quick else MEMBERS, spread.DEFAULT_SEED, FIRST)
+    E.log(f"shift_to_shift: {len(members)} members, their optima and adapted commands on their own shifts")
+    engine = sweep.make_engine(workers)
+    rows, runs = [], []
+    try:
+        for m in members:
+            t0 = time.perf_counter()
+            row, shifts = _member(p, dist, fam, m, engine, quick)
+            rows.append(row)
+            runs += shifts
+            report.write_csv(out / TABLE, list(rows[0]), [list(r.values()) for r in rows])
+            report.write_csv(out / RUNS, list(runs[0]), [list(r.values()) for r in runs])
+            E.log(f"shift_to_shift: member {m.index}: alone {row['member_ratio']:.3f}, its optimum on its shifts "
+                  f"{row['shifts_optimum_ratio']:.3f}, adapted {row['shifts_adapted_ratio']:.3f} of the constant, "
+                  f"{time.perf_counter() - t0:.0f} s")
+    finally:
+        engine.close()
+
+    def col(name):
+        return np.array([r[name] for r in rows])
+
+    def runs_col(name):
+        return np.array([r[name] for r in runs])
+
+    const, own, adapted = (runs_col(f"{n}_clonk_rad_s") for n in ("constant", "own_optimum", "adapted"))
+    s = {"members": len(rows), "shifts_per_member": len(runs) // len(rows), "pressure_pa": PRESSURE_PA,
+         "member_mean_ratio": float(col("member_optimum_clonk_rad_s").mean() / col("member_constant_clonk_rad_s").mean()),
+         "shifts_constant_clonk_mean_rad_s": float(const.mean()),
+         "shifts_optimum_mean_ratio": float(own.mean() / const.mean()),
+         "shifts_optimum_diff_se_rad_s": float(np.std(own - const, ddof=1) / np.sqrt(len(runs))),
+         "shifts_optimum_quieter_share": float(np.mean(own < const)),
+         "shifts_adapted_mean_ratio": float(adapted.mean() / const.mean()),
+         "shifts_adapted_diff_se_rad_s": float(np.std(adapted - const, ddof=1) / np.sqrt(len(runs))),
+         "shifts_adapted_quieter_share": float(np.mean(adapted < const)),
+         "adapted_within_time_share": float(np.mean(col("shifts_adapted_time_p90_s")
+                                                    <= col("shifts_constant_time_p90_s") * (1 + robust.TIME_RTOL))),
+         "runs": int(col("runs").sum())}
+    (out / "shift_to_shift.md").write_text(
+        f"# Per-gearbox commands from shift to shift\n\nDamped backlash model, members {FIRST}..{FIRST + len(rows) - 1}"
+        f" of seed {spread.DEFAULT_SEED}, {s['shifts_per_member']} checked shifts each, at constant "
+        f"{PRESSURE_PA / 1e6:g} MPa's engagement time. Varied from shift to shift: "
+        + ", ".join(f"{k} ({'anew' if v is None else f'+-{v:g}'})" for k, v in SHIFT_VARIATION.items()) + ".\n\n"
+        + report.markdown_table(["figure", "value"], [
+            ["the member's optimum on the member alone, over the constant (ratio of the means)",
+             f"{s['member_mean_ratio']:.3f}"],
+            ["the constant's mean clonk on the checked shifts [rad/s]", f"{s['shifts_constant_clonk_mean_rad_s']:.4f}"],
+            ["the member's optimum on its shifts: ratio of the means / paired SE [rad/s] / quieter",
+             f"{s['shifts_optimum_mean_ratio']:.3f} / {s['shifts_optimum_diff_se_rad_s']:.4f} / "
+             f"{100 * s['shifts_optimum_quieter_share']:.0f}%"],
+            ["the command adapted to its shifts: ratio of the means / paired SE [rad/s] / quieter",
+             f"{s['shifts_adapted_mean_ratio']:.3f} / {s['shifts_adapted_diff_se_rad_s']:.4f} / "
+             f"{100 * s['shifts_adapted_quieter_share']:.0f}%"],
+            ["adapted commands within the constant's p90 time on the checked shifts",
+             f"{100 * s['adapted_within_time_share']:.0f}%"], ["engagements", s["runs"]]]))
+    return s
