@@ -33,13 +33,17 @@ backlash model with damped contacts, at constant 5 MPa's engagement time:
    better of the constant and step 1's optimum; then run on step 2's shifts, which its
    search never saw.
 
+4. **Which variable takes the optimum's gain away**: the constant and step 1's optimum on
+   ``CHECK_SHIFTS / 2`` shifts of the member that vary one entry of ``SHIFT_VARIATION`` alone.
+
 The ratio of step 3's mean clonk to the constant's on the checked shifts is what learning a
 command on each gearbox could reach at best (up to the search's reach), if the controller
 cannot sense the shift-to-shift variables.
 
 Written: ``shift_to_shift.csv`` (one row per member, rewritten as each member finishes, so
 an interrupted study keeps its finished members), ``shift_to_shift_runs.csv`` (every checked
-shift: the constant, the member's optimum and the adapted command) and ``shift_to_shift.md``.
+shift: the constant, the member's optimum and the adapted command; and the shifts of step 4)
+and ``shift_to_shift.md``.
 
 Quick mode: 2 members, one generation of 2 commands per search, 2 shifts each, no compiled code.
 """
@@ -68,6 +72,7 @@ TIME_QUANTILE = 0.9
 #: a number: +- that much about the gearbox's value, in the entry's unit).
 SHIFT_VARIATION = {"chamfer alignment": None, "dog tooth landing": None, "command timing": None,
                    "oil temperature": 5.0, "cone friction": 0.03}
+COMMANDS = ("constant", "own_optimum", "adapted")
 TABLE, RUNS = "shift_to_shift.csv", "shift_to_shift_runs.csv"
 
 
@@ -116,11 +121,30 @@ def _member(p, dist, fam, m: spread.Member, engine, quick: bool) -> tuple[dict, 
            "runs": own["runs"] + 1 + design_runner.runs + check.runs, "failed_checks": int(np.sum(~np.isfinite(ac + oc + cc))),
            **{f"own_{k}": v for k, v in fam.as_dict(own_theta).items()},
            **{f"adapted_{k}": v for k, v in fam.as_dict(adapted.best.theta).items()}}
-    runs = [{"member": m.index, "shift": s.index, "chamfer": s.chamfer,
-             **{f"{name}_clonk_rad_s": float(figures[name][0][j]) for name in commands},
-             **{f"{name}_time_s": float(figures[name][1][j]) for name in commands}}
-            for j, s in enumerate(check.scenarios.members)]
+    runs = _rows(m, "all", check.scenarios, figures)
+    # which variable takes the member's optimum's gain away: its shifts with that one varied alone
+    for name, width in SHIFT_VARIATION.items():
+        alone = robust.ScenarioRunner(_shifts(p, dist.given(m, {name: width}), m.index, max(2, n_check // 2),
+                                              CHECK_FIRST, compiled), engine)
+        pair = {k: commands[k] for k in ("constant", "own_optimum")}
+        figs = dict(zip(pair, alone(list(pair.values()))))
+        row[f"only_{_slug(name)}_optimum_ratio"] = float(np.mean(figs["own_optimum"][0]) / np.mean(figs["constant"][0]))
+        row["runs"] += alone.runs
+        runs += _rows(m, name, alone.scenarios, figs)
     return row, runs
+
+
+def _slug(name: str) -> str:
+    return name.replace(" ", "_")
+
+
+def _rows(m: spread.Member, varied: str, scenarios: robust.Scenarios, figures: dict) -> list[dict]:
+    """One row per shift: the clonk [rad/s] and engagement time [s] of every command in ``figures`` (nan: not run)."""
+    return [{"member": m.index, "varied": varied, "shift": s.index, "chamfer": s.chamfer,
+             **{f"{name}_clonk_rad_s": float(figures[name][0][j]) if name in figures else float("nan")
+                for name in COMMANDS},
+             **{f"{name}_time_s": float(figures[name][1][j]) if name in figures else float("nan") for name in COMMANDS}}
+            for j, s in enumerate(scenarios.members)]
 
 
 def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
@@ -153,19 +177,22 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
     def runs_col(name):
         return np.array([r[name] for r in runs])
 
-    const, own, adapted = (runs_col(f"{n}_clonk_rad_s") for n in ("constant", "own_optimum", "adapted"))
-    s = {"members": len(rows), "shifts_per_member": len(runs) // len(rows), "pressure_pa": PRESSURE_PA,
+    every = np.array([r["varied"] == "all" for r in runs])
+    const, own, adapted = (runs_col(f"{n}_clonk_rad_s")[every] for n in COMMANDS)
+    s = {"members": len(rows), "shifts_per_member": int(every.sum()) // len(rows), "pressure_pa": PRESSURE_PA,
          "member_mean_ratio": float(col("member_optimum_clonk_rad_s").mean() / col("member_constant_clonk_rad_s").mean()),
          "shifts_constant_clonk_mean_rad_s": float(const.mean()),
          "shifts_optimum_mean_ratio": float(own.mean() / const.mean()),
-         "shifts_optimum_diff_se_rad_s": float(np.std(own - const, ddof=1) / np.sqrt(len(runs))),
+         "shifts_optimum_diff_se_rad_s": float(np.std(own - const, ddof=1) / np.sqrt(every.sum())),
          "shifts_optimum_quieter_share": float(np.mean(own < const)),
          "shifts_adapted_mean_ratio": float(adapted.mean() / const.mean()),
-         "shifts_adapted_diff_se_rad_s": float(np.std(adapted - const, ddof=1) / np.sqrt(len(runs))),
+         "shifts_adapted_diff_se_rad_s": float(np.std(adapted - const, ddof=1) / np.sqrt(every.sum())),
          "shifts_adapted_quieter_share": float(np.mean(adapted < const)),
          "adapted_within_time_share": float(np.mean(col("shifts_adapted_time_p90_s")
                                                     <= col("shifts_constant_time_p90_s") * (1 + robust.TIME_RTOL))),
-         "runs": int(col("runs").sum())}
+         "runs": int(col("runs").sum()),
+         **{f"only_{_slug(n)}_optimum_mean_ratio": float(np.mean(col(f"only_{_slug(n)}_optimum_ratio")))
+            for n in SHIFT_VARIATION}}
     (out / "shift_to_shift.md").write_text(
         f"# Per-gearbox commands from shift to shift\n\nDamped backlash model, members {FIRST}..{FIRST + len(rows) - 1}"
         f" of seed {spread.DEFAULT_SEED}, {s['shifts_per_member']} checked shifts each, at constant "
@@ -182,5 +209,8 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
              f"{s['shifts_adapted_mean_ratio']:.3f} / {s['shifts_adapted_diff_se_rad_s']:.4f} / "
              f"{100 * s['shifts_adapted_quieter_share']:.0f}%"],
             ["adapted commands within the constant's p90 time on the checked shifts",
-             f"{100 * s['adapted_within_time_share']:.0f}%"], ["engagements", s["runs"]]]))
+             f"{100 * s['adapted_within_time_share']:.0f}%"],
+            *[[f"the member's optimum on shifts that vary {n} alone (mean over members of the ratio of the means)",
+               f"{s[f'only_{_slug(n)}_optimum_mean_ratio']:.3f}"] for n in SHIFT_VARIATION],
+            ["engagements", s["runs"]]]))
     return s

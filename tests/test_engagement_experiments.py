@@ -184,9 +184,15 @@ def test_shift_to_shift(tmp_path):
     assert s["members"] == 2 and s["shifts_per_member"] == 2
     with open(tmp_path / "shift_to_shift_runs.csv", newline="") as fh:
         runs = list(csv.DictReader(fh))
-    const = [float(r["constant_clonk_rad_s"]) for r in runs]
-    adapted = [float(r["adapted_clonk_rad_s"]) for r in runs]
-    assert {(int(r["member"]), int(r["shift"])) for r in runs} == {(64, 1000), (64, 1001), (65, 1000), (65, 1001)}
+    every = [r for r in runs if r["varied"] == "all"]
+    const = [float(r["constant_clonk_rad_s"]) for r in every]
+    adapted = [float(r["adapted_clonk_rad_s"]) for r in every]
+    assert {(int(r["member"]), int(r["shift"])) for r in every} == {(64, 1000), (64, 1001), (65, 1000), (65, 1001)}
+    # and the shifts that vary one entry alone, with the constant and the member's optimum
+    alone = [r for r in runs if r["varied"] != "all"]
+    assert len(alone) == 2 * 2 * 5 and all(math.isnan(float(r["adapted_clonk_rad_s"])) for r in alone)
+    assert all(float(r["own_optimum_clonk_rad_s"]) > 0 for r in alone)
+    assert 0 < s["only_dog_tooth_landing_optimum_mean_ratio"] < 2
     assert s["shifts_adapted_mean_ratio"] == pytest.approx(sum(adapted) / sum(const))
     # the searches start from the constant: one generation of two commands keeps them near it
     assert 0 < s["shifts_adapted_mean_ratio"] <= 1.0 + 0.15 and 0 < s["shifts_optimum_mean_ratio"] <= 1.0 + 0.3
