@@ -785,10 +785,9 @@ def robust_optimize(model=None, *, at=ROBUST_PRESSURES_PA, design: str = "backla
             raise InputError(f"--verify-model-variant {ev!r} is not one of {', '.join(spread_mod.MODEL_VARIANTS)}")
     out = Path(out) if out is not None else RESULTS_DIR / "optimize" / f"{p.name}-robust-{design}"
     check_target(out)
-    engine = sweep.make_engine(workers, scheduler)
     points = []
     total = len(kinds) * len(pressures) * int(generations)
-    try:
+    with sweep.make_engine(workers, scheduler) as engine:
         runner = robust.ScenarioRunner(scen, engine)
         with Progress(total, "robust design", "generation", enabled=progress is not False) as bar:
             def report_gen(i, n, p_pa, g, gens, best):
@@ -798,8 +797,6 @@ def robust_optimize(model=None, *, at=ROBUST_PRESSURES_PA, design: str = "backla
             for kind in kinds:
                 points += robust.front(lambda T, kind=kind: families.family(kind, p, T), runner, pressures, risk,
                                        time_quantile, generations, popsize, seed, report_gen)
-    finally:
-        engine.close()
     settings = {"evaluation": design, "distribution": str(dist.source),
                 "scenarios": {"n": scenarios, "first": first, "seed": seed}, "risk": risk.describe(),
                 "risk_alpha": risk.alpha, "risk_weight": risk.weight, "time_quantile": time_quantile,

@@ -5,7 +5,7 @@ The only module that parses arguments, prints and sets exit codes:
 * 0 success;
 * 2 bad input (parameter file, targets, option) -- one line on stderr;
 * 3 a solver failed -- one line saying where and what to try;
-* 130 interrupted;
+* 130 interrupted (Ctrl-C, or SIGTERM);
 * 141 stdout was closed early (``dctctrl ... --json | head``): quietly, as a process ended by SIGPIPE.
 
 A results folder is written only where nothing is, into an empty folder, or over
@@ -22,7 +22,9 @@ import argparse
 import importlib
 import json
 import os
+import signal
 import sys
+import threading
 import tomllib
 from pathlib import Path
 
@@ -727,9 +729,24 @@ def make_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _interrupt(_signum, _frame):
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the exit code (see the module docstring)."""
     matplotlib.use("Agg")  # figures go to files; the command line, not the library, picks the backend
+    main_thread = threading.current_thread() is threading.main_thread()
+    # a batch scheduler's or kill's stop takes Ctrl-C's path: finished runs are kept, the workers stopped
+    old_term = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
+    try:
+        return _run(argv)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def _run(argv: list[str] | None) -> int:
     try:
         args = make_parser().parse_args(argv)
         if getattr(args, "command", None) == "bode" and args.fmin >= args.fmax:

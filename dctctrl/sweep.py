@@ -519,7 +519,22 @@ def _worker_init() -> None:
 # ----------------------------------------------------------------------------- engines
 
 
-class LocalEngine:
+class _Engine:
+    """``with engine:`` closes the engine at the end, or aborts it on an exception (Ctrl-C, SIGTERM):
+    what is queued is dropped, not waited for."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, _exc, _tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
+class LocalEngine(_Engine):
     """A process pool on this machine."""
 
     kind = "local"
@@ -579,7 +594,7 @@ class LocalEngine:
         self.ex.shutdown(wait=True)
 
 
-class _DaskEngine:
+class _DaskEngine(_Engine):
     """An existing Dask distributed cluster, reached through its scheduler."""
 
     kind = "dask"
@@ -652,18 +667,20 @@ def _order(cases: list[Case], workers: int) -> list[Case]:
 
 @contextmanager
 def _hold_sigint():
-    """Defer Ctrl-C until a row is completely on disk."""
+    """Defer Ctrl-C and SIGTERM until a row is completely on disk, then deliver them to their own handlers."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     caught = []
-    old = signal.signal(signal.SIGINT, lambda *_: caught.append(True))
+    old = {s: signal.signal(s, lambda signum, _frame: caught.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
-    if caught and old is not signal.SIG_IGN:
-        raise KeyboardInterrupt
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    for s in dict.fromkeys(caught):
+        if old[s] is not signal.SIG_IGN:
+            signal.raise_signal(s)
 
 
 def _fsync_write(path: Path, header: list[str], rows: list[dict]) -> None:

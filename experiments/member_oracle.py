@@ -111,9 +111,8 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
     members = range(FIRST, FIRST + (2 if quick else MEMBERS))
     rtol, atol = (1e-9, 1e-11) if quick else (CHECK_RTOL, CHECK_ATOL)
     E.log(f"member_oracle: {len(members)} members, each within its constant {PRESSURE_PA / 1e6:g} MPa's time")
-    engine = sweep.make_engine(workers)
     rows = []
-    try:
+    with sweep.make_engine(workers) as engine:
         for m in members:
             t0 = time.perf_counter()
             rows.append(_member_design(p, dist, fam, m, engine, not quick, 1 if quick else GENERATIONS,
@@ -124,8 +123,6 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
         _check(p, dist, fam, rows, engine, not quick, rtol, atol)
         E.log(f"member_oracle: each optimum on all {len(rows)} members")
         matrix = _transfer(p, dist, fam, rows, engine, not quick)
-    finally:
-        engine.close()
     report.write_csv(out / TABLE, list(rows[0]), [list(r.values()) for r in rows])
     report.write_csv(out / TRANSFER, list(matrix[0]), [list(r.values()) for r in matrix])
 

@@ -40,8 +40,8 @@ The ratio of step 3's mean clonk to the constant's on the checked shifts is what
 command on each gearbox could reach at best (up to the search's reach), if the controller
 cannot sense the shift-to-shift variables.
 
-Written: ``shift_to_shift.csv`` (one row per member, rewritten as each member finishes, so
-an interrupted study keeps its finished members), ``shift_to_shift_runs.csv`` (every checked
+Written: ``shift_to_shift.csv`` (one row per member; while the study runs, its temporary
+folder holds the members finished so far), ``shift_to_shift_runs.csv`` (every checked
 shift: the constant, the member's optimum and the adapted command; and the shifts of step 4)
 and ``shift_to_shift.md``.
 
@@ -155,9 +155,8 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
     fam = families.EventFamily.of(p)
     members = dist.sample(2 if quick else MEMBERS, spread.DEFAULT_SEED, FIRST)
     E.log(f"shift_to_shift: {len(members)} members, their optima and adapted commands on their own shifts")
-    engine = sweep.make_engine(workers)
     rows, runs = [], []
-    try:
+    with sweep.make_engine(workers) as engine:
         for m in members:
             t0 = time.perf_counter()
             row, shifts = _member(p, dist, fam, m, engine, quick)
@@ -168,8 +167,6 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
             E.log(f"shift_to_shift: member {m.index}: alone {row['member_ratio']:.3f}, its optimum on its shifts "
                   f"{row['shifts_optimum_ratio']:.3f}, adapted {row['shifts_adapted_ratio']:.3f} of the constant, "
                   f"{time.perf_counter() - t0:.0f} s")
-    finally:
-        engine.close()
 
     def col(name):
         return np.array([r[name] for r in rows])

@@ -370,6 +370,14 @@ def _pool_workers(pid):
     return [w for s in servers for w in _children(s)]
 
 
+def _running(pid):
+    """Whether process ``pid`` exists and is not a zombie."""
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
 def _check_stopped(proc, out, code, needle):
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == code, stderr
@@ -400,6 +408,22 @@ def test_ctrl_c_keeps_finished_runs_and_resume_completes(tmp_path, capsys):
     proc = _start(out, tmp_path)
     proc.send_signal(signal.SIGINT)
     kept = _check_stopped(proc, out, 130, "interrupted: ")
+    _resume_completes(out, kept, capsys)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the pool's workers")
+@pytest.mark.slow
+def test_sigterm_takes_ctrl_cs_path_and_stops_the_workers(tmp_path, capsys):
+    out = tmp_path / "sigterm"
+    proc = _start(out, tmp_path)
+    workers = _pool_workers(proc.pid)
+    assert len(workers) == 2, workers
+    proc.send_signal(signal.SIGTERM)
+    kept = _check_stopped(proc, out, 130, "interrupted: ")
+    deadline = time.monotonic() + 10
+    while any(_running(w) for w in workers):
+        assert time.monotonic() < deadline, "a worker outlived its stopped sweep"
+        time.sleep(0.05)
     _resume_completes(out, kept, capsys)
 
 
