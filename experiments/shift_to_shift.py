@@ -36,6 +36,10 @@ backlash model with damped contacts, at constant 5 MPa's engagement time:
 4. **Which variable takes the optimum's gain away**: the constant and step 1's optimum on
    ``CHECK_SHIFTS / 2`` shifts of the member that vary one entry of ``SHIFT_VARIATION`` alone.
 
+5. **The task locked to the command**: step 2's shifts again, with the same draws but the
+   timing within +- ``LOCKED_TIMING_S`` of the member's, for all three commands: whether a
+   controller that starts its 1 ms task with the shift would keep the gain.
+
 The ratio of step 3's mean clonk to the constant's on the checked shifts is what learning a
 command on each gearbox could reach at best (up to the search's reach), if the controller
 cannot sense the shift-to-shift variables.
@@ -72,6 +76,10 @@ TIME_QUANTILE = 0.9
 #: a number: +- that much about the gearbox's value, in the entry's unit).
 SHIFT_VARIATION = {"chamfer alignment": None, "dog tooth landing": None, "command timing": None,
                    "oil temperature": 5.0, "cone friction": 0.03}
+#: The task locked to the command instead (its phase against the physical start nearly fixed): the
+#: timing within +- this of the member's [s], a fiftieth of the sample period.
+LOCKED_TIMING_S = 2e-5
+LOCKED = "all, task locked"
 COMMANDS = ("constant", "own_optimum", "adapted")
 TABLE, RUNS = "shift_to_shift.csv", "shift_to_shift_runs.csv"
 
@@ -122,6 +130,10 @@ def _member(p, dist, fam, m: spread.Member, engine, quick: bool) -> tuple[dict, 
            **{f"own_{k}": v for k, v in fam.as_dict(own_theta).items()},
            **{f"adapted_{k}": v for k, v in fam.as_dict(adapted.best.theta).items()}}
     runs = _rows(m, "all", check.scenarios, figures)
+    locked, locked_runs = _locked(p, dist, m, commands, engine, n_check, compiled)
+    row.update(locked)
+    row["runs"] += len(locked_runs) * len(commands)
+    runs += locked_runs
     # which variable takes the member's optimum's gain away: its shifts with that one varied alone
     for name, width in SHIFT_VARIATION.items():
         alone = robust.ScenarioRunner(_shifts(p, dist.given(m, {name: width}), m.index, max(2, n_check // 2),
@@ -132,6 +144,29 @@ def _member(p, dist, fam, m: spread.Member, engine, quick: bool) -> tuple[dict, 
         row["runs"] += alone.runs
         runs += _rows(m, name, alone.scenarios, figs)
     return row, runs
+
+
+def _locked(p, dist, m: spread.Member, commands: dict, engine, n_check: int, compiled: bool) -> tuple[dict, list]:
+    """``commands`` on the checked shifts of ``m`` with the task locked to the command: the same draws, but the
+    timing within +- ``LOCKED_TIMING_S`` of the member's. Returns the ratios to the constant and the rows."""
+    shifts = dist.given(m, {**SHIFT_VARIATION, "command timing": LOCKED_TIMING_S})
+    runner = robust.ScenarioRunner(_shifts(p, shifts, m.index, n_check, CHECK_FIRST, compiled), engine)
+    figures = dict(zip(commands, runner(list(commands.values()))))
+    const = np.mean(figures["constant"][0])
+    ratios = {f"locked_{k}_ratio": float(np.mean(figures[k][0]) / const) for k in commands if k != "constant"}
+    return ratios, _rows(m, LOCKED, runner.scenarios, figures)
+
+
+def _pooled(runs: list[dict], varied: str, prefix: str) -> dict:
+    """Ratio of the means over every shift of ``varied``, and the share quieter, of each command to the constant."""
+    sub = [r for r in runs if r["varied"] == varied]
+    const = np.array([r["constant_clonk_rad_s"] for r in sub])
+    out = {}
+    for k in COMMANDS[1:]:
+        c = np.array([r[f"{k}_clonk_rad_s"] for r in sub])
+        out[f"{prefix}_{k}_mean_ratio"] = float(np.mean(c) / np.mean(const))
+        out[f"{prefix}_{k}_quieter_share"] = float(np.mean(c < const))
+    return out
 
 
 def _slug(name: str) -> str:
@@ -185,6 +220,7 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
          "shifts_adapted_mean_ratio": float(adapted.mean() / const.mean()),
          "shifts_adapted_diff_se_rad_s": float(np.std(adapted - const, ddof=1) / np.sqrt(every.sum())),
          "shifts_adapted_quieter_share": float(np.mean(adapted < const)),
+         **_pooled(runs, LOCKED, "locked"),
          "adapted_within_time_share": float(np.mean(col("shifts_adapted_time_p90_s")
                                                     <= col("shifts_constant_time_p90_s") * (1 + robust.TIME_RTOL))),
          "runs": int(col("runs").sum()),
@@ -207,6 +243,10 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
              f"{100 * s['shifts_adapted_quieter_share']:.0f}%"],
             ["adapted commands within the constant's p90 time on the checked shifts",
              f"{100 * s['adapted_within_time_share']:.0f}%"],
+            *[[f"task locked to the command (timing within +-{LOCKED_TIMING_S * 1e3:g} ms): the {k.replace('_', ' ')} "
+               "over the constant / quieter",
+               f"{s[f'locked_{k}_mean_ratio']:.3f} / {100 * s[f'locked_{k}_quieter_share']:.0f}%"]
+              for k in COMMANDS[1:]],
             *[[f"the member's optimum on shifts that vary {n} alone (mean over members of the ratio of the means)",
                f"{s[f'only_{_slug(n)}_optimum_mean_ratio']:.3f}"] for n in SHIFT_VARIATION],
             ["engagements", s["runs"]]]))
