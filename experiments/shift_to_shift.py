@@ -32,10 +32,8 @@ backlash model with damped contacts, at constant 5 MPa's engagement time:
    engagement time's 90% quantile held within the constant's there, started from the
    better of the constant and step 1's optimum; then run on step 2's shifts, which its
    search never saw.
-
 4. **Which variable takes the optimum's gain away**: the constant and step 1's optimum on
    ``CHECK_SHIFTS / 2`` shifts of the member that vary one entry of ``SHIFT_VARIATION`` alone.
-
 5. **The task locked to the command**: step 2's shifts again, with the same draws but the
    timing within +- ``LOCKED_TIMING_S`` of the member's, for all three commands: whether a
    controller that starts its 1 ms task with the shift would keep the gain.
@@ -46,7 +44,8 @@ cannot sense the shift-to-shift variables.
 
 Written: ``shift_to_shift.csv`` (one row per member; while the study runs, its temporary
 folder holds the members finished so far), ``shift_to_shift_runs.csv`` (every checked
-shift: the constant, the member's optimum and the adapted command; and the shifts of step 4)
+shift: the constant, the member's optimum and the adapted command, column ``varied`` naming
+the check: ``all`` for step 2, an entry's name for step 4, ``all, task locked`` for step 5)
 and ``shift_to_shift.md``.
 
 Quick mode: 2 members, one generation of 2 commands per search, 2 shifts each, no compiled code.
@@ -130,6 +129,7 @@ def _member(p, dist, fam, m: spread.Member, engine, quick: bool) -> tuple[dict, 
            **{f"own_{k}": v for k, v in fam.as_dict(own_theta).items()},
            **{f"adapted_{k}": v for k, v in fam.as_dict(adapted.best.theta).items()}}
     runs = _rows(m, "all", check.scenarios, figures)
+    # whether a task locked to the command keeps the gain: the same shifts with the timing held
     locked, locked_runs = _locked(p, dist, m, commands, engine, n_check, compiled)
     row.update(locked)
     row["runs"] += len(locked_runs) * len(commands)
