@@ -666,7 +666,7 @@ def _order(cases: list[Case], workers: int) -> list[Case]:
 
 
 @contextmanager
-def _hold_sigint():
+def _hold_signals():
     """Defer Ctrl-C and SIGTERM until a row is completely on disk, then deliver them to their own handlers."""
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -743,7 +743,7 @@ class _Table:
         self.writer = csv.DictWriter(self.fh, self.header, restval="", extrasaction="ignore", lineterminator="\n")
 
     def append(self, row: dict) -> None:
-        with _hold_sigint():
+        with _hold_signals():
             self.writer.writerow(row)
             self.fh.flush()
             os.fsync(self.fh.fileno())
@@ -843,7 +843,7 @@ def _execute(cases, header, finish, ids, out, table_path, engine, progress, desc
                disable=(None if progress is None else not progress), dynamic_ncols=True)
     try:
         if todo:
-            with _hold_sigint():  # the first submits start the workers: let them start before stopping them
+            with _hold_signals():  # the first submits start the workers: let them start before stopping them
                 futures = {engine.submit(c): c for c in order(todo, engine.workers)}
             for fut in engine.as_completed(list(futures)):
                 case = futures[fut]

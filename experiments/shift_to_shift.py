@@ -132,7 +132,7 @@ def _member(p, dist, fam, m: spread.Member, engine, quick: bool) -> tuple[dict, 
     # whether a task locked to the command keeps the gain: the same shifts with the timing held
     locked, locked_runs = _locked(p, dist, m, commands, engine, n_check, compiled)
     row.update(locked)
-    row["runs"] += len(locked_runs) * len(commands)
+    row["runs"] += len(locked_runs) * len(commands)  # every command on every locked shift
     runs += locked_runs
     # which variable takes the member's optimum's gain away: its shifts with that one varied alone
     for name, width in SHIFT_VARIATION.items():
@@ -157,15 +157,18 @@ def _locked(p, dist, m: spread.Member, commands: dict, engine, n_check: int, com
     return ratios, _rows(m, LOCKED, runner.scenarios, figures)
 
 
-def _pooled(runs: list[dict], varied: str, prefix: str) -> dict:
-    """Ratio of the means over every shift of ``varied``, and the share quieter, of each command to the constant."""
+def _pooled(runs: list[dict], varied: str, names: dict) -> dict:
+    """Over every shift of the check ``varied``, each command against the constant: the ratio of the means,
+    the standard error of the paired difference [rad/s] and the share quieter, under the keys
+    ``<names[command]>_mean_ratio``, ``_diff_se_rad_s`` and ``_quieter_share``."""
     sub = [r for r in runs if r["varied"] == varied]
     const = np.array([r["constant_clonk_rad_s"] for r in sub])
     out = {}
-    for k in COMMANDS[1:]:
+    for k, key in names.items():
         c = np.array([r[f"{k}_clonk_rad_s"] for r in sub])
-        out[f"{prefix}_{k}_mean_ratio"] = float(np.mean(c) / np.mean(const))
-        out[f"{prefix}_{k}_quieter_share"] = float(np.mean(c < const))
+        out.update({f"{key}_mean_ratio": float(np.mean(c) / np.mean(const)),
+                    f"{key}_diff_se_rad_s": float(np.std(c - const, ddof=1) / np.sqrt(len(sub))),
+                    f"{key}_quieter_share": float(np.mean(c < const))})
     return out
 
 
@@ -206,21 +209,12 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
     def col(name):
         return np.array([r[name] for r in rows])
 
-    def runs_col(name):
-        return np.array([r[name] for r in runs])
-
-    every = np.array([r["varied"] == "all" for r in runs])
-    const, own, adapted = (runs_col(f"{n}_clonk_rad_s")[every] for n in COMMANDS)
-    s = {"members": len(rows), "shifts_per_member": int(every.sum()) // len(rows), "pressure_pa": PRESSURE_PA,
+    const = np.array([r["constant_clonk_rad_s"] for r in runs if r["varied"] == "all"])
+    s = {"members": len(rows), "shifts_per_member": len(const) // len(rows), "pressure_pa": PRESSURE_PA,
          "member_mean_ratio": float(col("member_optimum_clonk_rad_s").mean() / col("member_constant_clonk_rad_s").mean()),
          "shifts_constant_clonk_mean_rad_s": float(const.mean()),
-         "shifts_optimum_mean_ratio": float(own.mean() / const.mean()),
-         "shifts_optimum_diff_se_rad_s": float(np.std(own - const, ddof=1) / np.sqrt(every.sum())),
-         "shifts_optimum_quieter_share": float(np.mean(own < const)),
-         "shifts_adapted_mean_ratio": float(adapted.mean() / const.mean()),
-         "shifts_adapted_diff_se_rad_s": float(np.std(adapted - const, ddof=1) / np.sqrt(every.sum())),
-         "shifts_adapted_quieter_share": float(np.mean(adapted < const)),
-         **_pooled(runs, LOCKED, "locked"),
+         **_pooled(runs, "all", {"own_optimum": "shifts_optimum", "adapted": "shifts_adapted"}),
+         **_pooled(runs, LOCKED, {k: f"locked_{k}" for k in COMMANDS[1:]}),
          "adapted_within_time_share": float(np.mean(col("shifts_adapted_time_p90_s")
                                                     <= col("shifts_constant_time_p90_s") * (1 + robust.TIME_RTOL))),
          "runs": int(col("runs").sum()),
@@ -244,8 +238,9 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
             ["adapted commands within the constant's p90 time on the checked shifts",
              f"{100 * s['adapted_within_time_share']:.0f}%"],
             *[[f"task locked to the command (timing within +-{LOCKED_TIMING_S * 1e3:g} ms): the {k.replace('_', ' ')} "
-               "over the constant / quieter",
-               f"{s[f'locked_{k}_mean_ratio']:.3f} / {100 * s[f'locked_{k}_quieter_share']:.0f}%"]
+               "over the constant / paired SE [rad/s] / quieter",
+               f"{s[f'locked_{k}_mean_ratio']:.3f} / {s[f'locked_{k}_diff_se_rad_s']:.4f} / "
+               f"{100 * s[f'locked_{k}_quieter_share']:.0f}%"]
               for k in COMMANDS[1:]],
             *[[f"the member's optimum on shifts that vary {n} alone (mean over members of the ratio of the means)",
                f"{s[f'only_{_slug(n)}_optimum_mean_ratio']:.3f}"] for n in SHIFT_VARIATION],

@@ -364,6 +364,13 @@ def _children(pid):
     return found
 
 
+def _start_with_two_workers(out, cwd):
+    proc = _start(out, cwd)
+    workers = _pool_workers(proc.pid)
+    assert len(workers) == 2, workers
+    return proc, workers
+
+
 def _pool_workers(pid):
     """The pool's worker processes: children of the multiprocessing fork server that ``pid`` started."""
     servers = [c for c, cmd in _children(pid).items() if "multiprocessing.forkserver" in cmd]
@@ -415,9 +422,7 @@ def test_ctrl_c_keeps_finished_runs_and_resume_completes(tmp_path, capsys):
 @pytest.mark.slow
 def test_sigterm_takes_ctrl_cs_path_and_stops_the_workers(tmp_path, capsys):
     out = tmp_path / "sigterm"
-    proc = _start(out, tmp_path)
-    workers = _pool_workers(proc.pid)
-    assert len(workers) == 2, workers
+    proc, workers = _start_with_two_workers(out, tmp_path)
     proc.send_signal(signal.SIGTERM)
     kept = _check_stopped(proc, out, 130, "interrupted: ")
     deadline = time.monotonic() + 10
@@ -431,9 +436,7 @@ def test_sigterm_takes_ctrl_cs_path_and_stops_the_workers(tmp_path, capsys):
 @pytest.mark.slow
 def test_killed_worker_keeps_finished_runs_and_resume_completes(tmp_path, capsys):
     out = tmp_path / "sigkill"
-    proc = _start(out, tmp_path)
-    workers = _pool_workers(proc.pid)
-    assert len(workers) == 2, workers
+    proc, workers = _start_with_two_workers(out, tmp_path)
     os.kill(workers[0], signal.SIGKILL)
     kept = _check_stopped(proc, out, 3, "a worker process died")
     _resume_completes(out, kept, capsys)
