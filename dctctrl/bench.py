@@ -21,7 +21,7 @@ import numpy as np
 
 from dctctrl import integrators, profiles
 from dctctrl import params as params_mod
-from dctctrl.integrators import Scipy
+from dctctrl.integrators import Cvodes, Scipy
 from dctctrl.simulate import Options, Simulator
 
 #: The paper's MATLAB ode45 settings (section 4): max step 1e-6 s (1e-7 s with backlash).
@@ -191,7 +191,8 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
     ``compiled`` (default: not ``quick``) adds our simulator on compiled stage
     functions (``Options(compiled=True)``), timed after its build; the build,
     with any compiling the cache did not spare, is reported as ``build_s``.
-    ``summary["engaged_stage"]`` is :func:`engaged_stage` (its rows are added to ``rows``).
+    ``summary["engaged_stage"]`` is :func:`engaged_stage` and ``summary["cvodes_setup"]``
+    :func:`cvodes_setup` (their rows are added to ``rows``).
     ``full_paper`` (default: not ``quick``) also runs the paper's method over the
     whole no-backlash engagement (minutes) and compares it with ours at the
     loosest tolerance of :data:`LADDER` that is as accurate in every measure
@@ -339,6 +340,10 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
     engaged = engaged_stage(quick=quick, progress=progress)
     rows += engaged["rows"]
     summary["engaged_stage"] = engaged
+    # the CVODES configuration before and now (compiled, as the README's main command runs)
+    setup = cvodes_setup(quick=quick, progress=progress, compiled=compiled)
+    rows += setup["rows"]
+    summary["cvodes_setup"] = setup
     return {"rows": rows, "summary": summary}
 
 
@@ -359,9 +364,9 @@ def stage_times(res) -> dict:
             "engaged_wall_s": st["engaged"]["loop_wall_s"], "engaged_cpu_s": st["engaged"]["loop_cpu_s"]}
 
 
-def _timed_methods(p, pressure, variant, opts, repeats: int) -> dict:
-    """Per engaged-stage method: the run with the least total wall of ``repeats``, alternating the methods."""
-    sims = {m: Simulator(p, profiles.constant(pressure), variant, dc_replace(opts, engaged=m)) for m in ("cvodes", "exact")}
+def _timed_methods(p, pressure, variant, methods: dict, repeats: int) -> dict:
+    """Per method (``{label: Options}``): the run with the least wall time of ``repeats``, alternating the methods."""
+    sims = {m: Simulator(p, profiles.constant(pressure), variant, o) for m, o in methods.items()}
     best = {}
     for _ in range(repeats):
         for m, sim in sims.items():
@@ -373,19 +378,20 @@ def _timed_methods(p, pressure, variant, opts, repeats: int) -> dict:
     return best
 
 
-def _ensemble_figures(p, pressure, variant, opts, n: int) -> dict:
-    """Ensemble means of the clonk (16 neighbours as ``dctctrl compare``) by both methods, and their agreement."""
+def _ensemble_figures(p, pressure, variant, methods: dict, n: int) -> dict:
+    """Ensemble means of the clonk (``n`` neighbours, as ``dctctrl compare``) by the two methods
+    ``{label: Options}`` (the first is the reference), and their agreement."""
     from dctctrl import studies
 
     out = {}
-    for m in ("cvodes", "exact"):
-        cases = studies.ensemble(p, profiles.constant(pressure), variant, dc_replace(opts, engaged=m), n,
-                                 log_members=False)
+    for m, o in methods.items():
+        cases = studies.ensemble(p, profiles.constant(pressure), variant, o, n, log_members=False)
         out[m] = [c.result.clonk().max_rad_s for c in cases]
-    a, b = studies.spread(out["cvodes"]), studies.spread(out["exact"])
+    ref, new = out.values()
+    a, b = (studies.spread(v) for v in (ref, new))
     se = float(np.hypot(a["sem"], b["sem"]))
-    member = np.abs(np.array(out["exact"]) / np.array(out["cvodes"]) - 1)
-    return {"cvodes": a, "exact": b, "difference_se": abs(a["mean"] - b["mean"]) / se if se > 0 else float("nan"),
+    member = np.abs(np.array(new) / np.array(ref) - 1)
+    return {**dict(zip(out, (a, b))), "difference_se": abs(a["mean"] - b["mean"]) / se if se > 0 else float("nan"),
             "spread_rel": a["std"] / a["mean"], "member_clonk_rel_max": float(member.max()),
             "member_clonk_rel_median": float(np.median(member))}
 
@@ -425,7 +431,8 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
         p = params_mod.load(params_mod.MODELS_DIR / f"{model}.toml")
         for pressure in pressures:
             key = f"{label}@{pressure / 1e6:g}MPa"
-            best = _timed_methods(p, pressure, variant, opts, 1 if quick else repeats)
+            methods = {m: dc_replace(opts, engaged=m) for m in ("cvodes", "exact")}
+            best = _timed_methods(p, pressure, variant, methods, 1 if quick else repeats)
             times = {m: stage_times(r) for m, (r, _, _) in best.items()}
             for m, (res, wall, cpu) in best.items():
                 rows.append({"case": key, "method": f"engaged {m}", "wall_s": wall, "cpu_s": cpu, **times[m],
@@ -449,8 +456,88 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
                 progress(f"{key}: exact against CVODES at rtol {EQUALITY_RTOL:g}: clonk "
                          f"{equality['single_run'][key + f'@rtol{EQUALITY_RTOL:g}']['clonk_rel']:.2e} relative")
             elif ensembles and not quick:
-                fig = equality["ensembles"][key] = _ensemble_figures(p, pressure, variant, opts, neighbours)
+                fig = equality["ensembles"][key] = _ensemble_figures(p, pressure, variant, methods, neighbours)
                 progress(f"{key}: ensemble of {neighbours}: CVODES {fig['cvodes']['mean']:.4g} +- "
                          f"{fig['cvodes']['sem']:.2g}, exact {fig['exact']['mean']:.4g} +- {fig['exact']['sem']:.2g} "
                          f"rad/s ({fig['difference_se']:.2f} combined SE; spread {100 * fig['spread_rel']:.2g}%)")
+    return {"rows": rows, "equality": equality}
+
+
+# ------------------------------------------------------------------ CVODES: where the energy quadratures go
+
+#: CVODES configurations of :func:`cvodes_setup`, the one before first: label -> :class:`Cvodes`.
+CVODES_SETUPS = {"quadratures in CVODES, sparse QR": Cvodes(quadratures_as_states=False),
+                 "quadratures as states, sparse QR": Cvodes(options=(("linear_solver", "qr"),)),
+                 "quadratures as states, sparse LU": Cvodes()}
+
+
+def cvodes_setup(quick: bool = False, progress=print, compiled: bool = True, neighbours: int = 16,
+                 repeats: int = 3) -> dict:
+    """The CVODES configurations of :data:`CVODES_SETUPS` side by side, measured in one run.
+
+    CasADi times every function call of its integrators with a process-CPU clock (a
+    system call), so the calls per step set much of the cost: the energy quadratures
+    as states cost no call of their own (:class:`dctctrl.integrators.Cvodes`).
+
+    Parameters
+    ----------
+    quick : bool
+        One pressure (10 MPa), the no-backlash and damped-contact cases, one repeat, no ensembles.
+    compiled : bool
+        On compiled stage functions (as ``--compiled``), if there is a C compiler.
+    neighbours : int
+        Members of each backlash ensemble (the line pressure scaled by ``1 + k 1e-5``).
+    repeats : int
+        Runs per configuration and case, alternating; the one with the least wall time is reported.
+
+    Returns
+    -------
+    dict
+        ``rows``: per case, pressure and configuration the run's wall and CPU time [s], the
+        stage clocks before lock-up and of the engaged stage [s], the real-time factor,
+        CVODES steps, CasADi function calls per step and the speed-up in wall time over the
+        first configuration; ``equality``: per case against the first configuration, the
+        single-run engagement time and clonk (relative), without backlash also both at rtol
+        :data:`EQUALITY_RTOL`, and with backlash the ensemble means (not in ``quick`` mode).
+    """
+    opts = Options(compiled=compiled and integrators.compiler() is not None)
+    pressures = [10e6] if quick else [2e6, 10e6]
+    cases = ENGAGED_CASES[::2] if quick else ENGAGED_CASES
+    labels = list(CVODES_SETUPS)
+    rows, equality = [], {"single_run": {}, "ensembles": {}}
+    for label, model, variant in cases:
+        p = params_mod.load(params_mod.MODELS_DIR / f"{model}.toml")
+        for pressure in pressures:
+            key = f"{label}@{pressure / 1e6:g}MPa"
+            methods = {m: dc_replace(opts, integrator=c) for m, c in CVODES_SETUPS.items()}
+            best = _timed_methods(p, pressure, variant, methods, 1 if quick else repeats)
+            before = best[labels[0]]
+            for m, (res, wall, cpu) in best.items():
+                tot = res.solver_stats["total"]
+                steps = max(tot["steps"], 1)
+                rows.append({"case": key, "method": f"CVODES, {m}", "wall_s": wall, "cpu_s": cpu, **stage_times(res),
+                             "realtime_factor": float(res.t[-1]) / wall, "cvodes_steps": tot["steps"],
+                             "calls_per_step": (tot["rhs_evals"] + tot["jac_evals"] + tot["quad_evals"]) / steps,
+                             "speedup": before[1] / wall})
+                progress(f"{key} {m}: {wall:.3f} s ({cpu:.3f} s CPU), {tot['steps']} steps, "
+                         f"{rows[-1]['calls_per_step']:.2f} calls per step, x{rows[-1]['speedup']:.2f}")
+            new = best[labels[-1]][0]
+            equality["single_run"][key] = {
+                "clonk_rel": new.clonk().max_rad_s / before[0].clonk().max_rad_s - 1,
+                "engagement_time_rel": new.engagement_time_s / before[0].engagement_time_s - 1}
+            if variant == "no-backlash":
+                tight = {m: dc_replace(methods[m], rtol=EQUALITY_RTOL, atol=EQUALITY_RTOL * 1e-2)
+                         for m in (labels[0], labels[-1])}
+                r = [Simulator(p, profiles.constant(pressure), variant, o).run(+1) for o in tight.values()]
+                fig = equality["single_run"][key + f"@rtol{EQUALITY_RTOL:g}"] = {
+                    "clonk_rel": r[1].clonk().max_rad_s / r[0].clonk().max_rad_s - 1,
+                    "engagement_time_rel": r[1].engagement_time_s / r[0].engagement_time_s - 1}
+                progress(f"{key}: both at rtol {EQUALITY_RTOL:g}: clonk {fig['clonk_rel']:.2e}, engagement time "
+                         f"{fig['engagement_time_rel']:.2e} relative")
+            elif not quick:
+                fig = equality["ensembles"][key] = _ensemble_figures(
+                    p, pressure, variant, {m: methods[m] for m in (labels[0], labels[-1])}, neighbours)
+                a, b = fig[labels[0]], fig[labels[-1]]
+                progress(f"{key}: ensemble of {neighbours}: {a['mean']:.4g} +- {a['sem']:.2g} before, {b['mean']:.4g} "
+                         f"+- {b['sem']:.2g} rad/s now ({fig['difference_se']:.2f} combined SE)")
     return {"rows": rows, "equality": equality}

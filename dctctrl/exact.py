@@ -36,7 +36,7 @@ from scipy.sparse.csgraph import connected_components
 
 from dctctrl.components import CompliantGearPair, LashedSynchronizer
 from dctctrl.errors import SolverError
-from dctctrl.integrators import Batched, Cvodes, StageODE, new_stats
+from dctctrl.integrators import STAT_KEYS, Batched, Cvodes, StageODE, new_stats
 from dctctrl.integrators import compiled as compiled_functions
 from dctctrl.pwa import Contact, Propagator, quadrature, single_threaded_blas
 
@@ -232,9 +232,9 @@ class ExactStage:
                 YR, QR = (v.reshape(-1, 1) for v in self.rest.advance(x[R] / scale, pr, (nb - 1) * self.dt + last))
             X[R] = YR * scale[:, None]
             Q = Q + QR
-            for k in ("calls", "steps", "rhs_evals", "jac_evals", "lin_setups", "newton_iters", "error_test_fails",
-                      "rhs_wall_s", "jac_wall_s", "quad_wall_s"):
-                self.stats[k] = self.rest.stats[k]
+            for k in STAT_KEYS:
+                if k != "wall_s":  # the stage's own clock
+                    self.stats[k] = self.rest.stats[k]
         # how far the model is from the affine one at the end (the speed-dependent terms)
         f_end = np.asarray(self._f(X[:, -1], p)[0]).ravel()
         # in the mode the end state is in (a grazed contact may sit a rounding error past its edge)

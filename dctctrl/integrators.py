@@ -53,8 +53,8 @@ class StageODE:
 
 
 #: Counters kept by every stage integrator (summed over its calls since ``reset``).
-STAT_KEYS = ("calls", "steps", "rhs_evals", "jac_evals", "lin_setups", "newton_iters", "error_test_fails",
-             "wall_s", "rhs_wall_s", "jac_wall_s", "quad_wall_s")
+STAT_KEYS = ("calls", "steps", "rhs_evals", "jac_evals", "quad_evals", "lin_setups", "newton_iters",
+             "error_test_fails", "wall_s", "rhs_wall_s", "jac_wall_s", "quad_wall_s")
 
 
 def new_stats() -> dict:
@@ -68,17 +68,32 @@ class Cvodes:
 
     ``options`` are extra CasADi integrator options as ``(name, value)`` pairs
     (a tuple, so that the method stays hashable), e.g. ``(("max_order", 3),)``.
+
+    ``quadratures_as_states`` (default) integrates the energy quadratures as three more
+    states rather than as CVODES quadratures. Both are under the same error control;
+    as states they cost no evaluation of their own. CasADi times every function call
+    its integrator makes with a process-CPU clock, a system call of about 1.8 us on a
+    virtual machine, and CVODES evaluates the quadratures once a step apart from the
+    right-hand side: ``False`` (CVODES quadratures) makes 2.3 calls per step instead of
+    1.3 (docs/simulation.md, section 12.2). As states, the dissipation's row of the
+    Newton matrix depends on most states, and CasADi's default sparse QR then costs more
+    than it saves (measured with backlash), so the linear solver is sparse LU
+    (``csparse``) unless ``options`` name one.
     """
 
     rtol: float | None = None
     atol: float | None = None
     max_num_steps: int = 200000
     options: tuple = ()
+    quadratures_as_states: bool = True
 
     def build(self, ode: StageODE, dt_out: float, chunk: int, rtol: float, atol: float, compiled: bool = False):
-        opts = dict(abstol=self.atol or atol, reltol=self.rtol or rtol, max_num_steps=self.max_num_steps,
-                    quad_err_con=True) | dict(self.options)
-        return _CvodesStage(ode, dt_out, chunk, opts, compiled)
+        opts = dict(abstol=self.atol or atol, reltol=self.rtol or rtol, max_num_steps=self.max_num_steps)
+        if self.quadratures_as_states:
+            opts["linear_solver"] = "csparse"
+        else:
+            opts["quad_err_con"] = True
+        return _CvodesStage(ode, dt_out, chunk, opts | dict(self.options), compiled, self.quadratures_as_states)
 
 
 #: C compiler flags of :func:`compiled`. ``-ffp-contract=off``: no fused multiply-adds, so
@@ -208,7 +223,7 @@ def _compiled_dae(F: ca.Function) -> ca.Function | None:
     function serves them from its library, so the compiled ones are used.
     ``None`` (with a warning) when there is no compiler or compiling fails.
     """
-    fns = [F.get_function(n) for n in ("dae", "daeF", "jacF", "quadF")]
+    fns = [F.get_function(n) for n in ("dae", "daeF", "jacF", "quadF") if n in F.get_function()]
     try:
         lib = compiled_library(fns)
     except SolverError as exc:
@@ -218,31 +233,38 @@ def _compiled_dae(F: ca.Function) -> ca.Function | None:
 
 
 #: (our key, CasADi statistic) of the statistics CasADi accumulates over all calls of one buffer
-_CUMULATIVE = (("jac_evals", "n_call_jacF"), ("rhs_wall_s", "t_wall_daeF"), ("jac_wall_s", "t_wall_jacF"),
-               ("quad_wall_s", "t_wall_quadF"))
+_CUMULATIVE = (("jac_evals", "n_call_jacF"), ("quad_evals", "n_call_quadF"), ("rhs_wall_s", "t_wall_daeF"),
+               ("jac_wall_s", "t_wall_jacF"), ("quad_wall_s", "t_wall_quadF"))
 
 
 class _Call:
     """One CasADi integrator evaluated on numpy buffers bound once (no DM conversion per call)."""
 
-    def __init__(self, F: ca.Function):
+    def __init__(self, F: ca.Function, nq_states: int = 0):
+        """``nq_states``: the last states of ``F`` are quadratures, which start every call at zero."""
         self.F = F
         self._buf, self._eval = F.buffer()
         self.x0 = np.zeros(F.size1_in(F.index_in("x0")))
         self.p = np.zeros(F.size1_in(F.index_in("p")))
+        self.nx = self.x0.size - nq_states
         xf, qf = (F.sparsity_out(F.index_out(k)) for k in ("xf", "qf"))
         # column-major nonzeros, viewed as (rows, grid points)
-        self._xf, self._qf = np.zeros(xf.numel()), np.zeros(qf.numel())
-        self.xf = self._xf.reshape(xf.shape, order="F")
-        self.qf = self._qf.reshape(qf.shape, order="F")
+        self._xf = np.zeros(xf.numel())
+        xf = self._xf.reshape(xf.shape, order="F")
         self._buf.set_arg(F.index_in("x0"), memoryview(self.x0))
         self._buf.set_arg(F.index_in("p"), memoryview(self.p))
         self._buf.set_res(F.index_out("xf"), memoryview(self._xf))
-        self._buf.set_res(F.index_out("qf"), memoryview(self._qf))
+        if nq_states:
+            self.xf, self.qf = xf[:self.nx], xf[self.nx:]
+        else:
+            self._qf = np.zeros(qf.numel())
+            self.xf, self.qf = xf, self._qf.reshape(qf.shape, order="F")
+            self._buf.set_res(F.index_out("qf"), memoryview(self._qf))
         self._seen = {}  # CasADi's running totals at the end of the previous call
 
     def __call__(self, x, p, stats: dict):
-        self.x0[:] = x
+        self.x0[:self.nx] = x
+        self.x0[self.nx:] = 0.0
         self.p[:] = p
         t0 = time.perf_counter()
         try:
@@ -260,8 +282,8 @@ class _Call:
                           ("newton_iters", "nniters"), ("error_test_fails", "netfails")):
             stats[key] += int(s[name])
         for key, name in _CUMULATIVE:
-            stats[key] += s[name] - self._seen.get(name, 0)
-            self._seen[name] = s[name]
+            stats[key] += s.get(name, 0) - self._seen.get(name, 0)
+            self._seen[name] = s.get(name, 0)
 
 
 #: Output grids one stage integrator keeps (its full chunk and the shorter ones it was asked for).
@@ -269,12 +291,19 @@ MAX_GRIDS = 32
 
 
 class _CvodesStage:
-    def __init__(self, ode, dt_out, chunk, opts, compiled=False):
+    def __init__(self, ode, dt_out, chunk, opts, compiled=False, quadratures_as_states=True):
         self.dt_out, self.chunk, self.opts = dt_out, chunk, opts
-        dae = {"x": ode.x, "p": ode.p, "t": ode.t, "ode": ode.ode, "quad": ode.quad}
+        self.nq_states = ode.quad.numel() if quadratures_as_states else 0
+        if quadratures_as_states:
+            x, rhs = ca.vertcat(ode.x, ca.SX.sym("energy", self.nq_states)), ca.vertcat(ode.ode, ode.quad)
+            dae = {"x": x, "p": ode.p, "t": ode.t, "ode": rhs}
+        else:
+            x, rhs = ode.x, ode.ode
+            dae = {"x": x, "p": ode.p, "t": ode.t, "ode": rhs, "quad": ode.quad}
         tau, h = ca.SX.sym("tau"), ca.SX.sym("h")
-        scaled = {"x": ode.x, "p": ca.vertcat(ode.p, h), "t": tau,
-                  "ode": h * ca.substitute(ode.ode, ode.t, h * tau), "quad": h * ca.substitute(ode.quad, ode.t, h * tau)}
+        # the same stage on tau in [0, 1] over a duration h, for advance()
+        scaled = {k: ca.substitute(h * v, ode.t, h * tau) for k, v in dae.items() if k in ("ode", "quad")}
+        scaled |= {"x": x, "p": ca.vertcat(ode.p, h), "t": tau}
         self.name, self._dae = ode.name, dae
         F = self._integrator(chunk)
         Fh = ca.integrator(f"Fh_{ode.name}", "cvodes", scaled, 0.0, 1.0, opts)
@@ -283,7 +312,7 @@ class _CvodesStage:
             F = self._integrator(chunk)
             Fh = ca.integrator(f"Fh_{ode.name}", "cvodes", _compiled_dae(Fh) or scaled, 0.0, 1.0, opts)
         self.F, self.Fh = F, Fh
-        self._grids, self._advance = {chunk: _Call(F)}, _Call(Fh)
+        self._grids, self._advance = {chunk: _Call(F, self.nq_states)}, _Call(Fh, self.nq_states)
         self.stats = new_stats()
 
     def _integrator(self, nb: int) -> ca.Function:
@@ -308,7 +337,7 @@ class _CvodesStage:
         if call is None:
             if len(self._grids) >= MAX_GRIDS:
                 self._grids = {self.chunk: self._grids[self.chunk]}
-            call = self._grids[nb] = _Call(self._integrator(nb))
+            call = self._grids[nb] = _Call(self._integrator(nb), self.nq_states)
         call(x, p, self.stats)
         return call.xf.copy(), call.qf.copy()
 

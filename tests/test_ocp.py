@@ -131,7 +131,7 @@ def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
 
 def test_shipped_front_is_of_the_reference_model_and_reproduces():
     """controllers/optimal/reference/: computed for the reference parameter values (digest), and every optimum
-    re-simulated from its TOML engages when the front says (to 1e-6); the verified flags follow the 2%/10% rule."""
+    re-simulated from its TOML engages when the front says (to 3e-5); the verified flags follow the 2%/10% rule."""
     from dctctrl import optimize
     from dctctrl.resources import package_dir
 
@@ -142,10 +142,11 @@ def test_shipped_front_is_of_the_reference_model_and_reproduces():
     for pt in data["front"]:
         prof = profiles.load_profile(folder / pt["profile"])
         res = Simulator(REF, prof).run(+1)
-        # not to the bit: where the integration restarts (profile knots, chunk ends) moves lock-up by what
-        # the default tolerances allow. T31.77ms converged (rtol 1e-11): 18.753582 ms; as shipped 18.753649,
-        # with the current chunking 18.753629 (3.6e-6 and 2.5e-6 from it), far inside verification's 2%
-        assert res.engagement_time_s == pytest.approx(pt["engagement_time_s"], rel=5e-6, abs=0)
+        # not to the bit: where the integration restarts (profile knots, chunk ends) and which components
+        # enter CVODES's error norm move lock-up by what the default tolerances allow. Against converged
+        # (rtol 1e-11) at the defaults: T31.77ms 3.8e-6; T65.86ms -1.8e-5 (-1.1e-5
+        # with the energy quadratures as CVODES quadratures; as shipped -9.6e-6). Far inside verification's 2%.
+        assert res.engagement_time_s == pytest.approx(pt["engagement_time_s"], rel=3e-5, abs=0)
         assert res.engagement_time_s <= pt["max_time_s"] * (1 + 1e-4)
         pred = pt["predicted"]
         ok = (abs(pt["engagement_time_s"] / pred["engagement_time_s"] - 1) <= ocp.TIME_TOL

@@ -249,7 +249,9 @@ def test_a_short_grid_integrates_to_its_last_sample_only():
     exact = np.exp(-zeta * w * tt) * (np.cos(wd * tt) + zeta * w / wd * np.sin(wd * tt))
     assert X.shape == (2, 50)
     assert np.max(np.abs(X[0] - exact)) < 1e-8
-    assert np.max(np.abs(X - X_full[:, :50])) < 1e-8
+    # the same solution within a hundred times rtol, per state relative to its scale (the speed reaches 1e4)
+    scale = np.max(np.abs(X_full[:, :50]), axis=1, keepdims=True)
+    assert np.max(np.abs(X - X_full[:, :50]) / scale) < 1e-8
     assert stage.stats["steps"] < 0.2 * full_steps
 
 
