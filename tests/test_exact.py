@@ -56,8 +56,9 @@ def test_no_backlash_engaged_stage_equals_converged_cvodes():
 @pytest.mark.slow
 def test_backlash_rattle_matches_cvodes_before_it_decorrelates():
     """Damped contacts: the first 5 ms after lock-up (hundreds of contact events later the rattle is
-    chaotic and single runs part) agree with CVODES to 1e-5 rad/s; the energy audit closes."""
-    r = _runs("reference_damped_contacts", "backlash", 2e6, rtol=1e-10, atol=1e-12)
+    chaotic and single runs part) agree with CVODES to 1e-5 rad/s; the energy audit closes. At rtol 1e-11
+    the largest difference is 1.2e-6 rad/s, on the gear P2; at 1e-10 CVODES' own error there is 0.7-1.1e-5."""
+    r = _runs("reference_damped_contacts", "backlash", 2e6, rtol=1e-11, atol=1e-13, post_lockup=6e-3)
     cv, ex = r["cvodes"], r["exact"]
     assert np.array_equal(ex.t, cv.t)
     t_lock = cv.lockup["t_s"]

@@ -277,11 +277,15 @@ def test_a_shipped_robust_design_resimulated_from_its_toml_reproduces_its_runs(s
     dist = spread.load(spread.DEFAULT_SPREAD, reference)
     members = dist.sample(shipped["verification_sample"]["n"], shipped["verification_sample"]["seed"])
     for ev, rel in (("no-backlash", 1e-6), ("backlash-damped", 1e-3)):
+        from dctctrl.integrators import Cvodes
         from dctctrl.simulate import Options, Simulator
 
         variant, fixed = spread.MODEL_VARIANTS[ev]
         base = params.replace(reference, dict(fixed)) if fixed else reference
-        sim = Simulator(base, prof, variant, Options())
+        # the shipped runs were computed with the energy quadratures as CVODES quadratures; the
+        # default (as states) moves a run by CVODES' error at the default tolerances (8e-5 in
+        # clonk without backlash here; more with backlash, where the rattle amplifies it)
+        sim = Simulator(base, prof, variant, Options(integrator=Cvodes(quadratures_as_states=False)))
         runs = _runs(row["name"], ev)
         clonk, time_s = [], []
         for m in members[:8]:
