@@ -33,8 +33,8 @@ the state. In a contact mode ``m`` (one mode per contact) the system is
 Grazing: a contact function that only touches zero (a deflection that reaches
 the lash edge with zero rate) does not change the mode. Where an exit is found at
 a tangency, the new mode is kept only if the trajectory in it does not return at
-once (its exit back, at the event and a thousandth of the remaining step later,
-is not both times at or below zero); otherwise the old mode goes on, with the
+once (its exit back, at the event and a thousandth of the remaining step later
+but at least 100 event tolerances, is not both times at or below zero); otherwise the old mode goes on, with the
 exit that touched zero armed again only once it is positive. After an event, the
 new mode's exits that are not positive (rising through zero) are armed likewise.
 A graze thus changes no mode, and no contact chatters.
@@ -76,6 +76,8 @@ def single_threaded_blas():
 #: A step is examined on its exact solution when a contact function's cubic interpolant comes
 #: within this fraction of its swing of zero (far above the interpolant's error, far below one).
 GRAZE_MARGIN = 1e-3
+#: The shortest probe after an event, in event tolerances (:meth:`Propagator._probe_time`).
+PROBE_EVENT_TOLS = 100
 #: Mode changes (events and grazes) allowed within one grid step before the contacts are said to chatter.
 MAX_SWITCHES = 200
 #: Highest Taylor order of the in-step solution (the series is summed until its terms vanish).
@@ -338,6 +340,15 @@ class Propagator:
         out[np.nonzero(cand)[1][bad]] = True
         return out
 
+    def _probe_time(self, rest: float) -> float:
+        """How long after an event [s] the new mode is probed for an exit straight back.
+
+        A thousandth of the ``rest`` of the step, but no less than :data:`PROBE_EVENT_TOLS`
+        event tolerances: the located event leaves its contact function up to its rate times
+        ``event_tol`` from zero, and a probe closer than that cannot tell a crossing from a graze.
+        """
+        return min(rest, max(rest / 1e3, PROBE_EVENT_TOLS * self.event_tol))
+
     # ----------------------------------------------------------------- grid
     def _in_step(self, mode: tuple, z: np.ndarray, span: float, j: int, t0: float, seg: Segment):
         """Propagate ``span`` seconds from ``z`` in and across modes (a suspect step): ``(z_end, mode)``."""
@@ -359,7 +370,7 @@ class Propagator:
             new = _target(contact, mode, which)
             back = (2 * contact) + (0 if mode[contact] > 0 else 1)  # the exit of ``new`` that leads back
             Pn = self._series(new, z)
-            probe = (((span - done) / 1e3 / self.dt) ** np.arange(len(Pn))) @ Pn
+            probe = ((self._probe_time(span - done) / self.dt) ** np.arange(len(Pn))) @ Pn
             E_now = exit_values((self.L @ z).reshape(-1, 1), new)[:, 0]
             E_probe = exit_values((self.L @ probe).reshape(-1, 1), new)[:, 0]
             if E_now[back] <= 0 and E_probe[back] <= 0:

@@ -135,3 +135,24 @@ def test_grazing_contact_does_not_chatter(amplitude, touches):
         assert len(seg.events) <= 2 * swings
         d = seg.Z[0] - seg.Z[1]
         assert np.allclose(d, amplitude * HALF * np.sin(w_spring * t), atol=1e-9 * HALF)
+
+
+
+@pytest.mark.parametrize("lead", [1e-10, 6e-10])
+def test_a_release_located_short_of_its_root_is_one_event(lead):
+    """A damped contact whose force is ``lead`` seconds of its fall from zero, with 1.6e-8 s of the step
+    left. Brent's method may stop up to the event tolerance short of the root (1e-9 s here, loose so that
+    it does), where a probe a thousandth of the step's rest later (1.6e-11 s) still sees a positive force
+    in the new mode, as at a graze; that made the mode flip back until the run stopped. The release is
+    one event, within the tolerance of its time."""
+    zeta = 0.1
+    c = 2 * zeta * math.sqrt(K / J_EQ) * J_EQ
+    prop = two_masses(c=c)
+    prop.event_tol = 1e-9
+    rel = -7.5  # rad/s, relative speed: the force falls at about K * rel
+    over = (-K * rel * lead - c * rel) / K  # deflection past the lash edge that gives that force
+    z = np.array([HALF + over, 0.0, rel * J2 / (J1 + J2), -rel * J1 / (J1 + J2), 1.0])
+    assert prop.mode_of(z) == (1,)
+    seg = prop.propagate(z, 1, last=1.6e-8)
+    assert [e[2:] for e in seg.events] == [(1, 0)] and seg.mode == (0,)
+    assert abs(seg.events[0][0] - lead) <= prop.event_tol
