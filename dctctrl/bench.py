@@ -463,12 +463,16 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
     return {"rows": rows, "equality": equality}
 
 
-# ------------------------------------------------------------------ CVODES: where the energy quadratures go
+# ------------------------------------------------------------------ CVODES: configurations and loops
 
-#: CVODES configurations of :func:`cvodes_setup`, the one before first: label -> :class:`Cvodes`.
+#: CVODES configurations of :func:`cvodes_setup`, the one before first: label -> integration method.
 CVODES_SETUPS = {"quadratures in CVODES, sparse QR": Cvodes(quadratures_as_states=False),
                  "quadratures as states, sparse QR": Cvodes(options=(("linear_solver", "qr"),)),
                  "quadratures as states, sparse LU": Cvodes()}
+#: The label of the default configuration in :data:`CVODES_SETUPS`.
+DEFAULT_SETUP = "quadratures as states, sparse LU"
+#: The label of the loop in C on the system's SUNDIALS (:mod:`dctctrl.sundials`), run where it is available.
+SUNDIALS_SETUP = "system SUNDIALS looping in C, KLU"
 
 
 def cvodes_setup(quick: bool = False, progress=print, compiled: bool = True, neighbours: int = 16,
@@ -477,7 +481,9 @@ def cvodes_setup(quick: bool = False, progress=print, compiled: bool = True, nei
 
     CasADi times every function call of its integrators with a process-CPU clock (a
     system call), so the calls per step set much of the cost: the energy quadratures
-    as states cost no call of their own (:class:`dctctrl.integrators.Cvodes`).
+    as states cost no call of their own (:class:`dctctrl.integrators.Cvodes`). Where
+    :func:`dctctrl.sundials.available`, :data:`SUNDIALS_SETUP` (no CasADi call at all
+    per step) runs beside them.
 
     Parameters
     ----------
@@ -495,49 +501,63 @@ def cvodes_setup(quick: bool = False, progress=print, compiled: bool = True, nei
     dict
         ``rows``: per case, pressure and configuration the run's wall and CPU time [s], the
         stage clocks before lock-up and of the engaged stage [s], the real-time factor,
-        CVODES steps, CasADi function calls per step and the speed-up in wall time over the
-        first configuration; ``equality``: per case against the first configuration, the
-        single-run engagement time and clonk (relative), without backlash also both at rtol
-        :data:`EQUALITY_RTOL`, and with backlash the ensemble means (not in ``quick`` mode).
+        CVODES steps, CasADi function calls per step (0 for the C loop), the wall time per
+        step [us] and the speed-up in wall time over the first configuration; ``equality``:
+        per compared pair ``"new against reference"`` (:data:`DEFAULT_SETUP` against the
+        first configuration, and :data:`SUNDIALS_SETUP` against :data:`DEFAULT_SETUP`) and
+        case, the single-run engagement time and clonk (relative), without backlash also
+        both at rtol :data:`EQUALITY_RTOL`, and with backlash the ensemble means (not in
+        ``quick`` mode); ``sundials``: ``None`` if the C loop ran, else why not.
     """
+    from dctctrl import sundials
+
     opts = Options(compiled=compiled and integrators.compiler() is not None)
     pressures = [10e6] if quick else [2e6, 10e6]
     cases = ENGAGED_CASES[::2] if quick else ENGAGED_CASES
-    labels = list(CVODES_SETUPS)
-    rows, equality = [], {"single_run": {}, "ensembles": {}}
+    setups = dict(CVODES_SETUPS)
+    missing = sundials.available()
+    if missing is None:
+        setups[SUNDIALS_SETUP] = sundials.SundialsCvodes()
+    else:
+        progress(f"{SUNDIALS_SETUP}: not run ({missing})")
+    first = next(iter(setups))
+    pairs = [(first, DEFAULT_SETUP)] + ([(DEFAULT_SETUP, SUNDIALS_SETUP)] if missing is None else [])
+    rows, equality = [], {f"{b} against {a}": {"single_run": {}, "ensembles": {}} for a, b in pairs}
     for label, model, variant in cases:
         p = params_mod.load(params_mod.MODELS_DIR / f"{model}.toml")
         for pressure in pressures:
             key = f"{label}@{pressure / 1e6:g}MPa"
-            methods = {m: dc_replace(opts, integrator=c) for m, c in CVODES_SETUPS.items()}
+            methods = {m: dc_replace(opts, integrator=c) for m, c in setups.items()}
             best = _timed_methods(p, pressure, variant, methods, 1 if quick else repeats)
-            before = best[labels[0]]
             for m, (res, wall, cpu) in best.items():
                 tot = res.solver_stats["total"]
                 steps = max(tot["steps"], 1)
+                calls = 0 if m == SUNDIALS_SETUP else tot["rhs_evals"] + tot["jac_evals"] + tot["quad_evals"]
                 rows.append({"case": key, "method": f"CVODES, {m}", "wall_s": wall, "cpu_s": cpu, **stage_times(res),
                              "realtime_factor": float(res.t[-1]) / wall, "cvodes_steps": tot["steps"],
-                             "calls_per_step": (tot["rhs_evals"] + tot["jac_evals"] + tot["quad_evals"]) / steps,
-                             "speedup": before[1] / wall})
+                             "calls_per_step": calls / steps, "us_per_step": 1e6 * wall / steps,
+                             "speedup": best[first][1] / wall})
                 progress(f"{key} {m}: {wall:.3f} s ({cpu:.3f} s CPU), {tot['steps']} steps, "
                          f"{rows[-1]['calls_per_step']:.2f} calls per step, x{rows[-1]['speedup']:.2f}")
-            new = best[labels[-1]][0]
-            equality["single_run"][key] = {
-                "clonk_rel": new.clonk().max_rad_s / before[0].clonk().max_rad_s - 1,
-                "engagement_time_rel": new.engagement_time_s / before[0].engagement_time_s - 1}
-            if variant == "no-backlash":
-                tight = {m: dc_replace(methods[m], rtol=EQUALITY_RTOL, atol=EQUALITY_RTOL * 1e-2)
-                         for m in (labels[0], labels[-1])}
-                r = [Simulator(p, profiles.constant(pressure), variant, o).run(+1) for o in tight.values()]
-                fig = equality["single_run"][key + f"@rtol{EQUALITY_RTOL:g}"] = {
-                    "clonk_rel": r[1].clonk().max_rad_s / r[0].clonk().max_rad_s - 1,
-                    "engagement_time_rel": r[1].engagement_time_s / r[0].engagement_time_s - 1}
-                progress(f"{key}: both at rtol {EQUALITY_RTOL:g}: clonk {fig['clonk_rel']:.2e}, engagement time "
-                         f"{fig['engagement_time_rel']:.2e} relative")
-            elif not quick:
-                fig = equality["ensembles"][key] = _ensemble_figures(
-                    p, pressure, variant, {m: methods[m] for m in (labels[0], labels[-1])}, neighbours)
-                a, b = fig[labels[0]], fig[labels[-1]]
-                progress(f"{key}: ensemble of {neighbours}: {a['mean']:.4g} +- {a['sem']:.2g} before, {b['mean']:.4g} "
-                         f"+- {b['sem']:.2g} rad/s now ({fig['difference_se']:.2f} combined SE)")
-    return {"rows": rows, "equality": equality}
+            for a, b in pairs:
+                eq = equality[f"{b} against {a}"]
+                eq["single_run"][key] = _relative(best[b][0], best[a][0])
+                if variant == "no-backlash":
+                    tight = [dc_replace(methods[m], rtol=EQUALITY_RTOL, atol=EQUALITY_RTOL * 1e-2) for m in (a, b)]
+                    r = [Simulator(p, profiles.constant(pressure), variant, o).run(+1) for o in tight]
+                    fig = eq["single_run"][key + f"@rtol{EQUALITY_RTOL:g}"] = _relative(r[1], r[0])
+                    progress(f"{key}, {b} against {a}, both at rtol {EQUALITY_RTOL:g}: clonk {fig['clonk_rel']:.2e}, "
+                             f"engagement time {fig['engagement_time_rel']:.2e} relative")
+                elif not quick:
+                    fig = eq["ensembles"][key] = _ensemble_figures(p, pressure, variant, {m: methods[m] for m in (a, b)},
+                                                                   neighbours)
+                    progress(f"{key}: ensemble of {neighbours}: {fig[a]['mean']:.4g} +- {fig[a]['sem']:.2g} ({a}), "
+                             f"{fig[b]['mean']:.4g} +- {fig[b]['sem']:.2g} rad/s ({b}): {fig['difference_se']:.2f} "
+                             "combined SE")
+    return {"rows": rows, "equality": equality, "sundials": missing}
+
+
+def _relative(new, ref) -> dict:
+    """Clonk max and engagement time of run ``new`` relative to run ``ref`` (``new / ref - 1``)."""
+    return {"clonk_rel": new.clonk().max_rad_s / ref.clonk().max_rad_s - 1,
+            "engagement_time_rel": new.engagement_time_s / ref.engagement_time_s - 1}

@@ -151,12 +151,13 @@ def _verified(lib: Path, source_sha256: str) -> bool:
         return False
 
 
-def _build(cc: str, flags: tuple, source: str, lib: Path, name: str) -> None:
-    """Compile ``source`` into ``lib`` and record its hashes beside it, each file renamed into place."""
+def _build(cc: str, flags: tuple, source: str, lib: Path, name: str, libs: tuple = ()) -> None:
+    """Compile ``source`` into ``lib`` (linked against ``libs``) and record its hashes beside it, each file
+    renamed into place."""
     with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
         (Path(tmp) / "fn.c").write_text(source)
         # relative names and cwd=tmp: the library does not depend on the temporary folder's name
-        run = subprocess.run([cc, "-shared", "-fPIC", *flags, "-o", lib.name, "fn.c", "-lm"],
+        run = subprocess.run([cc, "-shared", "-fPIC", *flags, "-o", lib.name, "fn.c", *libs, "-lm"],
                              capture_output=True, text=True, cwd=tmp)
         if run.returncode != 0:
             raise SolverError(f"compiling {name} failed: {run.stderr.strip()[:500]}")
@@ -173,8 +174,11 @@ def compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "cc"))
 
 
-def compiled_library(functions: list[ca.Function], flags: tuple = CFLAGS) -> Path:
+def compiled_library(functions: list[ca.Function], flags: tuple = CFLAGS, extra_source: str = "",
+                     libs: tuple = ()) -> Path:
     """A shared library exporting ``functions`` under their names, from the cache or compiled now.
+
+    ``extra_source`` is C appended to the generated code, ``libs`` the linker's ``-l`` options.
 
     The key is a hash of the generated C source, the compiler, its flags and the
     CasADi version: the same functions are compiled once per machine. A library
@@ -195,11 +199,11 @@ def compiled_library(functions: list[ca.Function], flags: tuple = CFLAGS) -> Pat
     gen = ca.CodeGenerator("dctctrl_fn.c", {"with_header": False})
     for f in functions:
         gen.add(f)
-    source = gen.dump()
-    key = hashlib.sha256("\0".join([source, cc, *flags, ca.__version__]).encode()).hexdigest()[:32]
+    source = gen.dump() + extra_source
+    key = hashlib.sha256("\0".join([source, cc, *flags, *libs, ca.__version__]).encode()).hexdigest()[:32]
     lib = private_cache_dir() / f"{functions[0].name()}-{key}.so"
     if not _verified(lib, _sha256(source.encode())):
-        _build(cc, flags, source, lib, functions[0].name())
+        _build(cc, flags, source, lib, functions[0].name(), libs)
     return lib
 
 

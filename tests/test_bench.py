@@ -62,12 +62,17 @@ def test_quick_benchmark_with_a_full_run_reports_every_field(monkeypatch):
     # the CVODES configurations: the energy quadratures as states save CasADi's quadrature call of every step
     setup = s["cvodes_setup"]
     rows = {(r["case"], r["method"]): r for r in setup["rows"]}
-    before, now = (f"CVODES, {label}" for label in (list(bench.CVODES_SETUPS)[0], list(bench.CVODES_SETUPS)[-1]))
+    first = next(iter(bench.CVODES_SETUPS))
+    before, now = f"CVODES, {first}", f"CVODES, {bench.DEFAULT_SETUP}"
     for case in ("no-backlash@10MPa", "backlash-damped@10MPa"):
         assert rows[(case, now)]["calls_per_step"] < rows[(case, before)]["calls_per_step"] - 0.9
         assert rows[(case, before)]["speedup"] == 1.0 and rows[(case, now)]["realtime_factor"] > 0
-    tight = setup["equality"]["single_run"]["no-backlash@10MPa@rtol1e-10"]
-    assert abs(tight["clonk_rel"]) < 1e-5 and abs(tight["engagement_time_rel"]) < 1e-6
+    pairs = [(first, bench.DEFAULT_SETUP)] + ([(bench.DEFAULT_SETUP, bench.SUNDIALS_SETUP)]
+                                              if setup["sundials"] is None else [])
+    assert sorted(setup["equality"]) == sorted(f"{b} against {a}" for a, b in pairs)
+    for eq in setup["equality"].values():
+        tight = eq["single_run"]["no-backlash@10MPa@rtol1e-10"]
+        assert abs(tight["clonk_rel"]) < 1e-5 and abs(tight["engagement_time_rel"]) < 1e-6
 
 
 def test_limit_is_steps_times_cost_per_step():

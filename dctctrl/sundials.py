@@ -1,0 +1,142 @@
+"""A stage integrated by the system's SUNDIALS CVODES from C, with no CasADi call per step.
+
+CasADi's integrator times every function call it makes with a process-CPU clock,
+a system call on a virtual machine (docs/simulation.md, section 12.2). Here the
+stage's right-hand side and its sparse Jacobian are generated as C by CasADi and
+compiled, with the loop of ``sundials_loop.c``, into one library linked against
+SUNDIALS (CVODES, BDF with Newton iterations) and its KLU sparse direct solver;
+Python calls it once per output grid. The energy quadratures are three more
+states under the same error control, as in :class:`dctctrl.integrators.Cvodes`.
+
+Needs a C compiler and SUNDIALS 6 or later with KLU: on Debian or Ubuntu
+``apt-get install libsundials-dev``. :func:`available` says whether they are there;
+without them :class:`SundialsCvodes` raises :class:`~dctctrl.errors.SolverError`
+when a simulator is built.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib.resources import files
+
+import casadi as ca
+import numpy as np
+
+from dctctrl.errors import SolverError
+from dctctrl.integrators import CFLAGS, StageODE, compiled_library, compiler, new_stats
+
+#: Libraries the loop links against (Debian's libsundials-dev names them so).
+LIBS = ("-lsundials_cvodes", "-lsundials_nvecserial", "-lsundials_sunmatrixsparse", "-lsundials_sunlinsolklu",
+        "-lklu")
+#: Where KLU's header is on Debian and Ubuntu.
+INCLUDES = ("-I/usr/include/suitesparse",)
+#: Counters ``dct_grid`` returns, in its order, as keys of :data:`dctctrl.integrators.STAT_KEYS`.
+_COUNTERS = ("steps", "rhs_evals", "jac_evals", "lin_setups", "newton_iters", "error_test_fails")
+
+
+def _loop_source() -> str:
+    return files("dctctrl").joinpath("sundials_loop.c").read_text(encoding="utf-8")
+
+
+@lru_cache(maxsize=1)
+def available() -> str | None:
+    """``None`` if the loop compiles and links here (a C compiler and SUNDIALS with KLU), else the reason."""
+    x = ca.SX.sym("x", 2)
+    t, p = ca.SX.sym("t"), ca.SX.sym("p", 1)
+    try:
+        _library(StageODE("probe", x, p, t, -p * x, ca.SX.zeros(0)))
+    except SolverError as exc:
+        return str(exc).splitlines()[0]
+    return None
+
+
+def _library(ode: StageODE) -> ctypes.CDLL:
+    """The compiled library of ``ode`` (states and quadratures stacked) with the loop."""
+    if compiler() is None:
+        raise SolverError("no C compiler (set CC or install cc) for the SUNDIALS loop")
+    n = ode.x.numel() + ode.quad.numel()
+    y = ca.SX.sym("y", n)
+    rhs = ca.substitute(ca.vertcat(ode.ode, ode.quad), ode.x, y[: ode.x.numel()])
+    # the diagonal as structural entries: CVODES forms I - gamma J in the Jacobian's own storage
+    J = ca.jacobian(rhs, y) + ca.SX(ca.Sparsity.diag(n), 0)
+    if J.sparsity().nnz() < n or not all(J.sparsity().has_nz(i, i) for i in range(n)):
+        raise SolverError(f"stage {ode.name}: the Jacobian lost its structural diagonal")
+    fns = [ca.Function("dct_rhs", [ode.t, y, ode.p], [rhs]), ca.Function("dct_jac", [ode.t, y, ode.p], [J])]
+    path = compiled_library(fns, flags=(*CFLAGS, *INCLUDES), extra_source=_loop_source(), libs=LIBS)
+    lib = ctypes.CDLL(str(path))
+    lib.dct_create.restype = ctypes.c_void_p
+    lib.dct_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.c_long]
+    lib.dct_free.argtypes = [ctypes.c_void_p]
+    dbl = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
+    lib.dct_grid.argtypes = [ctypes.c_void_p, dbl, dbl, ctypes.c_int, ctypes.c_double, dbl,
+                             np.ctypeslib.ndpointer(np.int64, flags="C_CONTIGUOUS"), ctypes.POINTER(ctypes.c_double)]
+    return lib
+
+
+@dataclass(frozen=True)
+class SundialsCvodes:
+    """CVODES of the system's SUNDIALS, looping in C on compiled stage functions (module docstring).
+
+    Tolerances of ``None`` take the simulator's options. The stage functions are always
+    compiled (``compiled`` of ``build`` is accepted and ignored).
+    """
+
+    rtol: float | None = None
+    atol: float | None = None
+    max_num_steps: int = 200000
+
+    def build(self, ode: StageODE, dt_out: float, chunk: int, rtol: float, atol: float, compiled: bool = False):
+        return _SundialsStage(ode, dt_out, _library(ode), self.rtol or rtol, self.atol or atol, self.max_num_steps)
+
+
+class _SundialsStage:
+    def __init__(self, ode, dt_out, lib, rtol, atol, max_num_steps):
+        self.name, self.dt_out, self.lib = ode.name, dt_out, lib
+        self.nx, self.nq = ode.x.numel(), ode.quad.numel()
+        self.np = ode.p.numel()
+        mem = lib.dct_create(self.nx + self.nq, self.np, rtol, atol, max_num_steps)
+        if not mem:
+            raise SolverError(f"stage {ode.name}: SUNDIALS could not set up CVODES")
+        self._mem = ctypes.c_void_p(mem)
+        self._free = lib.dct_free
+        self._y0 = np.zeros(self.nx + self.nq)
+        self._counts = np.zeros(len(_COUNTERS), np.int64)
+        self._t = ctypes.c_double(0.0)
+        self.stats = new_stats()
+
+    def __del__(self):
+        mem, self._mem = getattr(self, "_mem", None), None
+        if mem:
+            self._free(mem)
+
+    def reset(self):
+        """Zero the counters in ``stats``."""
+        self.stats = new_stats()
+
+    def _run(self, x, p, nb, dt) -> np.ndarray:
+        self._y0[: self.nx] = x
+        self._y0[self.nx:] = 0.0
+        out = np.empty((nb, self.nx + self.nq))
+        t0 = time.perf_counter()
+        flag = self.lib.dct_grid(self._mem, self._y0, np.ascontiguousarray(p, float), nb, dt, out, self._counts,
+                                 ctypes.byref(self._t))
+        s = self.stats
+        s["wall_s"] += time.perf_counter() - t0
+        s["calls"] += 1
+        for key, v in zip(_COUNTERS, self._counts):
+            s[key] += int(v)
+        if flag != 0:
+            raise SolverError(f"SUNDIALS CVODES failed in stage {self.name} (flag {flag}) at {self._t.value:.9g} s "
+                              f"into a call of {nb * dt:.3g} s")
+        return out.T
+
+    def grid(self, x, p, nb):
+        Y = self._run(x, p, nb, self.dt_out)
+        return Y[: self.nx].copy(), Y[self.nx:].copy()
+
+    def advance(self, x, p, h):
+        Y = self._run(x, p, 1, h)
+        return Y[: self.nx, 0].copy(), Y[self.nx:, 0].copy()

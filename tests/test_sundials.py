@@ -1,0 +1,87 @@
+"""The stage loop in C on the system's SUNDIALS (dctctrl.sundials): analytic cases, and CasADi's CVODES."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from dctctrl import params, profiles, sundials
+from dctctrl.errors import SolverError
+from dctctrl.integrators import StageODE
+from dctctrl.simulate import Options, Simulator
+
+pytestmark = pytest.mark.skipif(sundials.available() is not None,
+                                reason=f"no SUNDIALS loop here: {sundials.available()}")
+
+ZETA, OMEGA = 0.05, 2 * math.pi * 50.0  # damping ratio, rad/s
+
+
+def oscillator() -> StageODE:
+    """A damped oscillator ``x0'' + 2 zeta w x0' + w^2 x0 = 0`` (``w = p[0]``), a clock ``x2' = p[1] t``, and the
+    quadrature of ``x0``."""
+    x, t, p = ca.SX.sym("x", 3), ca.SX.sym("t"), ca.SX.sym("p", 2)
+    w = p[0]
+    ode = ca.vertcat(x[1], -2 * ZETA * w * x[1] - w ** 2 * x[0], p[1] * t)
+    return StageODE("oscillator", x, p, t, ode, x[0])
+
+
+def exact(t, x0=1.0):
+    """State and quadrature of :func:`oscillator` from ``[x0, 0, 0]`` with ``p = [OMEGA, 1]``."""
+    s, wd = ZETA * OMEGA, OMEGA * math.sqrt(1 - ZETA ** 2)
+    e = np.exp(-s * t)
+    pos = x0 * e * (np.cos(wd * t) + s / wd * np.sin(wd * t))
+    vel = -x0 * e * (OMEGA ** 2 / wd) * np.sin(wd * t)
+    quad = -(vel - 0.0 + 2 * ZETA * OMEGA * (pos - x0)) / OMEGA ** 2
+    return np.vstack([pos, vel, t ** 2 / 2]), quad
+
+
+def test_the_loop_follows_the_analytic_solution_and_converges():
+    dt, nb = 1e-4, 400
+    t = dt * np.arange(1, nb + 1)
+    x_ref, q_ref = exact(t)
+    errors = []
+    for rtol in (1e-6, 1e-8, 1e-10):
+        stage = sundials.SundialsCvodes().build(oscillator(), dt, nb, rtol, rtol * 1e-2)
+        X, Q = stage.grid(np.array([1.0, 0.0, 0.0]), np.array([OMEGA, 1.0]), nb)
+        assert X.shape == (3, nb) and Q.shape == (1, nb)
+        errors.append(max(np.max(np.abs(X[0] - x_ref[0])), np.max(np.abs(Q[0] - q_ref)) * OMEGA))
+        # the time base: the clock state is t^2 / 2, which BDF integrates exactly
+        assert np.max(np.abs(X[2] - x_ref[2])) < 1e-12
+        assert stage.stats["calls"] == 1 and 0 < stage.stats["steps"] <= stage.stats["rhs_evals"]
+        assert stage.stats["jac_evals"] > 0 and stage.stats["wall_s"] > 0
+    assert errors[-1] < 1e-8
+    # a hundredfold tighter tolerance: at least tenfold smaller errors
+    assert errors[1] < errors[0] / 10 and errors[2] < errors[1] / 10
+
+
+def test_advance_ends_where_the_grid_does():
+    stage = sundials.SundialsCvodes().build(oscillator(), 1e-4, 50, 1e-10, 1e-12)
+    x0, p = np.array([1.0, 0.0, 0.0]), np.array([OMEGA, 1.0])
+    X, Q = stage.grid(x0, p, 50)
+    x, q = stage.advance(x0, p, 50 * 1e-4)
+    assert np.allclose(x, X[:, -1], rtol=1e-8, atol=1e-10) and np.allclose(q, Q[:, -1], rtol=1e-8, atol=1e-12)
+
+
+def test_a_failed_integration_names_the_stage_and_the_time():
+    stage = sundials.SundialsCvodes(max_num_steps=5).build(oscillator(), 1e-4, 400, 1e-10, 1e-12)
+    with pytest.raises(SolverError, match=r"SUNDIALS CVODES failed in stage oscillator \(flag -1\) at"):
+        stage.grid(np.array([1.0, 0.0, 0.0]), np.array([OMEGA, 1.0]), 400)
+
+
+@pytest.mark.parametrize("rtol, clonk_tol, time_tol", [(1e-8, 2e-3, 2e-5), (1e-10, 1e-5, 1e-6)])
+def test_an_engagement_agrees_with_casadi_cvodes(rtol, clonk_tol, time_tol):
+    """Without backlash at 10 MPa: within CVODES' own error at the default tolerances (clonk 7.7e-4 against
+    rtol 1e-11), and to 1e-5 / 1e-6 with both at rtol 1e-10; the energy audit closes as well as CasADi's
+    (1.35e-6 of the input work at rtol 1e-8, 8.6e-9 at 1e-10)."""
+    p = params.reference()
+    o = Options(rtol=rtol, atol=rtol * 1e-2)
+    ref = Simulator(p, profiles.constant(10e6), "no-backlash", o).run(+1)
+    res = Simulator(p, profiles.constant(10e6), "no-backlash",
+                    Options(rtol=rtol, atol=rtol * 1e-2, integrator=sundials.SundialsCvodes())).run(+1)
+    assert abs(res.clonk().max_rad_s / ref.clonk().max_rad_s - 1) < clonk_tol
+    assert abs(res.engagement_time_s / ref.engagement_time_s - 1) < time_tol
+    assert abs(res.audit["residual_rel"]) < 1.5 * abs(ref.audit["residual_rel"])
+    assert res.solver_stats["total"]["steps"] > 0
