@@ -7,6 +7,8 @@ events and profile breakpoints). Both return the quadratures of
 
 * :class:`Cvodes` -- CasADi's CVODES (variable-order BDF, exact sparse Jacobian);
   the default.
+* :class:`dctctrl.sundials.SundialsCvodes` -- CVODES of the system's SUNDIALS,
+  looping in C on the compiled stage functions (no CasADi call per step).
 * :class:`Scipy` -- any :func:`scipy.integrate.solve_ivp` method on the same
   right-hand side (the paper's MATLAB ``ode45`` is ``Scipy("RK45", max_step=1e-6,
   rtol=1e-4, atol=1e-7)``), for benchmarks and independent checks.
