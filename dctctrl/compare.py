@@ -295,11 +295,11 @@ def run_job(job: Job) -> dict:
     -------
     dict
         ``entry``, ``variant``, ``member``, ``status`` ("ok" or the one-line error),
-        ``wall_s`` and ``cpu_s`` (this process's CPU time) [s], the measures of
-        :func:`dctctrl.sweep.result_columns` when ok, and for a job with ``traces`` the run
-        with :data:`TRACE_SIGNALS` as ``result``.
+        ``wall_s`` and ``cpu_s`` [s] (:func:`dctctrl.sweep.cpu_time`: the compiler of a first
+        build included), the measures of :func:`dctctrl.sweep.result_columns` when ok, and
+        for a job with ``traces`` the run with :data:`TRACE_SIGNALS` as ``result``.
     """
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), sweep.cpu_time()
     out = {"entry": job.entry, "variant": job.variant, "member": job.member, "sample": job.sample}
     try:
         res = sweep.simulator_for(job.case).run(+1, profile=job.case.run_profile, params=sweep.params_for(job.case))
@@ -308,7 +308,7 @@ def run_job(job: Job) -> dict:
             out["result"] = _trim(res)
     except Exception as exc:  # noqa: BLE001 - a failing run is a failed row, the comparison goes on
         out["status"] = sweep.failure_message(exc)
-    out.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0)
+    out.update(wall_s=time.perf_counter() - t0, cpu_s=sweep.cpu_time() - c0)
     return out
 
 
@@ -328,8 +328,8 @@ class Comparison:
     workers : int
         Worker processes used.
     cpu_s : float
-        CPU time of the runs summed over the workers, simulator builds included [s]; on an
-        otherwise idle machine ``wall_s`` is about ``cpu_s / workers``.
+        CPU time of the runs summed over the workers, simulator builds and their C compiler
+        included [s]; on an otherwise idle machine ``wall_s`` is about ``cpu_s / workers``.
     """
 
     plan: Plan

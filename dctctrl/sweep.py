@@ -491,9 +491,19 @@ def result_columns(res) -> dict:
     return out
 
 
+def cpu_time() -> float:
+    """This process's CPU time and that of its finished children [s].
+
+    A worker's first run of a simulator may compile its stage functions: the C
+    compiler is a child process, whose time :func:`time.process_time` leaves out.
+    """
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def run_case(case: Case) -> dict:
     """Run one engagement; returns the flat row (``status`` "ok" or the error message). Never raises."""
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), cpu_time()
     row = case.fields()
     try:
         res = simulator_for(case).run(+1 if case.chamfer == "+" else -1, profile=case.run_profile,
@@ -501,7 +511,7 @@ def run_case(case: Case) -> dict:
         row.update(result_columns(res), status="ok")
     except Exception as exc:  # a failing case is a row, not the end of the sweep
         row["status"] = failure_message(exc)
-    row.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0,
+    row.update(wall_s=time.perf_counter() - t0, cpu_s=cpu_time() - c0,
                worker=f"{socket.gethostname()}:{os.getpid()}")
     return row
 
