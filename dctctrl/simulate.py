@@ -287,6 +287,12 @@ def _structure(params: PowertrainParams) -> dict:
     return {**fixed, **{n: values[n] for n in BUILT_IN}}
 
 
+def structure_key(params: PowertrainParams) -> str:
+    """What a build fixes (:meth:`Simulator.check_structure`) as a string: parameter sets with equal keys
+    run on one simulator."""
+    return repr(sorted(_structure(params).items()))
+
+
 def _state_term(e: ca.SX, x: ca.SX, free: ca.SX):
     """``(j, a, c)`` with ``e`` computed as ``a * x[j] + c`` in the same rounding, or ``None``.
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from dctctrl import measures as engagement
 from dctctrl import contacts, metrics, profiles, report
 from dctctrl.powertrain import STAGES
 from dctctrl.profiles import Profile
-from dctctrl.simulate import Options, Result, Simulator
+from dctctrl.simulate import Options, Result, Simulator, structure_key
 
 #: Quick-mode solver settings (about 3-4 s a run).
 QUICK_OPTIONS = Options(rtol=1e-6, atol=1e-8)
@@ -83,14 +84,33 @@ PREDICTABILITY_STEP = 1e-9
 DAMPED_CONTACTS = contacts.damped_contacts()
 
 
+#: Simulators :func:`run_scaled` keeps in this process, the most recently used last.
+_SIMULATORS: OrderedDict = OrderedDict()
+#: How many it keeps (a build is about a second interpreted; each holds its stage functions).
+SIMULATOR_CACHE = 8
+
+
+def simulator(p, profile: Profile, variant: str, options: Options) -> Simulator:
+    """A simulator that runs ``p`` and ``profile``: a kept one of the same parameter structure, variant,
+    options and profile shape (it runs any such set and profile as a new one would), else a new one."""
+    key = (structure_key(p), variant, options, profile.n_segments)
+    if key not in _SIMULATORS:
+        _SIMULATORS[key] = Simulator(p, profile, variant, options)
+        while len(_SIMULATORS) > SIMULATOR_CACHE:
+            _SIMULATORS.popitem(last=False)
+    _SIMULATORS.move_to_end(key)
+    return _SIMULATORS[key]
+
+
 def run_scaled(p, profile: Profile, variant: str, options: Options, chamfer: int, factors, labels) -> list[Case]:
-    """Engagements with every pressure of ``profile`` multiplied by each of ``factors``, on one simulator."""
+    """Engagements with every pressure of ``profile`` multiplied by each of ``factors``, on one simulator
+    (:func:`simulator`)."""
     t0 = time.perf_counter()
-    sim = Simulator(p, profile, variant, options)
+    sim = simulator(p, profile, variant, options)
     out = []
     for factor, label in zip(factors, labels):
         prof = profile.scaled(factor)
-        res = sim.run(chamfer, profile=prof)
+        res = sim.run(chamfer, profile=prof, params=p)
         out.append(Case(label, prof.max_pressure(), variant, chamfer, res, time.perf_counter() - t0))
         t0 = time.perf_counter()
     return out
@@ -113,7 +133,8 @@ def ensemble(p, profile: Profile, variant: str, options: Options, n: int, step: 
     ensemble is not the one it selected on). One simulator serves every member (the profile's
     values are parameters of its functions); ``workers > 1`` splits the members
     into that many contiguous blocks, one simulator per process. A member's
-    ``wall_s`` includes the build for the first member of each block.
+    ``wall_s`` includes the build for the first member of each block where
+    :func:`simulator` builds one.
     """
     members = range(first, first + n)
     factors = [neighbour_factor(profile, k, first + n, p.actuator.p_max, step) for k in members]

@@ -57,7 +57,9 @@ def shipped_optimum(p, max_time_s: float):
 def run(out: Path, quick: bool = False) -> dict:
     p = params.reference()
     opts = studies.QUICK_OPTIONS if quick else replace(studies.FULL_OPTIONS, compiled=True)
-    sizes = dict(n_candidates=2, n_screen=2, n_confirm=2, n_report=2) if quick else {}
+    # quick: in this process, where one simulator per profile shape serves every evaluation
+    sizes = dict(n_candidates=2, n_screen=2, n_confirm=2, n_report=2, workers=1) if quick else {}
+    workers = sizes.get("workers", 2)
     n_report = sizes.get("n_report", 16)
     out = Path(out)
     (out / "profiles").mkdir()
@@ -65,11 +67,11 @@ def run(out: Path, quick: bool = False) -> dict:
     for pa in (5e6,) if quick else PRESSURES_PA:
         name = f"constant_{pa / 1e6:g}MPa"
         studies.log(f"backlash_search: {name}")
-        const = S.evaluate(p, profiles.constant(pa), VARIANT, opts, n_report, 0, name)
+        const = S.evaluate(p, profiles.constant(pa), VARIANT, opts, n_report, 0, name, workers)
         bound = const.fastest_engagement_s
         nb_time = ocp.constant_run(p, pa).engagement_time_s
         found = shipped_optimum(p, nb_time)
-        optimum = S.evaluate(p, found[1], VARIANT, opts, n_report, 0, found[0]) if found else None
+        optimum = S.evaluate(p, found[1], VARIANT, opts, n_report, 0, found[0], workers) if found else None
         srch = S.search(p, bound, VARIANT, opts, extra=[found] if found else [], progress=studies.log, **sizes)
         entry = {"constant": name, "pressure_pa": pa, "bound_s": bound, "constant_eval": const.row(),
                  "no_backlash_optimum": None, "search_best": None}
@@ -82,7 +84,8 @@ def run(out: Path, quick: bool = False) -> dict:
             toml.write_text(f"# backlash_search: the quietest release profile within {1e3 * bound:.2f} ms "
                             f"(the fastest member of {name}), {p.name}\n" + srch.best.profile.to_toml())
             entry["profile"] = str(toml.relative_to(out))
-            polished, entry["polished"] = _polish(p, srch.best.profile, nb_time, const, opts, n_report, quick, out, name)
+            polished, entry["polished"] = _polish(p, srch.best.profile, nb_time, const, opts, n_report, quick, out, name,
+                                                  workers)
         results.append((entry, const, optimum, srch, polished))
         rows += [{"constant": name, **r} for r in [{"stage": "constant", **const.row()}]
                  + ([{"stage": "no-backlash optimum", **optimum.row()}] if optimum else []) + srch.rows()
@@ -97,7 +100,8 @@ def run(out: Path, quick: bool = False) -> dict:
             "margin_se": studies.SIGNIFICANT_SE, "bounds": entries}
 
 
-def _polish(p, start, max_time_s: float, const: S.Evaluation, opts, n: int, quick: bool, out: Path, name: str):
+def _polish(p, start, max_time_s: float, const: S.Evaluation, opts, n: int, quick: bool, out: Path, name: str,
+            workers: int = 2):
     """The no-backlash optimum of ``max_time_s`` [s] from the search's best, verified, and its ensembles.
 
     The trust region of :mod:`dctctrl.ocp` is a local method: started from the release
@@ -108,10 +112,10 @@ def _polish(p, start, max_time_s: float, const: S.Evaluation, opts, n: int, quic
     prob = ocp.EngagementOCP(p, max_time_s, ocp.HybridShooting(knots=6) if quick else ocp.HybridShooting())
     sol = prob.solve(ocp.Objective("clonk", max_time_s=max_time_s), start, max_iter=2 if quick else 40)
     ver = ocp.verify(p, sol)
-    ev = S.evaluate(p, sol.profile, VARIANT, opts, n, 0, f"{name} polished")
+    ev = S.evaluate(p, sol.profile, VARIANT, opts, n, 0, f"{name} polished", workers)
     damped_p = params.replace(p, dict(studies.DAMPED_CONTACTS))
-    damped = S.evaluate(damped_p, sol.profile, VARIANT, opts, n, 0, "damped")
-    damped_const = S.evaluate(damped_p, const.profile, VARIANT, opts, n, 0, "damped constant")
+    damped = S.evaluate(damped_p, sol.profile, VARIANT, opts, n, 0, "damped", workers)
+    damped_const = S.evaluate(damped_p, const.profile, VARIANT, opts, n, 0, "damped constant", workers)
     toml = out / "profiles" / f"{name}_bound_polished.toml"
     toml.write_text(f"# backlash_search: the no-backlash optimum within {1e3 * max_time_s:.2f} ms started from the "
                     f"search's best for {name}, {p.name}; verified: {str(ver.verified).lower()}\n"

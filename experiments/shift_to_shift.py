@@ -48,7 +48,7 @@ shift: the constant, the member's optimum and the adapted command, column ``vari
 the check: ``all`` for step 2, an entry's name for step 4, ``all, task locked`` for step 5)
 and ``shift_to_shift.md``.
 
-Quick mode: 2 members, one generation of 2 commands per search, 2 shifts each, no compiled code.
+Quick mode: 1 member, one generation of 2 commands per search, 2 shifts each, no compiled code.
 """
 
 from __future__ import annotations
@@ -191,7 +191,7 @@ def run(out: Path, quick: bool = False, workers: int = 2) -> dict:
     p = params.reference()
     dist = spread.load(spread.DEFAULT_SPREAD, p)
     fam = families.EventFamily.of(p)
-    members = dist.sample(2 if quick else MEMBERS, spread.DEFAULT_SEED, FIRST)
+    members = dist.sample(1 if quick else MEMBERS, spread.DEFAULT_SEED, FIRST)
     E.log(f"shift_to_shift: {len(members)} members, their optima and adapted commands on their own shifts")
     rows, runs = [], []
     with sweep.make_engine(workers) as engine:

@@ -3,6 +3,17 @@ import pytest
 from dctctrl import params, profiles
 from dctctrl.simulate import Options, Simulator
 
+#: Files of long tests that share no module fixture: with ``-n N`` their tests spread over the workers.
+SPREAD_FILES = {"test_bench.py", "test_engagement_experiments.py", "test_ensemble_search.py", "test_examples.py"}
+
+
+def pytest_collection_modifyitems(items):
+    """With pytest-xdist (``--dist loadgroup``): each test file on one worker, so that its module fixtures are
+    built once, but each test of :data:`SPREAD_FILES` on its own, so that no worker waits on another's long file."""
+    for item in items:
+        name = item.path.name
+        item.add_marker(pytest.mark.xdist_group(item.nodeid if name in SPREAD_FILES else name))
+
 
 @pytest.fixture(scope="session")
 def ref():

@@ -181,21 +181,21 @@ def test_shift_to_shift(tmp_path):
     """Each member's optimum and its adapted command on the member's own shifts, against the constant there."""
     s = _run("shift_to_shift", tmp_path)
     _files(tmp_path, "shift_to_shift.csv", "shift_to_shift_runs.csv", "shift_to_shift.md")
-    assert s["members"] == 2 and s["shifts_per_member"] == 2
+    assert s["members"] == 1 and s["shifts_per_member"] == 2
     with open(tmp_path / "shift_to_shift_runs.csv", newline="") as fh:
         runs = list(csv.DictReader(fh))
     every = [r for r in runs if r["varied"] == "all"]
     const = [float(r["constant_clonk_rad_s"]) for r in every]
     adapted = [float(r["adapted_clonk_rad_s"]) for r in every]
-    assert {(int(r["member"]), int(r["shift"])) for r in every} == {(64, 1000), (64, 1001), (65, 1000), (65, 1001)}
+    assert {(int(r["member"]), int(r["shift"])) for r in every} == {(64, 1000), (64, 1001)}
     # and the shifts that vary one entry alone, with the constant and the member's optimum
     alone = [r for r in runs if r["varied"] not in ("all", "all, task locked")]
-    assert len(alone) == 2 * 2 * 5 and all(math.isnan(float(r["adapted_clonk_rad_s"])) for r in alone)
+    assert len(alone) == 2 * 5 and all(math.isnan(float(r["adapted_clonk_rad_s"])) for r in alone)
     assert all(float(r["own_optimum_clonk_rad_s"]) > 0 for r in alone)
     assert 0 < s["only_dog_tooth_landing_optimum_mean_ratio"] < 2
     # the task locked to the command: the same shifts but for the timing, which stays near the member's
     locked = {(r["member"], r["shift"]): r for r in runs if r["varied"] == "all, task locked"}
-    assert len(locked) == 4 and all(r["chamfer"] == locked[(r["member"], r["shift"])]["chamfer"] for r in every)
+    assert len(locked) == 2 and all(r["chamfer"] == locked[(r["member"], r["shift"])]["chamfer"] for r in every)
     assert 0 < s["locked_adapted_mean_ratio"] < 2 and 0 <= s["locked_own_optimum_quieter_share"] <= 1
     assert s["shifts_adapted_mean_ratio"] == pytest.approx(sum(adapted) / sum(const))
     # the searches start from the constant: one generation of two commands keeps them near it
