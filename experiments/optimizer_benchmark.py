@@ -11,7 +11,7 @@ Times, in one run on this machine, what a solve of the line-pressure OCP costs:
   region and IPOPT with a limited-memory Hessian, their wall times, iterations and
   clonk, and the ratio of the times.
 
-Quick mode: one bound (constant 5 MPa's time), 6 knots, 4 iterations of each method.
+Quick mode: one bound (constant 5 MPa's time), 6 knots, 2 iterations of each method.
 Writes ``optimizer_benchmark.csv`` and ``optimizer_benchmark.md``.
 """
 
@@ -43,7 +43,7 @@ def run(out: Path, quick: bool = False) -> dict:
     t_grad = time.perf_counter() - t0
     pressures = [5e6] if quick else ocp.BASELINE_PRESSURES
     constants = {ocp.constant_run(p, pa).engagement_time_s: pa for pa in pressures}  # as dctctrl optimize
-    points = ocp.front(p, sorted(constants), tc, max_iter=4 if quick else 40, constants=constants)
+    points = ocp.front(p, sorted(constants), tc, max_iter=2 if quick else 40, constants=constants)
     keys = ["bound_ms", "solve_s", "iterations", "solver_status", "engagement_time_ms", "clonk_max_rad_s", "verified"]
     rows = [[f"{pt.max_time_s * 1e3:.2f}", f"{pt.solution.solve_time_s:.1f}", pt.solution.iterations,
              pt.solution.status, f"{pt.verification.engagement_time_s * 1e3:.2f}",
@@ -53,7 +53,7 @@ def run(out: Path, quick: bool = False) -> dict:
     for method in ("trust-region", "ipopt"):
         prob = ocp.EngagementOCP(p, five, tc)
         sol = prob.solve(ocp.Objective("clonk", max_time_s=five), np.full(prob.n, 5e6 / ocp.P_SCALE),
-                         max_iter=4 if quick else (40 if method == "trust-region" else 60), method=method)
+                         max_iter=2 if quick else (40 if method == "trust-region" else 60), method=method)
         methods[method] = {"solve_s": sol.solve_time_s, "iterations": sol.iterations,
                            "engagement_time_ms": 1e3 * sol.engagement_time_s, "clonk_max_rad_s": sol.clonk_max_rad_s}
     speed = methods["ipopt"]["solve_s"] / methods["trust-region"]["solve_s"]

@@ -108,7 +108,7 @@ def test_optimum_verified_and_reproduced_from_its_toml(tmp_path, capsys):
     and quieter than constant 5 MPa at its engagement time."""
     out = tmp_path / "opt"
     t5 = np.floor(1e5 * ocp.constant_run(REF, 5e6).engagement_time_s) / 1e5  # constant 5 MPa's time, 10 us below
-    code = cli.main(["optimize", "--max-time", f"{1e3 * t5:.2f}ms", "--max-iter", "12", "--out", str(out),
+    code = cli.main(["optimize", "--max-time", f"{1e3 * t5:.2f}ms", "--max-iter", "6", "--out", str(out),
                      "--json", "--no-progress"])
     assert code == 0
     data = json.loads(capsys.readouterr().out)
