@@ -1,15 +1,16 @@
 """Smoke tests of the engagement experiments in quick mode.
 
 Each experiment is imported from ``dctctrl.experiments`` by name, as ``dctctrl run``
-does, and its ``run(tmp_path, quick=True)`` is checked for its files and a sensible
-summary. Every test simulates engagements (about 5-15 s each on two cores, under a
-minute for the file): they are marked ``slow`` (``pytest -m "not slow"`` skips them).
+does, and its ``run(tmp_path, quick=True)`` (on one worker process) is checked for
+its files and a sensible summary. Every test simulates engagements (5-80 s each):
+they are marked ``slow`` (``pytest -m "not slow"`` skips them).
 """
 
 from __future__ import annotations
 
 import csv
 import importlib
+import inspect
 import json
 import math
 
@@ -20,7 +21,10 @@ slow = pytest.mark.slow
 
 def _run(name, tmp_path):
     module = importlib.import_module(f"dctctrl.experiments.{name}")
-    summary = module.run(tmp_path, quick=True)
+    # one worker process where an experiment takes more: the suite's own workers already hold the cores,
+    # and each further process would only build its own simulators again
+    extra = {"workers": 1} if "workers" in inspect.signature(module.run).parameters else {}
+    summary = module.run(tmp_path, quick=True, **extra)
     json.dumps(summary)  # JSON-able, as cmd_run writes it
     return summary
 
