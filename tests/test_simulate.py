@@ -270,3 +270,18 @@ def test_breakpoints_after_lockup_do_not_multiply_the_engaged_stage(ref):
         res[name] = (r.solver_stats["stages"]["engaged"]["steps"], r.clonk().max_rad_s)
     assert res["five"][0] < 2 * res["one"][0], res
     assert res["five"][1] == pytest.approx(res["one"][1], rel=1e-3)
+
+
+def test_a_kept_simulator_runs_another_parameter_set_as_its_own_build_would(ref):
+    """``studies.simulator`` keeps one build per parameter structure: the damped contacts (other values, the same
+    structure) run on the reference's build bit for bit as on a build of their own."""
+    from dctctrl import studies
+
+    damped = params.replace(ref, dict(studies.DAMPED_CONTACTS))
+    prof, opts = profiles.constant(10e6), Options(rtol=1e-6, atol=1e-8, post_lockup=0.01)
+    kept = studies.simulator(ref, prof, "backlash", opts)
+    assert studies.simulator(damped, profiles.constant(3e6), "backlash", opts) is kept
+    (case,) = studies.run_scaled(damped, prof, "backlash", opts, +1, [1.0], ["damped"])
+    own = Simulator(damped, prof, "backlash", opts).run(+1)
+    assert case.result.engagement_time_s == own.engagement_time_s
+    assert np.array_equal(case.result.signals["omega_P2"], own.signals["omega_P2"])
