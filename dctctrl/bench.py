@@ -378,20 +378,23 @@ def _timed_methods(p, pressure, variant, methods: dict, repeats: int) -> dict:
     return best
 
 
-def _ensemble_figures(p, pressure, variant, methods: dict, n: int) -> dict:
-    """Ensemble means of the clonk (``n`` neighbours, as ``dctctrl compare``) by the two methods
-    ``{label: Options}`` (the first is the reference), and their agreement."""
+def _ensemble_clonks(p, pressure, variant, options: Options, n: int) -> list[float]:
+    """Clonk max [rad/s] of the ``n`` neighbours of constant ``pressure`` [Pa] (as ``dctctrl compare``)."""
     from dctctrl import studies
 
-    out = {}
-    for m, o in methods.items():
-        cases = studies.ensemble(p, profiles.constant(pressure), variant, o, n, log_members=False)
-        out[m] = [c.result.clonk().max_rad_s for c in cases]
-    ref, new = out.values()
+    return [c.result.clonk().max_rad_s for c in studies.ensemble(p, profiles.constant(pressure), variant, options,
+                                                                 n, log_members=False)]
+
+
+def _ensemble_figures(clonks: dict) -> dict:
+    """The ensembles of two methods ``{label: clonks}`` (the first is the reference) and their agreement."""
+    from dctctrl import studies
+
+    ref, new = clonks.values()
     a, b = (studies.spread(v) for v in (ref, new))
     se = float(np.hypot(a["sem"], b["sem"]))
     member = np.abs(np.array(new) / np.array(ref) - 1)
-    return {**dict(zip(out, (a, b))), "difference_se": abs(a["mean"] - b["mean"]) / se if se > 0 else float("nan"),
+    return {**dict(zip(clonks, (a, b))), "difference_se": abs(a["mean"] - b["mean"]) / se if se > 0 else float("nan"),
             "spread_rel": a["std"] / a["mean"], "member_clonk_rel_max": float(member.max()),
             "member_clonk_rel_median": float(np.median(member))}
 
@@ -443,20 +446,16 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
                 progress(f"{key} {m}: pre-lockup {times[m]['pre_lockup_wall_s']:.3f} s, engaged "
                          f"{times[m]['engaged_wall_s']:.3f} s wall ({times[m]['engaged_cpu_s']:.3f} s CPU), "
                          f"RT {rows[-1]['realtime_factor']:.2f}")
-            ce, cc = best["exact"][0].clonk().max_rad_s, best["cvodes"][0].clonk().max_rad_s
-            equality["single_run"][key] = {"clonk_rel": ce / cc - 1, "engagement_time_rel":
-                                           best["exact"][0].engagement_time_s / best["cvodes"][0].engagement_time_s - 1}
+            equality["single_run"][key] = _relative(best["exact"][0], best["cvodes"][0])
             if label == "no-backlash":
                 tight = dc_replace(opts, rtol=EQUALITY_RTOL, atol=EQUALITY_RTOL * 1e-2)
                 r = {m: Simulator(p, profiles.constant(pressure), variant, dc_replace(tight, engaged=m)).run(+1)
                      for m in ("cvodes", "exact")}
-                equality["single_run"][key + f"@rtol{EQUALITY_RTOL:g}"] = {
-                    "clonk_rel": r["exact"].clonk().max_rad_s / r["cvodes"].clonk().max_rad_s - 1,
-                    "engagement_time_rel": r["exact"].engagement_time_s / r["cvodes"].engagement_time_s - 1}
-                progress(f"{key}: exact against CVODES at rtol {EQUALITY_RTOL:g}: clonk "
-                         f"{equality['single_run'][key + f'@rtol{EQUALITY_RTOL:g}']['clonk_rel']:.2e} relative")
+                fig = equality["single_run"][key + f"@rtol{EQUALITY_RTOL:g}"] = _relative(r["exact"], r["cvodes"])
+                progress(f"{key}: exact against CVODES at rtol {EQUALITY_RTOL:g}: clonk {fig['clonk_rel']:.2e} relative")
             elif ensembles and not quick:
-                fig = equality["ensembles"][key] = _ensemble_figures(p, pressure, variant, methods, neighbours)
+                fig = equality["ensembles"][key] = _ensemble_figures(
+                    {m: _ensemble_clonks(p, pressure, variant, o, neighbours) for m, o in methods.items()})
                 progress(f"{key}: ensemble of {neighbours}: CVODES {fig['cvodes']['mean']:.4g} +- "
                          f"{fig['cvodes']['sem']:.2g}, exact {fig['exact']['mean']:.4g} +- {fig['exact']['sem']:.2g} "
                          f"rad/s ({fig['difference_se']:.2f} combined SE; spread {100 * fig['spread_rel']:.2g}%)")
@@ -539,18 +538,23 @@ def cvodes_setup(quick: bool = False, progress=print, compiled: bool = True, nei
                              "speedup": best[first][1] / wall})
                 progress(f"{key} {m}: {wall:.3f} s ({cpu:.3f} s CPU), {tot['steps']} steps, "
                          f"{rows[-1]['calls_per_step']:.2f} calls per step, x{rows[-1]['speedup']:.2f}")
+            # each compared configuration once (the default is in two pairs): without backlash at rtol
+            # EQUALITY_RTOL, with backlash its ensemble
+            compared = dict.fromkeys(c for pair in pairs for c in pair)
+            tight = {m: Simulator(p, profiles.constant(pressure), variant,
+                                  dc_replace(methods[m], rtol=EQUALITY_RTOL, atol=EQUALITY_RTOL * 1e-2)).run(+1)
+                     for m in compared} if variant == "no-backlash" else {}
+            clonks = {m: _ensemble_clonks(p, pressure, variant, methods[m], neighbours)
+                      for m in compared} if variant != "no-backlash" and not quick else {}
             for a, b in pairs:
                 eq = equality[f"{b} against {a}"]
                 eq["single_run"][key] = _relative(best[b][0], best[a][0])
                 if variant == "no-backlash":
-                    tight = [dc_replace(methods[m], rtol=EQUALITY_RTOL, atol=EQUALITY_RTOL * 1e-2) for m in (a, b)]
-                    r = [Simulator(p, profiles.constant(pressure), variant, o).run(+1) for o in tight]
-                    fig = eq["single_run"][key + f"@rtol{EQUALITY_RTOL:g}"] = _relative(r[1], r[0])
+                    fig = eq["single_run"][key + f"@rtol{EQUALITY_RTOL:g}"] = _relative(tight[b], tight[a])
                     progress(f"{key}, {b} against {a}, both at rtol {EQUALITY_RTOL:g}: clonk {fig['clonk_rel']:.2e}, "
                              f"engagement time {fig['engagement_time_rel']:.2e} relative")
                 elif not quick:
-                    fig = eq["ensembles"][key] = _ensemble_figures(p, pressure, variant, {m: methods[m] for m in (a, b)},
-                                                                   neighbours)
+                    fig = eq["ensembles"][key] = _ensemble_figures({m: clonks[m] for m in (a, b)})
                     progress(f"{key}: ensemble of {neighbours}: {fig[a]['mean']:.4g} +- {fig[a]['sem']:.2g} ({a}), "
                              f"{fig[b]['mean']:.4g} +- {fig[b]['sem']:.2g} rad/s ({b}): {fig['difference_se']:.2f} "
                              "combined SE")

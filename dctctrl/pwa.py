@@ -35,8 +35,9 @@ the lash edge with zero rate) does not change the mode. Where an exit is found a
 a tangency, the new mode is kept only if the trajectory in it does not return at
 once (its exit back, at the event and a thousandth of the remaining step later but
 at least 100 event tolerances, is not both times at or below zero); otherwise the
-old mode goes on, with the exit that touched zero armed again only once it is positive. After an event, the
-new mode's exits that are not positive (rising through zero) are armed likewise.
+old mode goes on, with the exit that touched zero armed again only once it is
+positive. After an event, the new mode's exits that are not positive (rising
+through zero) are armed likewise.
 A graze thus changes no mode, and no contact chatters.
 """
 

@@ -137,7 +137,6 @@ def test_grazing_contact_does_not_chatter(amplitude, touches):
         assert np.allclose(d, amplitude * HALF * np.sin(w_spring * t), atol=1e-9 * HALF)
 
 
-
 @pytest.mark.parametrize("lead", [1e-10, 6e-10])
 def test_a_release_located_short_of_its_root_is_one_event(lead):
     """A damped contact whose force is ``lead`` seconds of its fall from zero, with 1.6e-8 s of the step

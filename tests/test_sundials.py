@@ -34,7 +34,7 @@ def exact(t, x0=1.0):
     e = np.exp(-s * t)
     pos = x0 * e * (np.cos(wd * t) + s / wd * np.sin(wd * t))
     vel = -x0 * e * (OMEGA ** 2 / wd) * np.sin(wd * t)
-    quad = -(vel - 0.0 + 2 * ZETA * OMEGA * (pos - x0)) / OMEGA ** 2
+    quad = -(vel + 2 * ZETA * OMEGA * (pos - x0)) / OMEGA ** 2  # the ODE integrated once from rest
     return np.vstack([pos, vel, t ** 2 / 2]), quad
 
 
