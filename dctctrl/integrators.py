@@ -177,10 +177,11 @@ def compiler() -> str | None:
 
 
 def compiled_library(functions: list[ca.Function], flags: tuple = CFLAGS, extra_source: str = "",
-                     libs: tuple = ()) -> Path:
+                     libs: tuple = (), name: str | None = None) -> Path:
     """A shared library exporting ``functions`` under their names, from the cache or compiled now.
 
-    ``extra_source`` is C appended to the generated code, ``libs`` the linker's ``-l`` options.
+    ``extra_source`` is C appended to the generated code, ``libs`` the linker's ``-l`` options,
+    ``name`` the library's name (default: the first function's; required without functions).
 
     The key is a hash of the generated C source, the compiler, its flags and the
     CasADi version: the same functions are compiled once per machine. A library
@@ -198,14 +199,17 @@ def compiled_library(functions: list[ca.Function], flags: tuple = CFLAGS, extra_
     cc = compiler()
     if cc is None:
         raise SolverError("no C compiler (set CC or install cc) for compiled stage functions")
-    gen = ca.CodeGenerator("dctctrl_fn.c", {"with_header": False})
-    for f in functions:
-        gen.add(f)
-    source = gen.dump() + extra_source
+    source = extra_source
+    if functions:
+        gen = ca.CodeGenerator("dctctrl_fn.c", {"with_header": False})
+        for f in functions:
+            gen.add(f)
+        source = gen.dump() + extra_source
+    name = name or functions[0].name()
     key = hashlib.sha256("\0".join([source, cc, *flags, *libs, ca.__version__]).encode()).hexdigest()[:32]
-    lib = private_cache_dir() / f"{functions[0].name()}-{key}.so"
+    lib = private_cache_dir() / f"{name}-{key}.so"
     if not _verified(lib, _sha256(source.encode())):
-        _build(cc, flags, source, lib, functions[0].name(), libs)
+        _build(cc, flags, source, lib, name, libs)
     return lib
 
 

@@ -43,8 +43,10 @@ A graze thus changes no mode, and no contact chatters.
 
 from __future__ import annotations
 
+import ctypes
 from dataclasses import dataclass, field
 from functools import lru_cache
+from importlib.resources import files
 
 import numpy as np
 from scipy.linalg import expm, matrix_balance
@@ -52,6 +54,7 @@ from scipy.optimize import brentq
 from threadpoolctl import ThreadpoolController
 
 from dctctrl.errors import SolverError
+from dctctrl.integrators import compiled_library
 
 #: Grid steps per cached block of transition-matrix powers.
 BLOCK = 64
@@ -83,6 +86,11 @@ PROBE_EVENT_TOLS = 100
 MAX_SWITCHES = 200
 #: Highest Taylor order of the in-step solution (the series is summed until its terms vanish).
 MAX_ORDER = 60
+#: The grid loops: ``"c"`` (``pwa_loop.c``, compiled), ``"python"``, ``"auto"`` (C where a compiler is).
+KERNELS = ("auto", "c", "python")
+#: Compiler flags of the C loop: optimised and vectorised, but no contraction into fused multiply-adds,
+#: so that a machine's results do not depend on its instruction set.
+C_LOOP_FLAGS = ("-O3", "-ffp-contract=off")
 
 
 @dataclass(frozen=True)
@@ -168,11 +176,34 @@ class _Mode:
     """One contact mode's cached discretisation for the grid step ``dt``."""
 
     M: np.ndarray  # (n + 1, n + 1)
-    powers: np.ndarray  # (BLOCK, n + 1, n + 1): Phi^1 .. Phi^BLOCK
-    stacked: np.ndarray  # (BLOCK (n + 1), n + 1)
+    phi: np.ndarray  # Phi(dt)
     half: np.ndarray  # Phi(dt / 2)
     LM: np.ndarray  # (4 nc, n + 1): d/dt of the contact functions, L M
     taylor: np.ndarray  # ((K + 1) (n + 1), n + 1): (M dt)^k / k!, k = 0 .. K, stacked
+    _stacked: np.ndarray | None = None
+    _c: tuple | None = None
+
+    def c_arrays(self, dt: float) -> tuple:
+        """What the C loop reads of this mode: ``Phi^T``, ``Phi(dt / 2)^T``, ``L M`` and ``M dt`` in compressed
+        rows (row pointers, columns, values); made at first use."""
+        if self._c is None:
+            Mdt = self.M * dt
+            rows, cols = np.nonzero(Mdt)
+            indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=Mdt.shape[0]))]).astype(np.intc)
+            self._c = (np.ascontiguousarray(self.phi.T), np.ascontiguousarray(self.half.T),
+                       np.ascontiguousarray(self.LM), indptr, cols.astype(np.intc), np.ascontiguousarray(Mdt[rows, cols]))
+        return self._c
+
+    @property
+    def stacked(self) -> np.ndarray:
+        """``(BLOCK (n + 1), n + 1)``: ``Phi^1 .. Phi^BLOCK`` stacked (made at first use)."""
+        if self._stacked is None:
+            powers = np.empty((BLOCK, *self.phi.shape))
+            powers[0] = self.phi
+            for j in range(1, BLOCK):
+                powers[j] = self.phi @ powers[j - 1]
+            self._stacked = powers.reshape(-1, self.phi.shape[1])
+        return self._stacked
 
 
 @dataclass
@@ -221,12 +252,21 @@ class Propagator:
         Event-time tolerance [s] (Brent's method on the in-step solution).
     """
 
-    def __init__(self, matrix, contacts: list[Contact], dt: float, event_tol: float = 1e-12):
+    def __init__(self, matrix, contacts: list[Contact], dt: float, event_tol: float = 1e-12, kernel: str = "auto"):
         self.matrix, self.contacts, self.dt, self.event_tol = matrix, list(contacts), float(dt), event_tol
         self.L = (np.vstack([c.rows() for c in contacts]) if contacts
                   else np.zeros((0, 0)))
         self._modes: dict[tuple, _Mode] = {}
         self.counters = {"steps": 0, "events": 0, "suspect_steps": 0, "modes": 0}
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, not {kernel!r}")
+        self._lib = None if kernel == "python" else _c_kernel(required=kernel == "c")
+        self._table = None  # the mode table as the C loop reads it, rebuilt when a mode is added
+
+    @property
+    def kernel(self) -> str:
+        """``"c"`` or ``"python"``: which grid loop runs."""
+        return "python" if self._lib is None else "c"
 
     # ----------------------------------------------------------------- modes
     def mode_of(self, z: np.ndarray) -> tuple:
@@ -237,12 +277,7 @@ class Propagator:
         cached = self._modes.get(mode)
         if cached is None:
             M = np.asarray(self.matrix(mode), float)
-            phi = expm(M * self.dt)
-            powers = np.empty((BLOCK, *M.shape))
-            powers[0] = phi
-            for j in range(1, BLOCK):
-                powers[j] = phi @ powers[j - 1]
-            cached = self._modes[mode] = _Mode(M, powers, powers.reshape(-1, M.shape[1]), expm(M * self.dt / 2),
+            cached = self._modes[mode] = _Mode(M, expm(M * self.dt), expm(M * self.dt / 2),
                                                self.L @ M if self.contacts else np.zeros((0, M.shape[1])),
                                                taylor_terms(M, self.dt).reshape(-1, M.shape[1]))
             self.counters["modes"] += 1
@@ -393,7 +428,67 @@ class Propagator:
     def propagate(self, z: np.ndarray, nb: int, last: float | None = None) -> Segment:
         """``z`` on ``nb`` grid steps of ``dt`` (the last one ``last`` [s] long if given)."""
         with single_threaded_blas():
-            return self._propagate(z, nb, last)
+            return self._propagate(z, nb, last) if self._lib is None else self._propagate_c(z, nb, last)
+
+    def _c_table(self) -> tuple:
+        """The mode table as ``pwa_run`` takes it: codes and per-mode pointers (kept alive with their arrays)."""
+        if self._table is None or len(self._table[0]) != len(self._modes):
+            modes = list(self._modes.items())
+            codes = np.array([_code(m) for m, _ in modes], np.int64)
+            arrays = list(zip(*[md.c_arrays(self.dt) for _, md in modes]))
+            ptrs = [(ctypes.c_void_p * len(modes))(*[a.ctypes.data for a in group]) for group in arrays]
+            K = np.array([md.taylor.shape[0] // md.taylor.shape[1] - 1 for _, md in modes], np.intc)
+            self._table = (codes, ptrs, K, arrays)
+        return self._table
+
+    def _propagate_c(self, z: np.ndarray, nb: int, last: float | None) -> Segment:
+        """:meth:`_propagate` by the loop in C (``pwa_loop.c``): the same algorithm, the same :class:`Segment`."""
+        N, nc = z.size, len(self.contacts)
+        L = np.ascontiguousarray(self.L if nc else np.zeros((0, N)))
+        mode = np.array(self.mode_of(z) if nc else (), np.intc)
+        zc = np.array(z, float)
+        Z, mids, regular = np.empty((nb, N)), np.empty((nb, N)), np.zeros(nb, np.uint8)
+        cap_nodes, cap_events = 64 + nb // 8, 64 + nb // 8
+        node_j, node_s, node_z = np.empty(cap_nodes, np.intc), np.empty(cap_nodes), np.empty((cap_nodes, 3, N))
+        ev = (np.empty(cap_events), np.empty(cap_events, np.intc), np.empty(cap_events, np.intc),
+              np.empty(cap_events, np.intc))
+        j, n_nodes, n_events = ctypes.c_int(0), ctypes.c_int(0), ctypes.c_int(0)
+        counters = np.zeros(2, np.int_)
+        need, chatter_t, chatter_c = ctypes.c_int64(0), ctypes.c_double(0.0), ctypes.c_int(0)
+        while True:
+            self._get(tuple(int(m) for m in mode))  # the mode at the start of the step the loop goes on from
+            codes, ptrs, K, _ = self._c_table()
+            status = self._lib.pwa_run(
+                N, nc, L, self.dt, self.event_tol, float(PROBE_EVENT_TOLS), GRAZE_MARGIN, FINE, MAX_SWITCHES,
+                len(codes), codes, *ptrs, K, zc, mode, ctypes.byref(j), nb, -1.0 if last is None else float(last),
+                Z, mids, regular, cap_nodes, ctypes.byref(n_nodes), node_j, node_s, node_z, cap_events,
+                ctypes.byref(n_events), *ev, counters, ctypes.byref(need), ctypes.byref(chatter_t),
+                ctypes.byref(chatter_c))
+            if status == 0:
+                break
+            if status == 1:
+                self._get(_decode(need.value, nc))
+            elif status == 2:
+                cap_nodes, cap_events = 2 * cap_nodes, 2 * cap_events
+                node_j, node_s, node_z = (np.resize(a, (cap_nodes, *a.shape[1:])) for a in (node_j, node_s, node_z))
+                ev = tuple(np.resize(a, cap_events) for a in ev)
+            elif status == 3:
+                raise SolverError(f"contact events chatter: {MAX_SWITCHES} mode changes within one step of "
+                                  f"{self.dt:g} s, {chatter_t.value:.9g} s after the start of this call (last "
+                                  f"contact: {self.contacts[chatter_c.value].name})")
+            else:
+                raise SolverError(f"the C propagation loop cannot take this system ({N - 1} states, {nc} contacts)")
+        seg = Segment(z.copy(), Z.T.copy(), mids.T.copy(), regular.astype(bool))
+        for k in range(n_nodes.value):
+            s = node_s[k]
+            seg.nodes.append((int(node_j[k]), np.array([s, 4 * s, s]) / 6, node_z[k].T.copy()))
+        names = [c.name for c in self.contacts]
+        seg.events = [(float(ev[0][k]), names[ev[1][k]], int(ev[2][k]), int(ev[3][k])) for k in range(n_events.value)]
+        seg.mode = tuple(int(m) for m in mode)
+        self.counters["suspect_steps"] += int(counters[0])
+        self.counters["events"] += int(counters[1])
+        self.counters["steps"] += nb
+        return seg
 
     def _propagate(self, z: np.ndarray, nb: int, last: float | None) -> Segment:
         mode = self.mode_of(z)
@@ -437,6 +532,38 @@ class Propagator:
         self.counters["steps"] += nb
         seg.mode = mode
         return seg
+
+
+def _code(mode: tuple) -> int:
+    """A tuple of contact modes as the C loop codes it: ``sum_i (m_i + 1) 3^i``."""
+    return sum((m + 1) * 3 ** i for i, m in enumerate(mode))
+
+
+def _decode(code: int, nc: int) -> tuple:
+    return tuple(int(code // 3 ** i % 3) - 1 for i in range(nc))
+
+
+@lru_cache(maxsize=2)
+def _c_kernel(required: bool = False):
+    """The compiled grid loop (``pwa_loop.c``), or ``None`` without a C compiler (``required``: raise instead)."""
+    try:
+        path = compiled_library([], flags=C_LOOP_FLAGS, extra_source=files("dctctrl").joinpath("pwa_loop.c").read_text(
+            encoding="utf-8"), name="pwa_loop")
+    except SolverError:
+        if required:
+            raise
+        return None
+    lib = ctypes.CDLL(str(path))
+    dbl, i32, i64 = (np.ctypeslib.ndpointer(t, flags="C_CONTIGUOUS") for t in (np.float64, np.intc, np.int64))
+    u8, lng = np.ctypeslib.ndpointer(np.uint8, flags="C_CONTIGUOUS"), np.ctypeslib.ndpointer(np.int_,
+                                                                                             flags="C_CONTIGUOUS")
+    c_int, c_dbl, ptr = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+    lib.pwa_run.restype = c_int
+    lib.pwa_run.argtypes = [c_int, c_int, dbl, c_dbl, c_dbl, c_dbl, c_dbl, c_int, c_int, c_int, i64, ptr, ptr, ptr,
+                            ptr, ptr, ptr, i32, dbl, i32, ctypes.POINTER(c_int), c_int, c_dbl, dbl, dbl, u8, c_int,
+                            ctypes.POINTER(c_int), i32, dbl, dbl, c_int, ctypes.POINTER(c_int), dbl, i32, i32, i32,
+                            lng, ctypes.POINTER(ctypes.c_int64), ctypes.POINTER(c_dbl), ctypes.POINTER(c_int)]
+    return lib
 
 
 def quadrature(seg: Segment, q, dt: float) -> np.ndarray:

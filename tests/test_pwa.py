@@ -18,7 +18,13 @@ W0 = 3.0  # rad/s, initial relative speed
 DT = 1e-5  # s
 
 
-def two_masses(k=K, c=0.0, k0=0.0):
+@pytest.fixture(params=["c", "python"])
+def kernel(request):
+    """Each test of the propagation runs on both grid loops."""
+    return request.param
+
+
+def two_masses(k=K, c=0.0, k0=0.0, kernel="python"):
     """Bodies 1 and 2, ``z = [theta1, theta2, omega1, omega2, 1]``, a lashed contact and a parallel spring ``k0``."""
     contact = Contact("c", np.array([1.0, -1.0, 0, 0, 0]), np.array([0, 0, 1.0, -1.0, 0]), k, c, HALF)
 
@@ -34,7 +40,7 @@ def two_masses(k=K, c=0.0, k0=0.0):
         M[3] = row / J2
         return M
 
-    return Propagator(matrix, [contact], DT)
+    return Propagator(matrix, [contact], DT, kernel=kernel)
 
 
 def start(w0=W0):
@@ -57,9 +63,9 @@ def test_taylor_terms_match_expm():
     assert len(taylor_terms(prop._get((1,)).M, DT)) < 40
 
 
-def test_undamped_contact_times_and_speeds_are_analytic():
+def test_undamped_contact_times_and_speeds_are_analytic(kernel):
     """Free flight across the lash, a half period of the contact spring, elastic rebound, repeated."""
-    prop = two_masses()
+    prop = two_masses(kernel=kernel)
     seg, t = run(prop, start(), 0.02)
     omega = math.sqrt(K / J_EQ)
     fly, touch = HALF / W0, math.pi / omega
@@ -87,12 +93,12 @@ def test_undamped_contact_times_and_speeds_are_analytic():
     assert np.all(np.abs(d[free]) <= HALF * (1 + 1e-9))
 
 
-def test_damped_contact_releases_when_the_force_vanishes():
+def test_damped_contact_releases_when_the_force_vanishes(kernel):
     """With damping the contact opens where k e + c de/dt = 0, before the deflection returns to the edge."""
     zeta = 0.1
     omega = math.sqrt(K / J_EQ)
     c = 2 * zeta * omega * J_EQ
-    prop = two_masses(c=c)
+    prop = two_masses(c=c, kernel=kernel)
     seg, _ = run(prop, start(), 0.004)
     sigma, wd = zeta * omega, omega * math.sqrt(1 - zeta ** 2)
 
@@ -115,7 +121,7 @@ def test_damped_contact_releases_when_the_force_vanishes():
 
 
 @pytest.mark.parametrize("amplitude, touches", [(1.0, False), (1 - 1e-9, False), (1 + 1e-3, True)])
-def test_grazing_contact_does_not_chatter(amplitude, touches):
+def test_grazing_contact_does_not_chatter(amplitude, touches, kernel):
     """A parallel spring swings the deflection to ``amplitude`` times the lash edge and back, 5 times.
 
     At 1 (the deflection reaches the edge with zero rate) and below, the motion is the
@@ -124,7 +130,7 @@ def test_grazing_contact_does_not_chatter(amplitude, touches):
     """
     k0 = 50.0
     w_spring = math.sqrt(k0 / J_EQ)
-    prop = two_masses(k0=k0)
+    prop = two_masses(k0=k0, kernel=kernel)
     period = 2 * math.pi / w_spring
     seg, t = run(prop, start(amplitude * HALF * w_spring), 2.5 * period)
     swings = 5
@@ -138,7 +144,7 @@ def test_grazing_contact_does_not_chatter(amplitude, touches):
 
 
 @pytest.mark.parametrize("lead", [1e-10, 6e-10])
-def test_a_release_located_short_of_its_root_is_one_event(lead):
+def test_a_release_located_short_of_its_root_is_one_event(lead, kernel):
     """A damped contact whose force is ``lead`` seconds of its fall from zero, with 1.6e-8 s of the step
     left. Brent's method may stop up to the event tolerance short of the root (1e-9 s here, loose so that
     it does), where a probe a thousandth of the step's rest later (1.6e-11 s) still sees a positive force
@@ -146,7 +152,7 @@ def test_a_release_located_short_of_its_root_is_one_event(lead):
     one event, within the tolerance of its time."""
     zeta = 0.1
     c = 2 * zeta * math.sqrt(K / J_EQ) * J_EQ
-    prop = two_masses(c=c)
+    prop = two_masses(c=c, kernel=kernel)
     prop.event_tol = 1e-9
     rel = -7.5  # rad/s, relative speed: the force falls at about K * rel
     over = (-K * rel * lead - c * rel) / K  # deflection past the lash edge that gives that force
@@ -155,3 +161,23 @@ def test_a_release_located_short_of_its_root_is_one_event(lead):
     seg = prop.propagate(z, 1, last=1.6e-8)
     assert [e[2:] for e in seg.events] == [(1, 0)] and seg.mode == (0,)
     assert abs(seg.events[0][0] - lead) <= prop.event_tol
+
+
+def test_the_c_loop_is_the_python_loop():
+    """Both grid loops on a damped rattle with a parallel spring (events, grazes and blocks of every length):
+    the same events to the event tolerance, the same states and quadrature nodes to rounding."""
+    segs = []
+    for kernel in ("python", "c"):
+        prop = two_masses(c=0.3, k0=20.0, kernel=kernel)
+        assert prop.kernel == kernel
+        segs.append((prop.propagate(start(), 3000), prop.counters))
+    (a, ca_), (b, cb) = segs
+    assert len(a.events) == len(b.events) > 10
+    for ea, eb in zip(a.events, b.events):
+        assert ea[1:] == eb[1:] and abs(ea[0] - eb[0]) < 1e-11
+    scale = np.abs(a.Z).max(axis=1, keepdims=True)
+    assert np.max(np.abs(a.Z - b.Z) / scale) < 1e-10
+    assert np.array_equal(a.regular, b.regular) and a.mode == b.mode
+    assert [n[0] for n in a.nodes] == [n[0] for n in b.nodes]
+    assert max(np.max(np.abs(na[2] - nb[2]) / scale) for na, nb in zip(a.nodes, b.nodes)) < 1e-10
+    assert ca_ == cb
