@@ -205,7 +205,7 @@ def simulate(model=None, profile="2MPa", *, variant: str = "no-backlash", chamfe
         CVODES relative and absolute tolerance.
     compiled : bool
         Run the stage functions as C, compiled once per machine (same numbers, faster).
-    integrator : {"cvodes", "exact"}
+    integrator : {"exact", "exact-python", "cvodes"}
         How the engaged stage after lock-up is integrated (:attr:`dctctrl.simulate.Options.engaged`).
     neighbours : int
         0, or N >= 2: also run N - 1 neighbours with the line pressure scaled by
@@ -511,7 +511,7 @@ def compare(model=None, profiles=(), *, quick: bool = False, neighbours: int | N
         Local worker processes.
     compiled : bool
         C stage functions (compiled once per machine).
-    integrator : {"cvodes", "exact"}
+    integrator : {"exact", "exact-python", "cvodes"}
         How the engaged stage after lock-up is integrated (:attr:`dctctrl.simulate.Options.engaged`).
     optimal : Front, optional
         The optimal profiles to add (default: :func:`saved_front`; none saved: one optimum

@@ -403,6 +403,9 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
                   repeats: int = 3, ensembles: bool = True) -> dict:
     """The engaged stage by the exact piecewise-affine method against CVODES, measured in one run.
 
+    The exact stage runs with its grid loop in C (``"exact"``) and in Python
+    (``"exact-python"``), so that the loop's gain is measured in the same run.
+
     Parameters
     ----------
     quick : bool
@@ -423,7 +426,8 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
         the engaged stage, the run's wall time, its real-time factor (simulated over wall
         seconds) and the engaged-stage speed-up; ``equality``: the no-backlash engaged stage
         against CVODES at rtol :data:`EQUALITY_RTOL` (clonk and engagement time, relative), the
-        single-run clonk agreement at the default tolerances, and per backlash case and
+        single-run clonk agreement at the default tolerances (against CVODES, and as ``<case>@python-loop``
+        the C loop against the Python one), and per backlash case and
         pressure the ensemble means with their standard errors (not in ``quick`` mode).
     """
     opts = Options(compiled=compiled)
@@ -434,7 +438,7 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
         p = params_mod.load(params_mod.MODELS_DIR / f"{model}.toml")
         for pressure in pressures:
             key = f"{label}@{pressure / 1e6:g}MPa"
-            methods = {m: dc_replace(opts, engaged=m) for m in ("cvodes", "exact")}
+            methods = {m: dc_replace(opts, engaged=m) for m in ("cvodes", "exact", "exact-python")}
             best = _timed_methods(p, pressure, variant, methods, 1 if quick else repeats)
             times = {m: stage_times(r) for m, (r, _, _) in best.items()}
             for m, (res, wall, cpu) in best.items():
@@ -447,6 +451,7 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
                          f"{times[m]['engaged_wall_s']:.3f} s wall ({times[m]['engaged_cpu_s']:.3f} s CPU), "
                          f"RT {rows[-1]['realtime_factor']:.2f}")
             equality["single_run"][key] = _relative(best["exact"][0], best["cvodes"][0])
+            equality["single_run"][key + "@python-loop"] = _relative(best["exact"][0], best["exact-python"][0])
             if label == "no-backlash":
                 tight = dc_replace(opts, rtol=EQUALITY_RTOL, atol=EQUALITY_RTOL * 1e-2)
                 r = {m: Simulator(p, profiles.constant(pressure), variant, dc_replace(tight, engaged=m)).run(+1)
@@ -455,7 +460,7 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
                 progress(f"{key}: exact against CVODES at rtol {EQUALITY_RTOL:g}: clonk {fig['clonk_rel']:.2e} relative")
             elif ensembles and not quick:
                 fig = equality["ensembles"][key] = _ensemble_figures(
-                    {m: _ensemble_clonks(p, pressure, variant, o, neighbours) for m, o in methods.items()})
+                    {m: _ensemble_clonks(p, pressure, variant, methods[m], neighbours) for m in ("cvodes", "exact")})
                 progress(f"{key}: ensemble of {neighbours}: CVODES {fig['cvodes']['mean']:.4g} +- "
                          f"{fig['cvodes']['sem']:.2g}, exact {fig['exact']['mean']:.4g} +- {fig['exact']['sem']:.2g} "
                          f"rad/s ({fig['difference_se']:.2f} combined SE; spread {100 * fig['spread_rel']:.2g}%)")
@@ -510,7 +515,7 @@ def cvodes_setup(quick: bool = False, progress=print, compiled: bool = True, nei
     """
     from dctctrl import sundials
 
-    opts = Options(compiled=compiled and integrators.compiler() is not None)
+    opts = Options(compiled=compiled and integrators.compiler() is not None, engaged="cvodes")
     pressures = [10e6] if quick else [2e6, 10e6]
     cases = ENGAGED_CASES[::2] if quick else ENGAGED_CASES
     setups = dict(CVODES_SETUPS)

@@ -516,8 +516,9 @@ def _spread_count(text: str) -> int:
 def _integrator_option(sp) -> None:
     sp.add_argument("--integrator", choices=simulate.ENGAGED_METHODS, default=simulate.Options.engaged,
                     help="how the engaged stage after lock-up is integrated: 'exact' propagates the driveline "
-                    "exactly between contact events (piecewise affine), 'cvodes' integrates the whole stage with "
-                    f"CVODES (default {simulate.Options.engaged})")
+                    "exactly between contact events (piecewise affine; 'exact-python' with its grid loop in "
+                    "Python instead of C), 'cvodes' integrates the whole stage with CVODES (default "
+                    f"{simulate.Options.engaged})")
 
 
 def _neighbour_count(text: str) -> int:

@@ -78,6 +78,8 @@ class ExactStage:
         Run the rest's CVODES functions as compiled C.
     event_tol : float
         Contact-event time tolerance [s].
+    kernel : {"auto", "c", "python"}
+        The propagation's grid loop (:class:`dctctrl.pwa.Propagator`).
 
     Raises
     ------
@@ -87,9 +89,9 @@ class ExactStage:
     """
 
     def __init__(self, model, ode: StageODE, dt_out: float, chunk: int, rtol: float, atol: float,
-                 compiled: bool = False, event_tol: float = 1e-12):
+                 compiled: bool = False, event_tol: float = 1e-12, kernel: str = "auto"):
         self.name, self.dt = ode.name, float(dt_out)
-        self.event_tol = event_tol
+        self.event_tol, self.kernel = event_tol, kernel
         x, p, t = ode.x, ode.p, ode.t
         s = model.state
         contacts = [c for c in model.graph.components if isinstance(c, (CompliantGearPair, LashedSynchronizer))]
@@ -189,7 +191,7 @@ class ExactStage:
             M[:nD, nD] = f.ravel() - A @ xt[D]
             return M
 
-        self._run = (p.copy(), x.copy(), Propagator(matrix, contacts, self.dt, self.event_tol))
+        self._run = (p.copy(), x.copy(), Propagator(matrix, contacts, self.dt, self.event_tol, self.kernel))
 
     def _ensure(self, x, p):
         """The run's setup, made at its first call (the lock-up state); a chunk after a profile

@@ -60,10 +60,11 @@ class Options:
         low pressure is physical and may take a few hundred; see also ``zeno_events``.
     zeno_events : stop with an error ("the stages chatter") when this many consecutive stage
         changes happen within ``zeno_window`` [s] of simulated time.
-    engaged : how the engaged stage (after full engagement) is integrated: ``"cvodes"`` (the
-        stage ODE through ``integrator``) or ``"exact"`` (:class:`dctctrl.exact.ExactStage`:
-        the driveline propagated exactly as a piecewise-affine system between contact
-        events, CVODES on the decoupled actuator alone).
+    engaged : how the engaged stage (after full engagement) is integrated: ``"exact"`` (the
+        default, :class:`dctctrl.exact.ExactStage`: the driveline propagated exactly as a
+        piecewise-affine system between contact events, by a grid loop in C where a C compiler
+        is, CVODES on the decoupled actuator alone), ``"exact-python"`` (the same with the grid
+        loop in Python) or ``"cvodes"`` (the stage ODE through ``integrator``).
     compiled : run the stage functions (CVODES right-hand side, Jacobian and quadratures,
         indicators, outputs) as C compiled once per machine (:func:`dctctrl.integrators.compiled`);
         same results, about 2x faster runs, after 15-20 s of compiling the first time a model
@@ -82,7 +83,7 @@ class Options:
     zeno_events: int = 40
     zeno_window: float = 1e-6
     compiled: bool = False
-    engaged: str = "cvodes"
+    engaged: str = "exact"
 
     def __post_init__(self):
         if self.engaged not in ENGAGED_METHODS:
@@ -90,7 +91,7 @@ class Options:
 
 
 #: Ways of integrating the engaged stage (:attr:`Options.engaged`).
-ENGAGED_METHODS = ("cvodes", "exact")
+ENGAGED_METHODS = ("exact", "exact-python", "cvodes")
 
 
 @dataclass
@@ -200,9 +201,10 @@ class _StageFunctions:
         # a stage without guards runs in one call: no solver restarts
         self.chunk = opts.chunk if self.has_guards else int(math.ceil(opts.post_lockup / opts.dt_out))
         ode = StageODE(stage.name, m.x_sym, ca.vertcat(pv, t0), t, xdot, ca.vertcat(pin, diss, stored))
-        if stage.name == FINAL_STAGE and opts.engaged == "exact":
+        if stage.name == FINAL_STAGE and opts.engaged != "cvodes":
+            kernel = "python" if opts.engaged == "exact-python" else "auto"
             self.integ = ExactStage(m, ode, opts.dt_out, self.chunk, opts.rtol, opts.atol, compiled=opts.compiled,
-                                    event_tol=opts.event_tol)
+                                    event_tol=opts.event_tol, kernel=kernel)
         else:
             self.integ = (opts.integrator or Cvodes()).build(ode, opts.dt_out, self.chunk, opts.rtol, opts.atol,
                                                              compiled=opts.compiled)

@@ -131,8 +131,8 @@ class Case:
     compiled: bool = field(default=False, compare=False)  # how, not what: results are bit-identical
     profile: profiles.Profile | None = None
     profile_name: str = field(default="", compare=False)
-    #: how the engaged stage is integrated (:attr:`dctctrl.simulate.Options.engaged`)
-    engaged: str = "cvodes"
+    #: how the engaged stage is integrated (:attr:`dctctrl.simulate.Options.engaged`, whose default this is)
+    engaged: str = "exact"
 
     @property
     def case_id(self) -> str:

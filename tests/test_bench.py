@@ -58,6 +58,9 @@ def test_quick_benchmark_with_a_full_run_reports_every_field(monkeypatch):
         assert ex["engaged_speedup"] == cv["engaged_wall_s"] / ex["engaged_wall_s"]
         assert engaged["equality"]["single_run"][case]["engagement_time_rel"] == 0.0
     assert rows[("backlash-damped@10MPa", "engaged exact")]["events"] > 0
+    assert rows[("backlash-damped@10MPa", "engaged exact-python")]["events"] > 0
+    # the grid loop in C is the Python one's algorithm: without backlash the same run to rounding
+    assert abs(engaged["equality"]["single_run"]["no-backlash@10MPa@python-loop"]["clonk_rel"]) < 1e-9
     assert abs(engaged["equality"]["single_run"]["no-backlash@10MPa@rtol1e-10"]["clonk_rel"]) < 1e-5
     # the CVODES configurations: the energy quadratures as states save CasADi's quadrature call of every step
     setup = s["cvodes_setup"]

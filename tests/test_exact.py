@@ -48,7 +48,8 @@ def test_no_backlash_engaged_stage_equals_converged_cvodes():
     1e-10 itself is 3e-6 off at 10 MPa); the engagement time is the CVODES run's."""
     p = params.reference()
     ex = Simulator(p, profiles.constant(10e6), "no-backlash", Options(rtol=1e-10, atol=1e-12, engaged="exact")).run(+1)
-    cv = Simulator(p, profiles.constant(10e6), "no-backlash", Options(rtol=1e-12, atol=1e-14)).run(+1)
+    cv = Simulator(p, profiles.constant(10e6), "no-backlash",
+                   Options(rtol=1e-12, atol=1e-14, engaged="cvodes")).run(+1)
     assert abs(ex.clonk().max_rad_s / cv.clonk().max_rad_s - 1) < 1e-6
     assert abs(ex.engagement_time_s / cv.engagement_time_s - 1) < 1e-6
 

@@ -282,10 +282,12 @@ def test_a_shipped_robust_design_resimulated_from_its_toml_reproduces_its_runs(s
 
         variant, fixed = spread.MODEL_VARIANTS[ev]
         base = params.replace(reference, dict(fixed)) if fixed else reference
-        # the shipped runs were computed with the energy quadratures as CVODES quadratures; the
-        # default (as states) moves a run by CVODES' error at the default tolerances (8e-5 in
-        # clonk without backlash here; more with backlash, where the rattle amplifies it)
-        sim = Simulator(base, prof, variant, Options(integrator=Cvodes(quadratures_as_states=False)))
+        # the shipped runs were computed with the CVODES engaged stage and the energy quadratures as
+        # CVODES quadratures; the defaults (the exact engaged stage, quadratures as states) move a run by
+        # CVODES' error at the default tolerances (5e-4 and 8e-5 in clonk without backlash here; more
+        # with backlash, where the rattle amplifies it)
+        sim = Simulator(base, prof, variant, Options(integrator=Cvodes(quadratures_as_states=False),
+                                                     engaged="cvodes"))
         runs = _runs(row["name"], ev)
         clonk, time_s = [], []
         for m in members[:8]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -77,10 +78,9 @@ def test_an_engagement_agrees_with_casadi_cvodes(rtol, clonk_tol, time_tol):
     rtol 1e-11), and to 1e-5 / 1e-6 with both at rtol 1e-10; the energy audit closes as well as CasADi's
     (1.35e-6 of the input work at rtol 1e-8, 8.6e-9 at 1e-10)."""
     p = params.reference()
-    o = Options(rtol=rtol, atol=rtol * 1e-2)
+    o = Options(rtol=rtol, atol=rtol * 1e-2, engaged="cvodes")  # both phases of the engaged stage by CVODES too
     ref = Simulator(p, profiles.constant(10e6), "no-backlash", o).run(+1)
-    res = Simulator(p, profiles.constant(10e6), "no-backlash",
-                    Options(rtol=rtol, atol=rtol * 1e-2, integrator=sundials.SundialsCvodes())).run(+1)
+    res = Simulator(p, profiles.constant(10e6), "no-backlash", replace(o, integrator=sundials.SundialsCvodes())).run(+1)
     assert abs(res.clonk().max_rad_s / ref.clonk().max_rad_s - 1) < clonk_tol
     assert abs(res.engagement_time_s / ref.engagement_time_s - 1) < time_tol
     assert abs(res.audit["residual_rel"]) < 1.5 * abs(ref.audit["residual_rel"])

@@ -59,8 +59,13 @@ def test_default_grid_is_the_40_run_sweep_with_stable_ids():
     assert [h for h in g.header() if h.startswith("clonk_")] == [
         "clonk_SH1_rad_s", "clonk_SH2_rad_s", "clonk_SH3_rad_s", "clonk_SH4_rad_s", "clonk_max_rad_s"]
     c = sweep.Case("m", "m.toml", "0123456789abcdef", "backlash", 2e6, "-", (("synchronizer.mu_static", 0.12),),
-                   1e-8, 1e-10)
+                   1e-8, 1e-10, engaged="cvodes")
     assert c.case_id == "backlash-2MPa-998581a04b"  # the hash scheme is part of the resume contract
+    # the default engaged stage is another method, so its runs are other cases
+    default = sweep.Case("m", "m.toml", "0123456789abcdef", "backlash", 2e6, "-",
+                         (("synchronizer.mu_static", 0.12),), 1e-8, 1e-10)
+    assert default.engaged == Options().engaged and default.case_id.startswith("backlash-2MPa-")
+    assert default.case_id != c.case_id
 
 
 def test_param_sweep_is_validated_against_the_parameter_file():
@@ -153,7 +158,7 @@ def test_profile_axis_alone_or_with_pressures():
 def test_case_ids_are_versioned_by_profile_and_old_ids_stay(tmp_path):
     """Constant pressures keep the original id (resume contract); other profiles hash their canonical dict."""
     base = dict(model="m", source="m.toml", model_sha="0123456789abcdef", variant="backlash", chamfer="-",
-                overrides=(("synchronizer.mu_static", 0.12),), rtol=1e-8, atol=1e-10)
+                overrides=(("synchronizer.mu_static", 0.12),), rtol=1e-8, atol=1e-10, engaged="cvodes")
     assert sweep.Case(**base, pressure_pa=2e6).case_id == "backlash-2MPa-998581a04b"  # unchanged by the profile axis
     prof = profiles.piecewise_constant([0.0, 0.01, 0.02], [8e6, 2e6, 2e6], source="a/opt.toml")
     case = sweep.Case(**base, pressure_pa=8e6, profile=prof, profile_name="opt")
