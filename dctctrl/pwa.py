@@ -16,11 +16,13 @@ force-free, so they belong to mode 0: a contact is in mode +1 exactly when both
 the state. In a contact mode ``m`` (one mode per contact) the system is
 ``dz/dt = M_m z`` with ``z = [x; 1]`` and ``M_m = [[A_m, b_m], [0, 0]]``.
 
-:class:`Propagator` advances ``z`` on a uniform grid of step ``dt``:
+:class:`Propagator` advances ``z`` on a uniform grid of step ``dt``, by a loop in C
+(``pwa_loop.c``, the same algorithm step by step) where a C compiler is, else by the
+Python methods below, which document it:
 
-* per mode, ``Phi = expm(M_m dt)`` and its powers ``Phi^1 .. Phi^B`` are computed
-  once (:class:`_Mode`), so a block of ``B`` grid steps inside one mode is one
-  matrix product;
+* per mode, ``Phi = expm(M_m dt)`` is computed once (:class:`_Mode`); the Python loop
+  also forms its powers ``Phi^1 .. Phi^B``, so that a block of ``B`` grid steps inside
+  one mode is one matrix product;
 * a step ends its mode's validity if a contact's mode differs at its end, or if
   one of the linear functions above turns towards zero and back inside it (a
   possible crossing and return within the step, :meth:`Propagator._suspect`);
@@ -265,7 +267,8 @@ class Propagator:
 
     @property
     def kernel(self) -> str:
-        """``"c"`` or ``"python"``: which grid loop runs."""
+        """``"c"`` or ``"python"``: which grid loop runs (a system beyond the C loop's fixed sizes, 127
+        states or 16 contacts, runs the Python one)."""
         return "python" if self._lib is None else "c"
 
     # ----------------------------------------------------------------- modes
@@ -421,9 +424,11 @@ class Propagator:
             mode = new
             # the new mode's exits that are not positive at the event (rising through zero) wait until they are
             armed = E_now > 0
-        raise SolverError(f"contact events chatter: {MAX_SWITCHES} mode changes within one step of "
-                          f"{self.dt:g} s, {t0 + done:.9g} s after the start of this call (last contact: "
-                          f"{self.contacts[contact].name})")
+        raise self._chatter(t0 + done, contact)
+
+    def _chatter(self, t: float, contact: int) -> SolverError:
+        return SolverError(f"contact events chatter: {MAX_SWITCHES} mode changes within one step of {self.dt:g} s, "
+                           f"{t:.9g} s after the start of this call (last contact: {self.contacts[contact].name})")
 
     def propagate(self, z: np.ndarray, nb: int, last: float | None = None) -> Segment:
         """``z`` on ``nb`` grid steps of ``dt`` (the last one ``last`` [s] long if given)."""
@@ -473,11 +478,10 @@ class Propagator:
                 node_j, node_s, node_z = (np.resize(a, (cap_nodes, *a.shape[1:])) for a in (node_j, node_s, node_z))
                 ev = tuple(np.resize(a, cap_events) for a in ev)
             elif status == 3:
-                raise SolverError(f"contact events chatter: {MAX_SWITCHES} mode changes within one step of "
-                                  f"{self.dt:g} s, {chatter_t.value:.9g} s after the start of this call (last "
-                                  f"contact: {self.contacts[chatter_c.value].name})")
-            else:
-                raise SolverError(f"the C propagation loop cannot take this system ({N - 1} states, {nc} contacts)")
+                raise self._chatter(chatter_t.value, chatter_c.value)
+            else:  # beyond the C loop's fixed sizes (pwa_loop.c: MAXN, MAXC, MAXK)
+                self._lib = None
+                return self._propagate(z, nb, last)
         seg = Segment(z.copy(), Z.T.copy(), mids.T.copy(), regular.astype(bool))
         for k in range(n_nodes.value):
             s = node_s[k]
