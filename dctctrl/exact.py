@@ -41,6 +41,10 @@ from dctctrl.integrators import compiled as compiled_functions
 from dctctrl.pwa import Contact, Propagator, quadrature, single_threaded_blas
 
 
+#: What to try when a model's engaged stage cannot be propagated exactly.
+USE_CVODES = "run it with the CVODES engaged stage: --integrator cvodes, Options(engaged='cvodes')"
+
+
 def _blocks(ode: StageODE, seeds: list[int]) -> tuple[list[int], list[int]]:
     """``(driveline, rest)``: the states connected to ``seeds`` through the Jacobian's sparsity, and the others."""
     sp = ca.jacobian(ode.ode, ode.x).sparsity()
@@ -108,10 +112,10 @@ class ExactStage:
         fD = ca.vertcat(*[ode.ode[i] for i in D])
         if ca.depends_on(fD, ca.vertcat(t, t0)) or (R and ca.depends_on(fD, xR)):
             raise SolverError(f"stage {ode.name}: the driveline depends on time or on the actuator; "
-                              "it cannot be propagated exactly (use the CVODES engaged stage)")
+                              f"it cannot be propagated exactly ({USE_CVODES})")
         if not _separable(ode.quad, xD, ca.vertcat(xR, t, t0)):
             raise SolverError(f"stage {ode.name}: its energy quadratures do not separate into driveline and "
-                              "actuator parts (use the CVODES engaged stage)")
+                              f"actuator parts ({USE_CVODES})")
         self.positions = np.array([k for k, i in enumerate(D) if i < n_coord])
         self._f = ca.Function("fD", [x, p], [fD, ca.jacobian(fD, xD)])
         self._contact_fn = ca.Function("contacts", [x, p], [ca.vertcat(*[ca.vertcat(c[1], c[2]) for c in parts]),
@@ -170,8 +174,8 @@ class ExactStage:
             v = np.append(dv[i], defl[i, 1] - dv[i] @ xD)
             k, c, lash = kcl[i]
             if not lash > 0:
-                raise SolverError(f"stage {self.name}: contact {name} has no lash ({lash:g}); it is linear, and the "
-                                  "exact engaged stage expects lashed contacts only")
+                raise SolverError(f"stage {self.name}: contact {name} has no lash ({lash:g}); the exact engaged "
+                                  f"stage expects lashed contacts only ({USE_CVODES})")
             contacts.append(Contact(name, d, v, float(k), float(c), float(lash / 2)))
         # positions only move a contact into a mode: the Jacobian and the affine part in the
         # speed-dependent terms stay those at the lock-up speeds

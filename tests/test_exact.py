@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dctctrl import params, profiles
-from dctctrl.errors import InputError
+from dctctrl.errors import InputError, SolverError
 from dctctrl.simulate import Options, Simulator
 
 
@@ -24,6 +24,17 @@ def no_backlash():
 def test_engaged_method_is_checked():
     with pytest.raises(InputError, match="engaged-stage method"):
         Options(engaged="rk4")
+
+
+def test_a_contact_without_lash_names_the_cvodes_stage_as_the_way_out():
+    """The default engaged stage expects lashed contacts: a backlash run with a lash of zero stops with
+    what to try, and the CVODES engaged stage runs it."""
+    p = params.replace(params.reference(), {"gear2.lash": 0.0})
+    sim = Simulator(p, profiles.constant(10e6), "backlash", Options(post_lockup=0.002))
+    with pytest.raises(SolverError, match=r"contact \S+ has no lash .*--integrator cvodes"):
+        sim.run(+1)
+    r = Simulator(p, profiles.constant(10e6), "backlash", Options(post_lockup=0.002, engaged="cvodes")).run(+1)
+    assert r.t[-1] == pytest.approx(r.engagement_time_s + 0.002)
 
 
 def test_no_backlash_run_matches_cvodes(no_backlash):
