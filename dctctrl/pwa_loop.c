@@ -328,7 +328,7 @@ int pwa_run(int N, int nc, const double *L, double dt, double event_tol, double 
     int mode_save[MAXC], m1[MAXC];
     if (mi < 0) { *need = mode_code(mode, nc); return PWA_NEED_MODE; }
     while (j < nb) {
-        int nodes0 = out.n_nodes, events0 = out.n_events, mi0 = mi;
+        int nodes0 = out.n_nodes, events0 = out.n_events;
         long ev = 0;
         int examine = last >= 0 && j == nb - 1;
         if (!examine) {
@@ -363,7 +363,6 @@ int pwa_run(int N, int nc, const double *L, double dt, double event_tol, double 
                 memcpy(mode, mode_save, sizeof(int) * nc);
                 out.n_nodes = nodes0;
                 out.n_events = events0;
-                mi = mi0;
                 if (!(last >= 0 && j == nb - 1)) counters[0]--;
             }
             break;
