@@ -204,7 +204,9 @@ def run(params, quick: bool = False, progress=print, compiled: bool | None = Non
     # a full run of the paper's method takes minutes (no backlash; half an hour with backlash, not run)
     full_paper = (not quick) if full_paper is None else full_paper
     compiled = compiled and integrators.compiler() is not None
-    ours_opts = Options()
+    # every method here integrates the whole run, the engaged stage included, through its integrator:
+    # ours is CVODES (the exact engaged stage has its own benchmark, engaged_stage)
+    ours_opts = Options(engaged="cvodes")
     variants = ["no-backlash"] if quick else ["no-backlash", "backlash"]
     pressures = [10e6] if quick else [2e6, 10e6]
     paper_methods = PAPER
