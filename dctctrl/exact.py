@@ -168,15 +168,16 @@ class ExactStage:
         defl, dq, dv, kcl = (np.asarray(v) for v in self._contact_fn(x, p))
         defl, kcl = defl.reshape(-1, 2), kcl.reshape(-1, 3)
         xD = x[D]
+        # a contact without lash is a plain spring-damper (contact_force): linear, so it is part of
+        # every mode's affine system and switches nothing
+        lashed = [i for i in range(len(self.contact_names)) if kcl[i, 2] > 0]
+        defl, dq = defl[lashed], dq[lashed]
         contacts = []
-        for i, name in enumerate(self.contact_names):
-            d = np.append(dq[i], defl[i, 0] - dq[i] @ xD)
-            v = np.append(dv[i], defl[i, 1] - dv[i] @ xD)
+        for j, i in enumerate(lashed):
+            d = np.append(dq[j], defl[j, 0] - dq[j] @ xD)
+            v = np.append(dv[i], defl[j, 1] - dv[i] @ xD)
             k, c, lash = kcl[i]
-            if not lash > 0:
-                raise SolverError(f"stage {self.name}: contact {name} has no lash ({lash:g}); the exact engaged "
-                                  f"stage expects lashed contacts only ({USE_CVODES})")
-            contacts.append(Contact(name, d, v, float(k), float(c), float(lash / 2)))
+            contacts.append(Contact(self.contact_names[i], d, v, float(k), float(c), float(lash / 2)))
         # positions only move a contact into a mode: the Jacobian and the affine part in the
         # speed-dependent terms stay those at the lock-up speeds
         Dq = dq[:, self.positions] if len(contacts) else np.zeros((0, len(self.positions)))

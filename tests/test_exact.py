@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dctctrl import params, profiles
-from dctctrl.errors import InputError, SolverError
+from dctctrl.errors import InputError
 from dctctrl.simulate import Options, Simulator
 
 
@@ -26,15 +26,20 @@ def test_engaged_method_is_checked():
         Options(engaged="rk4")
 
 
-def test_a_contact_without_lash_names_the_cvodes_stage_as_the_way_out():
-    """The default engaged stage expects lashed contacts: a backlash run with a lash of zero stops with
-    what to try, and the CVODES engaged stage runs it."""
+def test_a_contact_without_lash_is_linear_and_matches_cvodes():
+    """A mesh without lash is a plain spring-damper (``contact_force``): the exact stage keeps it in every
+    mode's affine system. The other contacts still rattle; over the first 3 ms after lock-up (27 events) the
+    propshaft speeds are within 1e-4 rad/s of CVODES's (measured 5e-6), and the energy audit closes."""
     p = params.replace(params.reference(), {"gear2.lash": 0.0})
-    sim = Simulator(p, profiles.constant(10e6), "backlash", Options(post_lockup=0.002))
-    with pytest.raises(SolverError, match=r"contact \S+ has no lash .*--integrator cvodes"):
-        sim.run(+1)
-    r = Simulator(p, profiles.constant(10e6), "backlash", Options(post_lockup=0.002, engaged="cvodes")).run(+1)
-    assert r.t[-1] == pytest.approx(r.engagement_time_s + 0.002)
+    r = {m: Simulator(p, profiles.constant(10e6), "backlash", Options(post_lockup=0.003, engaged=m)).run(+1)
+         for m in ("exact", "cvodes")}
+    ex, cv = r["exact"], r["cvodes"]
+    assert ex.engagement_time_s == cv.engagement_time_s and np.array_equal(ex.t, cv.t)
+    assert ex.solver_stats["stages"]["engaged"]["events"] > 0
+    after = ex.t > ex.engagement_time_s
+    for name in ("omega_SH1", "omega_SH2", "omega_SH3", "omega_SH4"):
+        assert np.max(np.abs(ex.signals[name][after] - cv.signals[name][after])) < 1e-4, name
+    assert abs(ex.audit["residual_rel"]) < 1e-6
 
 
 def test_no_backlash_run_matches_cvodes(no_backlash):
