@@ -193,7 +193,8 @@ class _Mode:
             rows, cols = np.nonzero(Mdt)
             indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=Mdt.shape[0]))]).astype(np.intc)
             self._c = (np.ascontiguousarray(self.phi.T), np.ascontiguousarray(self.half.T),
-                       np.ascontiguousarray(self.LM), indptr, cols.astype(np.intc), np.ascontiguousarray(Mdt[rows, cols]))
+                       np.ascontiguousarray(self.LM), indptr, cols.astype(np.intc),
+                       np.ascontiguousarray(Mdt[rows, cols]))
         return self._c
 
     @property
@@ -252,6 +253,8 @@ class Propagator:
         Grid step [s].
     event_tol : float
         Event-time tolerance [s] (Brent's method on the in-step solution).
+    kernel : {"auto", "c", "python"}
+        The grid loop (:data:`KERNELS`); ``"c"`` raises :class:`SolverError` without a C compiler.
     """
 
     def __init__(self, matrix, contacts: list[Contact], dt: float, event_tol: float = 1e-12, kernel: str = "auto"):
