@@ -171,12 +171,12 @@ class ExactStage:
         # a contact without lash is a plain spring-damper (contact_force): linear, so it is part of
         # every mode's affine system and switches nothing
         lashed = [i for i in range(len(self.contact_names)) if kcl[i, 2] > 0]
-        defl, dq = defl[lashed], dq[lashed]
+        defl, dq, dv, kcl = defl[lashed], dq[lashed], dv[lashed], kcl[lashed]
         contacts = []
         for j, i in enumerate(lashed):
             d = np.append(dq[j], defl[j, 0] - dq[j] @ xD)
-            v = np.append(dv[i], defl[j, 1] - dv[i] @ xD)
-            k, c, lash = kcl[i]
+            v = np.append(dv[j], defl[j, 1] - dv[j] @ xD)
+            k, c, lash = kcl[j]
             contacts.append(Contact(self.contact_names[i], d, v, float(k), float(c), float(lash / 2)))
         # positions only move a contact into a mode: the Jacobian and the affine part in the
         # speed-dependent terms stay those at the lock-up speeds
