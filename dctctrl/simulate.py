@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -293,6 +294,17 @@ def structure_key(params: PowertrainParams) -> str:
     """What a build fixes (:meth:`Simulator.check_structure`) as a string: parameter sets with equal keys
     run on one simulator."""
     return repr(sorted(_structure(params).items()))
+
+
+def kept(cache: OrderedDict, key, size: int, profile: Profile, build) -> Simulator:
+    """The simulator of ``key`` in the least-recently-used ``cache`` if it accepts ``profile``, else
+    ``build()``, kept there under ``key``; at most ``size`` are kept."""
+    if key not in cache or not cache[key].accepts(profile):
+        cache[key] = build()
+    cache.move_to_end(key)
+    while len(cache) > size:
+        cache.popitem(last=False)
+    return cache[key]
 
 
 def _state_term(e: ca.SX, x: ca.SX, free: ca.SX):

@@ -20,7 +20,7 @@ from dctctrl import measures as engagement
 from dctctrl import contacts, metrics, profiles, report
 from dctctrl.powertrain import STAGES
 from dctctrl.profiles import Profile
-from dctctrl.simulate import Options, Result, Simulator, structure_key
+from dctctrl.simulate import Options, Result, Simulator, kept, structure_key
 
 #: Quick-mode solver settings (about 3-4 s a run).
 QUICK_OPTIONS = Options(rtol=1e-6, atol=1e-8)
@@ -93,13 +93,8 @@ SIMULATOR_CACHE = 8
 def simulator(p, profile: Profile, variant: str, options: Options) -> Simulator:
     """A simulator that runs ``p`` and ``profile``: a kept one of the same parameter structure, variant,
     options and profile shape (it runs any such set and profile as a new one would), else a new one."""
-    key = (structure_key(p), variant, options, profile.n_segments)
-    if key not in _SIMULATORS:
-        _SIMULATORS[key] = Simulator(p, profile, variant, options)
-        while len(_SIMULATORS) > SIMULATOR_CACHE:
-            _SIMULATORS.popitem(last=False)
-    _SIMULATORS.move_to_end(key)
-    return _SIMULATORS[key]
+    return kept(_SIMULATORS, (structure_key(p), variant, options, profile.n_segments), SIMULATOR_CACHE, profile,
+                lambda: Simulator(p, profile, variant, options))
 
 
 def run_scaled(p, profile: Profile, variant: str, options: Options, chamfer: int, factors, labels) -> list[Case]:

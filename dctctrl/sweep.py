@@ -448,20 +448,12 @@ def simulator_for(case: Case):
     It may have been built for another parameter set of the same structure; run it with
     ``params=params_for(case)`` (:func:`run_case` does).
     """
-    from dctctrl.simulate import Options, Simulator
+    from dctctrl.simulate import Options, Simulator, kept
 
-    key = case.build_key
     prof = case.run_profile
-    if key in _SIMULATORS and _SIMULATORS[key].accepts(prof):
-        _SIMULATORS.move_to_end(key)
-        return _SIMULATORS[key]
-    sim = Simulator(params_for(case), prof, case.variant,
-                    Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled, engaged=case.engaged))
-    _SIMULATORS[key] = sim
-    _SIMULATORS.move_to_end(key)
-    while len(_SIMULATORS) > CACHE_SIZE:
-        _SIMULATORS.popitem(last=False)
-    return sim
+    return kept(_SIMULATORS, case.build_key, CACHE_SIZE, prof, lambda: Simulator(
+        params_for(case), prof, case.variant,
+        Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled, engaged=case.engaged)))
 
 
 def failure_message(exc: BaseException) -> str:
