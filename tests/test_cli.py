@@ -131,6 +131,8 @@ def _bad_model(tmp_path, old, new):
     (lambda t: ["simulate", "--chamfer", "x"], "--chamfer"),
     (lambda t: ["simulate", "--rtol", "-1"], "--rtol"),
     (lambda t: ["simulate", "--format", "xlsx"], "--format"),
+    (lambda t: ["simulate", "--integrator", "rk4"], "--integrator"),
+    (lambda t: ["compare", "--integrator", "exact-c"], "--integrator"),
     (lambda t: ["simulate", "--neighbours", "1"], "--neighbours"),
     (lambda t: ["simulate", _bad_model(t, "p_max = 1.2e7", "p_max = 1.2e9")], "actuator.p_max"),
     (lambda t: ["bode", "--input", "p_X"], "--input: unknown input 'p_X'"),
