@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-import control
 import numpy as np
 
 from dctctrl.assembly import Model
@@ -130,6 +129,8 @@ def jacobians(model: Model, x: np.ndarray, u: np.ndarray, p: np.ndarray | None =
 
 def linearize(model: Model, params: PowertrainParams, op: OperatingPoint | None = None) -> control.StateSpace:
     """Linearise about the operating point into a named ``control.StateSpace``."""
+    import control  # python-control and scipy.signal take most of a second to import; simulations need neither
+
     op = operating_point(model, params) if op is None else op
     A, B = jacobians(model, op.x, op.u, op.p)
     names, C = output_map(model, params)
@@ -143,6 +144,8 @@ def nonlinear_system(model: Model, params: PowertrainParams) -> control.Nonlinea
     The system parameter ``p`` (a vector in ``model.p_names`` order) defaults to
     the nominal parameters.
     """
+    import control
+
     names, C = output_map(model, params)
     f = model.f
 
@@ -278,6 +281,8 @@ def frequency_response(sys: control.StateSpace, inputs: list[str], outputs: list
     Returns ``{"f_hz": array, (output, input): complex array}``; the units are
     those of the output per unit input, e.g. (rad/s)/(N m).
     """
+    import control
+
     f_hz = np.logspace(0, 4, 801) if f_hz is None else np.asarray(f_hz, float)
     sub = sys[[sys.output_labels.index(o) for o in outputs], [sys.input_labels.index(i) for i in inputs]]
     H = np.asarray(control.frequency_response(sub, 2 * np.pi * f_hz).complex).reshape(len(outputs), len(inputs), -1)

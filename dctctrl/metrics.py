@@ -49,7 +49,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 #: The clonk band [Hz]: high-frequency elasto-acoustic response (paper, section 1).
 CLONK_BAND_HZ = (300.0, 5000.0)
@@ -310,6 +309,8 @@ def bandpass(y, fs: float, band=CLONK_BAND_HZ, order: int = CLONK_ORDER) -> np.n
         Filtered samples, odd-extended at both ends over three periods of the lower
         edge (capped at the data length) to keep edge transients small.
     """
+    from scipy import signal  # scipy.signal is imported on use: it takes over half a second
+
     lo, hi = _check_band(band, fs)
     y = np.asarray(y, dtype=float)
     if y.shape[0] < 2:
@@ -431,6 +432,8 @@ def amplitude_spectrum(t, y, t_start: float, window: float, fs: float | None = N
     ValueError
         Window beyond the data, or fewer than 4 samples in it.
     """
+    from scipy import signal
+
     t = _as_time(t)
     y = _samples(t, y)
     t_start, window = float(t_start), float(window)
@@ -720,6 +723,8 @@ def jerk(t, vehicle_speed_m_s, cutoff_hz: float = 10.0, order: int = 2, fs: floa
     Jerk
         Peak absolute jerk and the signals.
     """
+    from scipy import signal
+
     t = _as_time(t)
     v = _samples(t, vehicle_speed_m_s, "vehicle_speed_m_s")
     if v.ndim != 1:

@@ -63,7 +63,6 @@ import math
 from dataclasses import dataclass
 
 import casadi as ca
-import control
 import numpy as np
 
 from dctctrl import profiles
@@ -245,6 +244,8 @@ def linearize_blocking(params: PowertrainParams, variant: str = "no-backlash", p
         fn = ca.Function("CD", [m.x_sym, m.u_sym, m.p_sym], [ca.jacobian(y, m.x_sym), ca.jacobian(y, m.u_sym)])
         Cs, Ds = (np.asarray(v) for v in fn(pt.x, pt.u, pt.p))
         C, D, names = np.vstack([C, Cs]), np.vstack([D, Ds]), [*names, *signals]
+    import control  # imported on use, as in dctctrl.linear
+
     sys = control.ss(A, B, C, D, states=m.state_names, inputs=m.input_names, outputs=names,
                      name=f"{params.name}:{variant}:{STAGE}@{pressure_pa / 1e6:g}MPa")
     sys.blocking_point = pt

@@ -307,18 +307,41 @@ def kept(cache: OrderedDict, key, size: int, profile: Profile, build) -> Simulat
     return cache[key]
 
 
-def _state_term(e: ca.SX, x: ca.SX, free: ca.SX):
+#: Stage tables by structure and variant (:func:`stage_table`), least recently used last out.
+_TABLES: OrderedDict = OrderedDict()
+
+
+def stage_table(params: PowertrainParams, variant: str) -> StageTable:
+    """The :class:`~dctctrl.stages.StageTable` of ``params`` and ``variant``.
+
+    Assembling the stages' models takes most of a second. A table's functions take
+    every parameter but :data:`BUILT_IN` as a symbol, so one assembly serves every
+    parameter set of the same :func:`structure_key`: a simulator for another profile
+    shape, or another parameter set of the same structure, reuses it
+    (:meth:`~dctctrl.stages.StageTable.for_params`).
+    """
+    key = (structure_key(params), variant)
+    if key not in _TABLES:
+        _TABLES[key] = StageTable(params, variant)
+    _TABLES.move_to_end(key)
+    while len(_TABLES) > 6:
+        _TABLES.popitem(last=False)
+    return _TABLES[key].for_params(params)
+
+
+def _state_term(e: ca.SX, x: ca.SX, index: dict, free: ca.SX):
     """``(j, a, c)`` with ``e`` computed as ``a * x[j] + c`` in the same rounding, or ``None``.
 
-    ``a`` and ``c`` must not depend on ``free`` (the state and time). Only the
+    ``index`` maps the name of each state symbol ``x[j]`` to ``j``. ``a`` and ``c``
+    must not depend on ``free`` (the state and time). Only the
     literal forms ``x``, ``-x``, ``2x``, ``a*x`` (either order), each plus or minus
     ``c`` (either order), are accepted: a sign flip is exact, so ``c - a*x`` is
     ``(-a)*x + c`` bit for bit. Any other shape is left to CasADi.
     """
     def scaled(m):
         if m.is_symbolic():
-            k = next((k for k in range(x.numel()) if ca.is_equal(m, x[k])), None)
-            return None if k is None else (k, ca.SX(1))
+            k = index.get(m.name())  # names are not unique (the profile's values are q_0, q_1, ...): check
+            return None if k is None or not ca.is_equal(m, x[k]) else (k, ca.SX(1))
         if m.is_op(ca.OP_NEG) or m.is_op(ca.OP_TWICE):
             inner = scaled(m.dep(0)) if m.dep(0).is_symbolic() else None
             return None if inner is None else (inner[0], ca.SX(-1 if m.is_op(ca.OP_NEG) else 2))
@@ -351,9 +374,10 @@ def _state_terms(expr: ca.SX, x: ca.SX, t: ca.SX):
     SX columns of its ``a`` and ``c`` (functions of the parameters only).
     """
     free = ca.vertcat(x, t)
+    index = {x[k].name(): k for k in range(x.numel())}
     rows, rest, cols, a, c = [], [], [], [], []
     for i in range(expr.numel()):
-        hit = _state_term(expr[i], x, free)
+        hit = _state_term(expr[i], x, index, free)
         if hit is None:
             rest.append(i)
             continue
@@ -462,7 +486,7 @@ class Simulator:
         self.params, self.profile, self.variant = params, profile, variant
         check_limit(profile, self.params.actuator.p_max)
         self.opts = options or Options()
-        self.table = StageTable(params, variant)
+        self.table = stage_table(params, variant)
         throttle = params.operating_point.throttle
         self.stages = {n: _StageFunctions(st, profile, throttle, self.opts) for n, st in self.table.stages.items()}
         self.locator = EventLocator(self.opts.event_tol)

@@ -45,6 +45,7 @@ limit (Filippov) until the slip reverses past the 1 um/s margin of *slip zero*.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import casadi as ca
@@ -276,6 +277,13 @@ class StageTable:
                 if key not in transfers:
                     transfers[key] = self._transfer(st.model, self.stages[g.target].model)
                 self.edges[(st.name, g.name)] = Edge(st.name, g.name, g.target, self._reset(st, g), transfers[key])
+
+    def for_params(self, params: PowertrainParams) -> StageTable:
+        """This table for another parameter set of the same structure: the same stages, edges and
+        functions (they take the parameters as symbols), ``params``' nominal parameter vector."""
+        other = copy.copy(self)
+        other.params, other._p0 = params, self.vector_of(params)
+        return other
 
     def parameters(self, values: dict | None = None, base: np.ndarray | None = None) -> np.ndarray:
         """The parameter vector ``base`` (default: the nominal one) with the entries ``values``

@@ -272,6 +272,28 @@ def test_breakpoints_after_lockup_do_not_multiply_the_engaged_stage(ref):
     assert res["five"][1] == pytest.approx(res["one"][1], rel=1e-3)
 
 
+def test_a_simulator_on_a_reused_stage_table_runs_as_on_a_fresh_assembly(ref):
+    """Simulators share the stage models of one structure and variant (``simulate.stage_table``): one built
+    for another parameter set of that structure, after the first, has that set's nominal parameters and runs
+    bit for bit as on a freshly assembled table."""
+    from dctctrl import simulate, studies
+    from dctctrl.stages import StageTable
+
+    damped = params.replace(ref, {**dict(studies.DAMPED_CONTACTS), "synchronizer.mu_dynamic": 0.09})
+    prof, opts = profiles.constant(10e6), Options(rtol=1e-6, atol=1e-8, post_lockup=0.01)
+    first = Simulator(ref, prof, "backlash", opts)
+    reused = Simulator(damped, profiles.constant(3e6), "backlash", opts)
+    assert reused.table.stages is first.table.stages and reused.table.params is damped
+    assert np.array_equal(reused.table.parameters(), StageTable(damped, "backlash").parameters())
+    assert not np.array_equal(reused.table.parameters(), first.table.parameters())
+    simulate._TABLES.clear()  # the next build assembles its own stages
+    fresh = Simulator(damped, profiles.constant(3e6), "backlash", opts)
+    assert fresh.table.stages is not first.table.stages
+    a, b = reused.run(+1, profile=prof), fresh.run(+1, profile=prof)
+    assert a.engagement_time_s == b.engagement_time_s
+    assert np.array_equal(a.signals["omega_P2"], b.signals["omega_P2"])
+
+
 def test_a_kept_simulator_runs_another_parameter_set_as_its_own_build_would(ref):
     """``studies.simulator`` keeps one build per parameter structure: the damped contacts (other values, the same
     structure) run on the reference's build bit for bit as on a build of their own."""
