@@ -141,6 +141,9 @@ def integrate_chunk(fns, x, params, t: float, t_stop: float, grid: OutputGrid, l
     tg = t + grid.dt_out * np.arange(1, nb + 1)
     brk = grid.next_break(t)
     k = int(np.searchsorted(tg, brk)) if brk is not None and brk < tg[-1] - 1e-15 else nb
+    if fns.has_guards and getattr(fns.integ, "locates_events", False):
+        times = tg if k == nb else np.concatenate([tg[:k], [brk]])
+        return _to_event(fns, x, params, t, times, grid, locator)
     if k < nb and abs(tg[k] - brk) <= BREAK_ON_GRID_S:
         # the breakpoint is a grid sample (a whole number of samples from the chunk start)
         X, Q = fns.integ.grid(x, p_t, k + 1)
@@ -177,3 +180,32 @@ def integrate_chunk(fns, x, params, t: float, t_stop: float, grid: OutputGrid, l
 
     t_ev, x_ev, q_ev, idx = locator.locate(fns.integ, guards_at, x_prev, params, t_prev, tg[k - 1], which)
     return Chunk(np.append(tg[:k - 1], t_ev), np.column_stack([X[:, :k - 1], x_ev]), q_prev + q_ev, idx, t)
+
+
+def _to_event(fns, x, params, t: float, times: np.ndarray, grid: OutputGrid, locator: EventLocator) -> Chunk:
+    """:func:`integrate_chunk` on an integrator that stops at the first guard crossing itself.
+
+    Its root finding places the event on CVODES' interpolant; the state it returns past
+    the zero must read ``<= 0`` on the guard (the transfer's contract), or the event is
+    located as on any other integrator, by Brent's method on a re-integration from the
+    last sample before it.
+    """
+    def guards_at(xh, th):
+        return fns.g_one(xh.reshape(-1, 1), params, np.zeros(1), th)[:, 0]
+
+    past = np.flatnonzero(guards_at(x, t) <= 0)
+    if past.size:
+        return Chunk(np.array([t]), x.reshape(-1, 1), np.zeros(3), int(past[0]), t)
+    # a profile breakpoint at the start is a kink or jump of the line pressure: CVODES starts anew
+    restart = any(abs(b - t) <= BREAK_ON_GRID_S for b in grid.breaks)
+    X, Q, event = fns.integ.until_event(x, np.concatenate([params, [t]]), times - t, restart)
+    if event is None:
+        return Chunk(times, X, Q[:, -1], None, t)
+    h, x_ev, q_ev, i = event
+    k = X.shape[1]
+    if guards_at(x_ev, t + h)[i] > 0:
+        x_prev, t_prev = (x, t) if k == 0 else (X[:, -1], times[k - 1])
+        q_prev = np.zeros(3) if k == 0 else Q[:, -1]
+        t_ev, x_ev, q_rel, i = locator.locate(fns.integ, guards_at, x_prev, params, t_prev, times[k], [i])
+        return Chunk(np.append(times[:k], t_ev), np.column_stack([X, x_ev]), q_prev + q_rel, int(i), t)
+    return Chunk(np.append(times[:k], t + h), np.column_stack([X, x_ev]), q_ev, int(i), t)

@@ -44,7 +44,12 @@ from dctctrl.errors import SolverError
 
 @dataclass(frozen=True)
 class StageODE:
-    """A stage's ODE: ``xdot(x, p, t0 + t)`` and its power quadratures, all CasADi SX."""
+    """A stage's ODE: ``xdot(x, p, t0 + t)`` and its power quadratures, all CasADi SX.
+
+    ``guards`` (optional) are the stage's guards as functions of the same symbols, each
+    decreasing through zero at its event: an integrator that locates events itself
+    (``locates_events``) stops at them.
+    """
 
     name: str
     x: ca.SX
@@ -52,6 +57,7 @@ class StageODE:
     t: ca.SX
     ode: ca.SX
     quad: ca.SX
+    guards: ca.SX | None = None
 
 
 #: Counters kept by every stage integrator (summed over its calls since ``reset``).

@@ -8,6 +8,11 @@ SUNDIALS (CVODES, BDF with Newton iterations) and its KLU sparse direct solver;
 Python calls it once per output grid. The energy quadratures are three more
 states under the same error control, as in :class:`dctctrl.integrators.Cvodes`.
 
+The stage loop stops at events itself (:meth:`_SundialsStage.until_event`): CVODES'
+root finding locates the first guard crossing on its interpolant, so no step goes past
+an event and no re-integration searches for it, and a stage's next chunk goes on from
+where the last stopped instead of restarting CVODES at order 1.
+
 Needs a C compiler and SUNDIALS 6 or later with KLU: on Debian or Ubuntu
 ``apt-get install libsundials-dev``. :func:`available` says whether they are there;
 without them :class:`SundialsCvodes` raises :class:`~dctctrl.errors.SolverError`
@@ -64,15 +69,21 @@ def _library(ode: StageODE) -> ctypes.CDLL:
     J = ca.jacobian(rhs, y) + ca.SX(ca.Sparsity.diag(n), 0)
     if J.sparsity().nnz() < n or not all(J.sparsity().has_nz(i, i) for i in range(n)):
         raise SolverError(f"stage {ode.name}: the Jacobian lost its structural diagonal")
-    fns = [ca.Function("dct_rhs", [ode.t, y, ode.p], [rhs]), ca.Function("dct_jac", [ode.t, y, ode.p], [J])]
+    guards = ca.SX(0, 1) if ode.guards is None else ca.substitute(ode.guards, ode.x, y[: ode.x.numel()])
+    fns = [ca.Function("dct_rhs", [ode.t, y, ode.p], [rhs]), ca.Function("dct_jac", [ode.t, y, ode.p], [J]),
+           ca.Function("dct_g", [ode.t, y, ode.p], [guards])]
     path = compiled_library(fns, flags=(*CFLAGS, *INCLUDES), extra_source=_loop_source(), libs=LIBS)
     lib = ctypes.CDLL(str(path))
     lib.dct_create.restype = ctypes.c_void_p
-    lib.dct_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.c_long]
+    lib.dct_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_double,
+                               ctypes.c_long]
     lib.dct_free.argtypes = [ctypes.c_void_p]
     dbl = np.ctypeslib.ndpointer(np.float64, flags="C_CONTIGUOUS")
     lib.dct_grid.argtypes = [ctypes.c_void_p, dbl, dbl, ctypes.c_int, ctypes.c_double, dbl,
                              np.ctypeslib.ndpointer(np.int64, flags="C_CONTIGUOUS"), ctypes.POINTER(ctypes.c_double)]
+    ref = ctypes.POINTER(ctypes.c_int)
+    lib.dct_run.argtypes = [ctypes.c_void_p, ctypes.c_int, dbl, dbl, ctypes.c_int, dbl, ctypes.c_double, dbl, dbl,
+                            np.ctypeslib.ndpointer(np.int64, flags="C_CONTIGUOUS"), dbl, ref, ref]
     return lib
 
 
@@ -97,7 +108,10 @@ class _SundialsStage:
         self.name, self.dt_out, self.lib = ode.name, dt_out, lib
         self.nx, self.nq = ode.x.numel(), ode.quad.numel()
         self.np = ode.p.numel()
-        mem = lib.dct_create(self.nx + self.nq, self.np, rtol, atol, max_num_steps)
+        self.ng = 0 if ode.guards is None else ode.guards.numel()
+        #: whether :meth:`until_event` stops at the guards' zeros (the ODE came with guards)
+        self.locates_events = self.ng > 0
+        mem = lib.dct_create(self.nx + self.nq, self.np, self.ng, rtol, atol, max_num_steps)
         if not mem:
             raise SolverError(f"stage {ode.name}: SUNDIALS could not set up CVODES")
         self._mem = ctypes.c_void_p(mem)
@@ -105,6 +119,10 @@ class _SundialsStage:
         self._y0 = np.zeros(self.nx + self.nq)
         self._counts = np.zeros(len(_COUNTERS), np.int64)
         self._t = ctypes.c_double(0.0)
+        self._info, self._yroot = np.zeros(2), np.zeros(self.nx + self.nq)
+        self._done, self._which = ctypes.c_int(0), ctypes.c_int(-1)
+        # where the last until_event call ended, if the next may go on from there: (x, p, t, y, counters)
+        self._end = None
         self.stats = new_stats()
 
     def __del__(self):
@@ -133,10 +151,65 @@ class _SundialsStage:
                               f"into a call of {nb * dt:.3g} s")
         return out.T
 
+    def until_event(self, x, p, times, restart: bool = False, eps: float = 1e-12):
+        """States and quadratures at ``times`` [s from the call's start], up to the first event.
+
+        Parameters
+        ----------
+        x, p : the state at the call's start and the parameters (the start time last)
+        times : (nb,) increasing output times from the start [s]
+        restart : start CVODES anew even where the call goes on from the last one's end
+            (the same state, parameters and time); a profile breakpoint at the start needs it
+        eps : the event state is the interpolant's at the zero plus ``eps`` [s] (past it)
+
+        Returns
+        -------
+        X, Q : (nx, k) and (3, k) arrays
+            The first ``k`` samples (all of them when no guard fired); quadratures [J]
+            from the call's start.
+        event : tuple or None
+            ``(h, x_event, q_event, guard)``: the event's time [s from the start], the state
+            and quadratures there, and the index of the guard that decreased through zero.
+        """
+        times = np.ascontiguousarray(times, float)
+        end = self._end
+        go_on = (not restart and end is not None and np.array_equal(x, end[0]) and np.array_equal(p[:-1], end[1])
+                 and abs(p[-1] - end[2]) <= 1e-12)
+        if go_on:
+            q0, counted = end[3], end[4]
+        else:
+            self._y0[: self.nx] = x
+            self._y0[self.nx:] = 0.0
+            q0, counted = np.zeros(self.nq), np.zeros(len(_COUNTERS), np.int64)
+        self._end = None
+        out = np.empty((times.size, self.nx + self.nq))
+        t0 = time.perf_counter()
+        flag = self.lib.dct_run(self._mem, int(not go_on), self._y0, np.ascontiguousarray(p, float), times.size,
+                                times, eps, out, self._yroot, self._counts, self._info, ctypes.byref(self._done),
+                                ctypes.byref(self._which))
+        s = self.stats
+        s["wall_s"] += time.perf_counter() - t0
+        s["calls"] += 1
+        for key, v, c in zip(_COUNTERS, self._counts, counted):
+            s[key] += int(v - c)
+        if flag != 0:
+            raise SolverError(f"SUNDIALS CVODES failed in stage {self.name} (flag {flag}) at {self._info[0]:.9g} s "
+                              f"into a call of {times[-1]:.3g} s")
+        k, which = self._done.value, self._which.value
+        Y = out[:k].T
+        X, Q = Y[: self.nx].copy(), Y[self.nx:] - q0[:, None]
+        if which < 0:
+            self._end = (X[:, -1], np.array(p[:-1], float), p[-1] + times[-1], Y[self.nx:, -1].copy(),
+                         self._counts.copy())
+            return X, Q, None
+        return X, Q, (float(self._info[1]), self._yroot[: self.nx].copy(), self._yroot[self.nx:] - q0, which)
+
     def grid(self, x, p, nb):
+        self._end = None  # dct_grid restarts CVODES: until_event cannot go on from its own last end
         Y = self._run(x, p, nb, self.dt_out)
         return Y[: self.nx].copy(), Y[self.nx:].copy()
 
     def advance(self, x, p, h):
+        self._end = None
         Y = self._run(x, p, 1, h)
         return Y[: self.nx, 0].copy(), Y[self.nx:, 0].copy()

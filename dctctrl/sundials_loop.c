@@ -7,6 +7,12 @@
  * State y = [x; q]: the stage states and its energy quadratures, integrated
  * together under one error control. Time runs from 0 (the stage's chunk start,
  * passed in p). Linear solver: KLU on the Jacobian's sparsity, its diagonal included.
+ *
+ * dct_grid restarts CVODES at every call. dct_run can instead go on from where its
+ * last call stopped (the same stage, state and parameters: no restart at order 1 per
+ * output chunk) and stops at the first guard crossing, located by CVODES' own root
+ * finding on its interpolant (dct_g, the stage's guards, each decreasing through zero
+ * at its event), so no step is taken past an event.
  */
 #include <stdlib.h>
 #include <string.h>
@@ -23,6 +29,8 @@ int dct_rhs_work(dct_int* sz_arg, dct_int* sz_res, dct_int* sz_iw, dct_int* sz_w
 int dct_jac(const double** arg, double** res, dct_int* iw, double* w, int mem);
 int dct_jac_work(dct_int* sz_arg, dct_int* sz_res, dct_int* sz_iw, dct_int* sz_w);
 const dct_int* dct_jac_sparsity_out(dct_int i);
+int dct_g(const double** arg, double** res, dct_int* iw, double* w, int mem);
+int dct_g_work(dct_int* sz_arg, dct_int* sz_res, dct_int* sz_iw, dct_int* sz_w);
 
 typedef struct {
     SUNContext ctx;
@@ -30,14 +38,18 @@ typedef struct {
     N_Vector y;
     SUNMatrix A;
     SUNLinearSolver LS;
-    int n, nnz, np;
+    int n, nnz, np, ng;
     double* p;
+    int* dirs;   /* root directions: -1, a guard decreasing through zero */
+    int* found;  /* CVodeGetRootInfo */
+    double* dky; /* the interpolated state just past a root */
     const dct_int* sp; /* [nrow, ncol, colind[ncol + 1], row[nnz]] */
     const double** arg;
     double** res;
     dct_int* iw;
     double* w;
-    int ready; /* CVodeInit done */
+    int ready;    /* dct_run may go on from t_end */
+    double t_end; /* where dct_run's last call ended */
 } dct_mem;
 
 static int rhs(sunrealtype t, N_Vector y, N_Vector ydot, void* user) {
@@ -70,6 +82,16 @@ static int jac(sunrealtype t, N_Vector y, N_Vector fy, SUNMatrix J, void* user, 
     return dct_jac(m->arg, m->res, m->iw, m->w, 0) ? -1 : 0;
 }
 
+static int roots(sunrealtype t, N_Vector y, sunrealtype* gout, void* user) {
+    dct_mem* m = (dct_mem*)user;
+    double tt = t;
+    m->arg[0] = &tt;
+    m->arg[1] = N_VGetArrayPointer(y);
+    m->arg[2] = m->p;
+    m->res[0] = gout;
+    return dct_g(m->arg, m->res, m->iw, m->w, 0) ? -1 : 0;
+}
+
 void dct_free(void* mem) {
     dct_mem* m = (dct_mem*)mem;
     if (!m) return;
@@ -79,26 +101,36 @@ void dct_free(void* mem) {
     if (m->y) N_VDestroy(m->y);
     if (m->ctx) SUNContext_Free(&m->ctx);
     free(m->p); free(m->arg); free(m->res); free(m->iw); free(m->w);
+    free(m->dirs); free(m->found); free(m->dky);
     free(m);
 }
 
-/* A solver for n states (states and quadratures) and np parameters; NULL on failure. */
-void* dct_create(int n, int np, double rtol, double atol, long max_steps) {
-    dct_int sz_arg[2], sz_res[2], sz_iw[2], sz_w[2];
+static dct_int most(const dct_int* v) { return v[0] > v[1] ? (v[0] > v[2] ? v[0] : v[2]) : (v[1] > v[2] ? v[1] : v[2]); }
+
+/* A solver for n states (states and quadratures), np parameters and ng guards; NULL on failure. */
+void* dct_create(int n, int np, int ng, double rtol, double atol, long max_steps) {
+    dct_int sz_arg[3], sz_res[3], sz_iw[3], sz_w[3];
     dct_mem* m = (dct_mem*)calloc(1, sizeof(dct_mem));
     if (!m) return NULL;
     m->n = n;
     m->np = np;
+    m->ng = ng;
     m->sp = dct_jac_sparsity_out(0);
     m->nnz = (int)m->sp[2 + n];
     dct_rhs_work(&sz_arg[0], &sz_res[0], &sz_iw[0], &sz_w[0]);
     dct_jac_work(&sz_arg[1], &sz_res[1], &sz_iw[1], &sz_w[1]);
-    m->arg = (const double**)calloc(sz_arg[0] > sz_arg[1] ? sz_arg[0] : sz_arg[1], sizeof(double*));
-    m->res = (double**)calloc(sz_res[0] > sz_res[1] ? sz_res[0] : sz_res[1], sizeof(double*));
-    m->iw = (dct_int*)calloc((sz_iw[0] > sz_iw[1] ? sz_iw[0] : sz_iw[1]) + 1, sizeof(dct_int));
-    m->w = (double*)calloc((sz_w[0] > sz_w[1] ? sz_w[0] : sz_w[1]) + 1, sizeof(double));
+    dct_g_work(&sz_arg[2], &sz_res[2], &sz_iw[2], &sz_w[2]);
+    m->arg = (const double**)calloc(most(sz_arg), sizeof(double*));
+    m->res = (double**)calloc(most(sz_res), sizeof(double*));
+    m->iw = (dct_int*)calloc(most(sz_iw) + 1, sizeof(dct_int));
+    m->w = (double*)calloc(most(sz_w) + 1, sizeof(double));
     m->p = (double*)calloc(np + 1, sizeof(double));
-    if (!m->arg || !m->res || !m->iw || !m->w || !m->p || SUNContext_Create(NULL, &m->ctx)) goto fail;
+    m->dirs = (int*)calloc(ng + 1, sizeof(int));
+    m->found = (int*)calloc(ng + 1, sizeof(int));
+    m->dky = (double*)calloc(n, sizeof(double));
+    if (!m->arg || !m->res || !m->iw || !m->w || !m->p || !m->dirs || !m->found || !m->dky
+        || SUNContext_Create(NULL, &m->ctx)) goto fail;
+    for (int i = 0; i < ng; i++) m->dirs[i] = -1;
     m->y = N_VNew_Serial(n, m->ctx);
     m->A = SUNSparseMatrix(n, n, m->nnz, CSC_MAT, m->ctx);
     if (!m->y || !m->A) goto fail;
@@ -116,6 +148,16 @@ fail:
     return NULL;
 }
 
+static void counters(dct_mem* m, long* stats) {
+    long v;
+    CVodeGetNumSteps(m->cvode, &v); stats[0] = v;
+    CVodeGetNumRhsEvals(m->cvode, &v); stats[1] = v;
+    CVodeGetNumJacEvals(m->cvode, &v); stats[2] = v;
+    CVodeGetNumLinSolvSetups(m->cvode, &v); stats[3] = v;
+    CVodeGetNumNonlinSolvIters(m->cvode, &v); stats[4] = v;
+    CVodeGetNumErrTestFails(m->cvode, &v); stats[5] = v;
+}
+
 /*
  * From y0 at t = 0 with parameters p, the state at t = dt, 2 dt, ..., nb dt into out
  * (n x nb, column-major). stats (6): steps, rhs evaluations, Jacobian evaluations,
@@ -126,22 +168,82 @@ int dct_grid(void* mem, const double* y0, const double* p, int nb, double dt, do
              double* t_fail) {
     dct_mem* m = (dct_mem*)mem;
     sunrealtype t = 0.0;
-    long v;
     int flag = 0;
     memcpy(m->p, p, sizeof(double) * m->np);
     memcpy(N_VGetArrayPointer(m->y), y0, sizeof(double) * m->n);
-    if (CVodeReInit(m->cvode, 0.0, m->y)) return -100;
+    if (CVodeReInit(m->cvode, 0.0, m->y) || CVodeRootInit(m->cvode, 0, NULL)) return -100;
+    m->ready = 0; /* dct_run cannot go on from here */
     for (int j = 0; j < nb; j++) {
         flag = CVode(m->cvode, dt * (j + 1), m->y, &t, CV_NORMAL);
         if (flag < 0) break;
         memcpy(out + (size_t)j * m->n, N_VGetArrayPointer(m->y), sizeof(double) * m->n);
     }
-    CVodeGetNumSteps(m->cvode, &v); stats[0] = v;
-    CVodeGetNumRhsEvals(m->cvode, &v); stats[1] = v;
-    CVodeGetNumJacEvals(m->cvode, &v); stats[2] = v;
-    CVodeGetNumLinSolvSetups(m->cvode, &v); stats[3] = v;
-    CVodeGetNumNonlinSolvIters(m->cvode, &v); stats[4] = v;
-    CVodeGetNumErrTestFails(m->cvode, &v); stats[5] = v;
+    counters(m, stats);
     *t_fail = t;
     return flag < 0 ? flag : 0;
+}
+
+/*
+ * Up to the output times tout[0 .. nb-1] (increasing, from the call's start), each
+ * sample's state into out (n x nb, column-major), stopping at the first guard that
+ * decreases through zero. restart: start anew from y0 at time 0 with parameters p;
+ * otherwise go on from the end of the last call of dct_run (y0 and p are not read;
+ * the call's times count from that end). CVODES never steps past tout[nb-1].
+ *
+ * Returns 0 and sets *done to the samples written and *which to the guard that fired
+ * (-1: none): then info[0] is the zero's time from the call's start and yroot the
+ * state interpolated at info[1] = info[0] + eps (just past the zero; info[0] itself
+ * if CVODES' last step ended before that). On failure, CVODES' flag
+ * (negative) and info[0] the time from the call's start it reached. stats as dct_grid's
+ * (for the calls since the last restart).
+ */
+int dct_run(void* mem, int restart, const double* y0, const double* p, int nb, const double* tout, double eps,
+            double* out, double* yroot, long* stats, double* info, int* done, int* which) {
+    dct_mem* m = (dct_mem*)mem;
+    sunrealtype t = 0.0;
+    int flag = 0;
+    *done = 0;
+    *which = -1;
+    if (restart || !m->ready) {
+        memcpy(m->p, p, sizeof(double) * m->np);
+        memcpy(N_VGetArrayPointer(m->y), y0, sizeof(double) * m->n);
+        if (CVodeReInit(m->cvode, 0.0, m->y) || CVodeRootInit(m->cvode, m->ng, roots)) return -100;
+        if (m->ng && CVodeSetRootDirection(m->cvode, m->dirs)) return -100;
+        CVodeSetNoInactiveRootWarn(m->cvode);
+        m->t_end = 0.0;
+        m->ready = 1;
+    }
+    double t0 = m->t_end;
+    if (CVodeSetStopTime(m->cvode, t0 + tout[nb - 1])) return -100;
+    for (int j = 0; j < nb; j++) {
+        flag = CVode(m->cvode, t0 + tout[j], m->y, &t, CV_NORMAL);
+        if (flag < 0) break;
+        if (flag == CV_ROOT_RETURN) {
+            CVodeGetRootInfo(m->cvode, m->found);
+            for (int i = 0; i < m->ng; i++)
+                if (m->found[i]) { *which = i; break; }
+            N_Vector d = N_VMake_Serial(m->n, m->dky, m->ctx);
+            sunrealtype tn;
+            CVodeGetCurrentTime(m->cvode, &tn);
+            /* just past the zero, within the step CVODES took (else the zero itself) */
+            double te = t + eps <= tn ? t + eps : t;
+            if (!d || CVodeGetDky(m->cvode, te, 0, d)) flag = -101;
+            else memcpy(yroot, m->dky, sizeof(double) * m->n);
+            if (d) N_VDestroy(d);
+            info[0] = t - t0;
+            info[1] = te - t0;
+            m->ready = 0; /* the stage ends here */
+            break;
+        }
+        memcpy(out + (size_t)j * m->n, N_VGetArrayPointer(m->y), sizeof(double) * m->n);
+        *done = j + 1;
+    }
+    counters(m, stats);
+    if (flag < 0) {
+        info[0] = t - t0;
+        m->ready = 0;
+        return flag;
+    }
+    m->t_end = t0 + tout[nb - 1];
+    return 0;
 }

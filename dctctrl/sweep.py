@@ -128,7 +128,9 @@ class Case:
     rtol: float = 1e-8
     atol: float = 1e-10
     model_toml: str = field(default="", repr=False, compare=False)
-    compiled: bool = field(default=False, compare=False)  # how, not what: results are bit-identical
+    #: compiled stage functions; the same results to the bit on CasADi's CVODES, so not in the id unless
+    #: they also select the SUNDIALS loop (:func:`dctctrl.simulate.stage_loop`)
+    compiled: bool = field(default=False, compare=False)
     profile: profiles.Profile | None = None
     profile_name: str = field(default="", compare=False)
     #: how the engaged stage is integrated (:attr:`dctctrl.simulate.Options.engaged`, whose default this is)
@@ -150,8 +152,13 @@ class Case:
 
     @property
     def _engaged_key(self) -> str:
-        """The engaged-stage method in the id, empty for the CVODES one (whose ids predate the choice)."""
-        return "" if self.engaged == "cvodes" else f"|engaged={self.engaged}"
+        """The methods in the id: the engaged stage's, empty for the CVODES one, and the stage loop's,
+        empty for CasADi's CVODES (the ids of both predate the choice)."""
+        from dctctrl.simulate import stage_loop
+
+        loop = stage_loop(self.compiled)
+        return ("" if self.engaged == "cvodes" else f"|engaged={self.engaged}") + (
+            "" if loop == "casadi" else f"|loop={loop}")
 
     @property
     def run_profile(self) -> profiles.Profile:

@@ -184,10 +184,11 @@ def test_solver_counters_are_per_run_and_add_up(ref):
 @pytest.mark.skipif(integrators.compiler() is None, reason="no C compiler")
 @pytest.mark.slow
 def test_compiled_stage_functions_give_the_same_engagement(ref, tmp_path, monkeypatch):
-    """Options(compiled=True): the same samples, to the bit, and the same step counts, from a fresh cache."""
+    """Options(compiled=True) on CasADi's CVODES: the same samples, to the bit, and the same step counts, from a
+    fresh cache."""
     monkeypatch.setenv("DCTCTRL_CACHE", str(tmp_path))
     a = run(ref, 10e6)
-    b = run(ref, 10e6, options=replace(FAST, compiled=True))
+    b = run(ref, 10e6, options=replace(FAST, compiled=True, integrator=integrators.Cvodes()))
     assert list(tmp_path.glob("*.so"))
     assert np.array_equal(a.t, b.t) and a.events == b.events
     for name, y in a.signals.items():

@@ -85,3 +85,71 @@ def test_an_engagement_agrees_with_casadi_cvodes(rtol, clonk_tol, time_tol):
     assert abs(res.engagement_time_s / ref.engagement_time_s - 1) < time_tol
     assert abs(res.audit["residual_rel"]) < 1.5 * abs(ref.audit["residual_rel"])
     assert res.solver_stats["total"]["steps"] > 0
+
+
+def guarded_oscillator(*guards) -> StageODE:
+    """:func:`oscillator` on the stage layer's parameters ``[w, t0]`` (``t0``: the chunk's start time, which the
+    clock ``x2' = t0 + t`` reads), with the guards ``guards(x)``."""
+    x, t, p = ca.SX.sym("x", 3), ca.SX.sym("t"), ca.SX.sym("p", 2)
+    w = p[0]
+    ode = ca.vertcat(x[1], -2 * ZETA * w * x[1] - w ** 2 * x[0], p[1] + t)
+    return StageODE("oscillator", x, p, t, ode, x[0], ca.vertcat(*[g(x) for g in guards]))
+
+
+def test_the_loop_stops_at_the_analytic_zero_of_a_guard():
+    """Guards ``x0`` (decreasing through zero at the position's first zero) and ``x0 + 2`` (never zero)."""
+    s, wd = ZETA * OMEGA, OMEGA * math.sqrt(1 - ZETA ** 2)
+    t_zero = (math.pi - math.atan(wd / s)) / wd  # the first zero of exact()'s position
+    dt = 1e-4
+    stage = sundials.SundialsCvodes().build(guarded_oscillator(lambda x: x[0], lambda x: x[0] + 2), dt, 200,
+                                            1e-10, 1e-12)
+    assert stage.locates_events
+    X, Q, event = stage.until_event(np.array([1.0, 0.0, 0.0]), np.array([OMEGA, 0.0]), dt * np.arange(1, 201))
+    h, x_ev, q_ev, guard = event
+    assert guard == 0 and abs(h - 1e-12 - t_zero) < 1e-10
+    # the samples before the zero, and the state and quadrature just past it, are the exact solution's
+    assert X.shape == (3, int(t_zero / dt)) and Q.shape == (1, X.shape[1])
+    x_ref, q_ref = exact(np.append(dt * np.arange(1, X.shape[1] + 1), h))
+    assert np.max(np.abs(X[0] - x_ref[0, :-1])) < 1e-8 and x_ev[0] <= 0
+    assert abs(x_ev[0] - x_ref[0, -1]) < 1e-8 and abs(q_ev[0] - q_ref[-1]) < 1e-10
+
+
+def test_a_chunk_goes_on_from_the_last_without_a_restart():
+    """The second of two chunks goes on from the first's end: the same states as one long call, to the
+    tolerance, and fewer steps than the same chunk started anew (CVODES restarts at order 1)."""
+    dt, n = 1e-4, 60
+    x0, times = np.array([1.0, 0.0, 0.0]), dt * np.arange(1, n + 1)
+
+    def stage():
+        return sundials.SundialsCvodes().build(guarded_oscillator(lambda x: x[0] + 2), dt, n, 1e-10, 1e-12)
+
+    X_long, Q_long, _ = stage().until_event(x0, np.array([OMEGA, 0.0]), dt * np.arange(1, 2 * n + 1))
+    two = stage()
+    X1, Q1, _ = two.until_event(x0, np.array([OMEGA, 0.0]), times)
+    steps = two.stats["steps"]
+    X2, Q2, _ = two.until_event(X1[:, -1], np.array([OMEGA, n * dt]), times)
+    went_on = two.stats["steps"] - steps
+    assert np.allclose(X2, X_long[:, n:], rtol=1e-7, atol=1e-9)
+    assert np.allclose(Q1[:, -1:] + Q2, Q_long[:, n:], rtol=1e-7, atol=1e-12)
+    anew = stage()
+    X3, _, _ = anew.until_event(X1[:, -1], np.array([OMEGA, n * dt]), times)
+    assert went_on < anew.stats["steps"] and np.allclose(X3, X2, rtol=1e-7, atol=1e-9)
+    # asked to restart (a profile breakpoint at the start), it starts anew: as many steps as a new stage
+    before = two.stats["steps"]
+    two.until_event(X1[:, -1], np.array([OMEGA, n * dt]), times, restart=True)
+    assert two.stats["steps"] - before == anew.stats["steps"]
+
+
+@pytest.mark.parametrize("variant, model", [("no-backlash", "reference"), ("backlash", "reference_damped_contacts")])
+def test_an_engagement_with_events_located_by_cvodes_agrees_with_the_re_integration(variant, model):
+    """Every stage change of a compiled engagement, located by CVODES' root finding in the C loop, at the times
+    CasADi's CVODES and Brent's method on a re-integration find (to 1e-7 s), through the same stages."""
+    from dctctrl.integrators import Cvodes
+
+    p = params.load(params.resolve_model(model))
+    o = Options(rtol=1e-10, atol=1e-12, compiled=True, post_lockup=0.005)
+    ref = Simulator(p, profiles.constant(5e6), variant, replace(o, integrator=Cvodes())).run(+1)
+    res = Simulator(p, profiles.constant(5e6), variant, o).run(+1)
+    assert [e["to"] for e in res.events] == [e["to"] for e in ref.events]
+    assert max(abs(a["t_s"] - b["t_s"]) for a, b in zip(res.events, ref.events)) < 1e-7
+    assert abs(res.audit["residual_rel"]) < 1e-6
