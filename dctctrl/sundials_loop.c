@@ -188,7 +188,9 @@ int dct_grid(void* mem, const double* y0, const double* p, int nb, double dt, do
  * sample's state into out (n x nb, column-major), stopping at the first guard that
  * decreases through zero. restart: start anew from y0 at time 0 with parameters p;
  * otherwise go on from the end of the last call of dct_run (y0 and p are not read;
- * the call's times count from that end). CVODES never steps past tout[nb-1].
+ * the call's times count from that end). As in dct_grid, CVODES may step past
+ * tout[nb-1] and interpolate back: its root search stops at each tout, and the
+ * caller restarts at a profile breakpoint, where the right-hand side jumps or kinks.
  *
  * Returns 0 and sets *done to the samples written and *which to the guard that fired
  * (-1: none): then info[0] is the zero's time from the call's start and yroot the
@@ -214,7 +216,6 @@ int dct_run(void* mem, int restart, const double* y0, const double* p, int nb, c
         m->ready = 1;
     }
     double t0 = m->t_end;
-    if (CVodeSetStopTime(m->cvode, t0 + tout[nb - 1])) return -100;
     for (int j = 0; j < nb; j++) {
         flag = CVode(m->cvode, t0 + tout[j], m->y, &t, CV_NORMAL);
         if (flag < 0) break;

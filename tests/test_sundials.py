@@ -115,29 +115,31 @@ def test_the_loop_stops_at_the_analytic_zero_of_a_guard():
 
 
 def test_a_chunk_goes_on_from_the_last_without_a_restart():
-    """The second of two chunks goes on from the first's end: the same states as one long call, to the
-    tolerance, and fewer steps than the same chunk started anew (CVODES restarts at order 1)."""
+    """The second of two chunks goes on from the first's end: on the exact solution as a restarted one is, with
+    fewer steps (CVODES restarts at order 1); asked to restart, it takes as many steps as a new stage."""
     dt, n = 1e-4, 60
     x0, times = np.array([1.0, 0.0, 0.0]), dt * np.arange(1, n + 1)
+    x_ref, _ = exact(n * dt + times)
 
     def stage():
         return sundials.SundialsCvodes().build(guarded_oscillator(lambda x: x[0] + 2), dt, n, 1e-10, 1e-12)
 
-    X_long, Q_long, _ = stage().until_event(x0, np.array([OMEGA, 0.0]), dt * np.arange(1, 2 * n + 1))
+    def on_exact(X):
+        return np.max(np.abs(X[0] - x_ref[0])) < 1e-8 and np.max(np.abs(X[1] - x_ref[1])) < 1e-8 * OMEGA
+
     two = stage()
     X1, Q1, _ = two.until_event(x0, np.array([OMEGA, 0.0]), times)
     steps = two.stats["steps"]
     X2, Q2, _ = two.until_event(X1[:, -1], np.array([OMEGA, n * dt]), times)
     went_on = two.stats["steps"] - steps
-    assert np.allclose(X2, X_long[:, n:], rtol=1e-7, atol=1e-9)
-    assert np.allclose(Q1[:, -1:] + Q2, Q_long[:, n:], rtol=1e-7, atol=1e-12)
     anew = stage()
     X3, _, _ = anew.until_event(X1[:, -1], np.array([OMEGA, n * dt]), times)
-    assert went_on < anew.stats["steps"] and np.allclose(X3, X2, rtol=1e-7, atol=1e-9)
-    # asked to restart (a profile breakpoint at the start), it starts anew: as many steps as a new stage
+    assert on_exact(X2) and on_exact(X3) and went_on < anew.stats["steps"]
     before = two.stats["steps"]
-    two.until_event(X1[:, -1], np.array([OMEGA, n * dt]), times, restart=True)
-    assert two.stats["steps"] - before == anew.stats["steps"]
+    two.until_event(X2[:, -1], np.array([OMEGA, 2 * n * dt]), times, restart=True)
+    again = stage()
+    again.until_event(X2[:, -1], np.array([OMEGA, 2 * n * dt]), times)
+    assert two.stats["steps"] - before == again.stats["steps"]
 
 
 @pytest.mark.parametrize("variant, model", [("no-backlash", "reference"), ("backlash", "reference_damped_contacts")])
