@@ -475,9 +475,11 @@ def engaged_stage(quick: bool = False, progress=print, compiled: bool = False, n
 CVODES_SETUPS = {"quadratures in CVODES, sparse QR": Cvodes(quadratures_as_states=False),
                  "quadratures as states, sparse QR": Cvodes(options=(("linear_solver", "qr"),)),
                  "quadratures as states, sparse LU": Cvodes()}
-#: The label of the default configuration in :data:`CVODES_SETUPS`.
+#: The label of :class:`~dctctrl.integrators.Cvodes`' default configuration in :data:`CVODES_SETUPS` (the default
+#: integrator but for compiled stage functions where the SUNDIALS loop is, :func:`dctctrl.simulate.stage_loop`).
 DEFAULT_SETUP = "quadratures as states, sparse LU"
-#: The label of the loop in C on the system's SUNDIALS (:mod:`dctctrl.sundials`), run where it is available.
+#: The label of the loop in C on the system's SUNDIALS (:mod:`dctctrl.sundials`, locating the events itself), run
+#: where it is available.
 SUNDIALS_SETUP = "system SUNDIALS looping in C, KLU"
 
 

@@ -143,7 +143,7 @@ def integrate_chunk(fns, x, params, t: float, t_stop: float, grid: OutputGrid, l
     k = int(np.searchsorted(tg, brk)) if brk is not None and brk < tg[-1] - 1e-15 else nb
     if fns.has_guards and getattr(fns.integ, "locates_events", False):
         times = tg if k == nb else np.concatenate([tg[:k], [brk]])
-        return _to_event(fns, x, params, t, times, grid, locator)
+        return _to_event(fns, x, params, t, times, k < nb, grid, locator)
     if k < nb and abs(tg[k] - brk) <= BREAK_ON_GRID_S:
         # the breakpoint is a grid sample (a whole number of samples from the chunk start)
         X, Q = fns.integ.grid(x, p_t, k + 1)
@@ -182,10 +182,12 @@ def integrate_chunk(fns, x, params, t: float, t_stop: float, grid: OutputGrid, l
     return Chunk(np.append(tg[:k - 1], t_ev), np.column_stack([X[:, :k - 1], x_ev]), q_prev + q_ev, idx, t)
 
 
-def _to_event(fns, x, params, t: float, times: np.ndarray, grid: OutputGrid, locator: EventLocator) -> Chunk:
+def _to_event(fns, x, params, t: float, times: np.ndarray, at_break: bool, grid: OutputGrid,
+              locator: EventLocator) -> Chunk:
     """:func:`integrate_chunk` on an integrator that stops at the first guard crossing itself.
 
-    Its root finding places the event on CVODES' interpolant; the state it returns past
+    ``at_break``: the last of ``times`` is a profile breakpoint. Its root finding places
+    the event on CVODES' interpolant; the state it returns past
     the zero must read ``<= 0`` on the guard (the transfer's contract), or the event is
     located as on any other integrator, by Brent's method on a re-integration from the
     last sample before it.
@@ -198,7 +200,7 @@ def _to_event(fns, x, params, t: float, times: np.ndarray, grid: OutputGrid, loc
         return Chunk(np.array([t]), x.reshape(-1, 1), np.zeros(3), int(past[0]), t)
     # a profile breakpoint at the start is a kink or jump of the line pressure: CVODES starts anew
     restart = any(abs(b - t) <= BREAK_ON_GRID_S for b in grid.breaks)
-    X, Q, event = fns.integ.until_event(x, np.concatenate([params, [t]]), times - t, restart)
+    X, Q, event = fns.integ.until_event(x, np.concatenate([params, [t]]), times - t, restart, at_break=at_break)
     if event is None:
         return Chunk(times, X, Q[:, -1], None, t)
     h, x_ev, q_ev, i = event

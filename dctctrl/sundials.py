@@ -22,6 +22,7 @@ when a simulator is built.
 from __future__ import annotations
 
 import ctypes
+import math
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -82,8 +83,9 @@ def _library(ode: StageODE) -> ctypes.CDLL:
     lib.dct_grid.argtypes = [ctypes.c_void_p, dbl, dbl, ctypes.c_int, ctypes.c_double, dbl,
                              np.ctypeslib.ndpointer(np.int64, flags="C_CONTIGUOUS"), ctypes.POINTER(ctypes.c_double)]
     ref = ctypes.POINTER(ctypes.c_int)
-    lib.dct_run.argtypes = [ctypes.c_void_p, ctypes.c_int, dbl, dbl, ctypes.c_int, dbl, ctypes.c_double, dbl, dbl,
-                            np.ctypeslib.ndpointer(np.int64, flags="C_CONTIGUOUS"), dbl, ref, ref]
+    lib.dct_run.argtypes = [ctypes.c_void_p, ctypes.c_int, dbl, dbl, ctypes.c_int, dbl, ctypes.c_double,
+                            ctypes.c_double, dbl, dbl, np.ctypeslib.ndpointer(np.int64, flags="C_CONTIGUOUS"), dbl,
+                            ref, ref]
     return lib
 
 
@@ -151,7 +153,7 @@ class _SundialsStage:
                               f"into a call of {nb * dt:.3g} s")
         return out.T
 
-    def until_event(self, x, p, times, restart: bool = False, eps: float = 1e-12):
+    def until_event(self, x, p, times, restart: bool = False, eps: float = 1e-12, at_break: bool = False):
         """States and quadratures at ``times`` [s from the call's start], up to the first event.
 
         Parameters
@@ -161,6 +163,8 @@ class _SundialsStage:
         restart : start CVODES anew even where the call goes on from the last one's end
             (the same state, parameters and time); a profile breakpoint at the start needs it
         eps : the event state is the interpolant's at the zero plus ``eps`` [s] (past it)
+        at_break : the last of ``times`` is a profile breakpoint: no step goes past it (none
+            reads the next segment), and the next call starts anew
 
         Returns
         -------
@@ -184,9 +188,10 @@ class _SundialsStage:
         self._end = None
         out = np.empty((times.size, self.nx + self.nq))
         t0 = time.perf_counter()
+        t_break = p[-1] + times[-1] if at_break else math.nan
         flag = self.lib.dct_run(self._mem, int(not go_on), self._y0, np.ascontiguousarray(p, float), times.size,
-                                times, eps, out, self._yroot, self._counts, self._info, ctypes.byref(self._done),
-                                ctypes.byref(self._which))
+                                times, eps, t_break, out, self._yroot, self._counts, self._info,
+                                ctypes.byref(self._done), ctypes.byref(self._which))
         s = self.stats
         s["wall_s"] += time.perf_counter() - t0
         s["calls"] += 1
@@ -198,9 +203,10 @@ class _SundialsStage:
         k, which = self._done.value, self._which.value
         Y = out[:k].T
         X, Q = Y[: self.nx].copy(), Y[self.nx:] - q0[:, None]
-        if which < 0:
+        if which < 0 and not at_break:
             self._end = (X[:, -1], np.array(p[:-1], float), p[-1] + times[-1], Y[self.nx:, -1].copy(),
                          self._counts.copy())
+        if which < 0:
             return X, Q, None
         return X, Q, (float(self._info[1]), self._yroot[: self.nx].copy(), self._yroot[self.nx:] - q0, which)
 

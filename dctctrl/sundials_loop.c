@@ -188,9 +188,10 @@ int dct_grid(void* mem, const double* y0, const double* p, int nb, double dt, do
  * sample's state into out (n x nb, column-major), stopping at the first guard that
  * decreases through zero. restart: start anew from y0 at time 0 with parameters p;
  * otherwise go on from the end of the last call of dct_run (y0 and p are not read;
- * the call's times count from that end). As in dct_grid, CVODES may step past
- * tout[nb-1] and interpolate back: its root search stops at each tout, and the
- * caller restarts at a profile breakpoint, where the right-hand side jumps or kinks.
+ * the call's times count from that end). CVODES may step past tout[nb-1] and
+ * interpolate back (its root search stops at each tout), unless the call ends at a
+ * profile breakpoint t_break (NaN: none), where the right-hand side jumps or kinks:
+ * then no step goes past it, and the next call starts anew.
  *
  * Returns 0 and sets *done to the samples written and *which to the guard that fired
  * (-1: none): then info[0] is the zero's time from the call's start and yroot the
@@ -200,7 +201,7 @@ int dct_grid(void* mem, const double* y0, const double* p, int nb, double dt, do
  * (for the calls since the last restart).
  */
 int dct_run(void* mem, int restart, const double* y0, const double* p, int nb, const double* tout, double eps,
-            double* out, double* yroot, long* stats, double* info, int* done, int* which) {
+            double t_break, double* out, double* yroot, long* stats, double* info, int* done, int* which) {
     dct_mem* m = (dct_mem*)mem;
     sunrealtype t = 0.0;
     int flag = 0;
@@ -212,10 +213,19 @@ int dct_run(void* mem, int restart, const double* y0, const double* p, int nb, c
         if (CVodeReInit(m->cvode, 0.0, m->y) || CVodeRootInit(m->cvode, m->ng, roots)) return -100;
         if (m->ng && CVodeSetRootDirection(m->cvode, m->dirs)) return -100;
         CVodeSetNoInactiveRootWarn(m->cvode);
+        /* a stop time of an earlier call outlives CVodeReInit: move it out of the way */
+        if (CVodeSetStopTime(m->cvode, 1e300)) return -100;
         m->t_end = 0.0;
         m->ready = 1;
     }
     double t0 = m->t_end;
+    if (t_break == t_break) {
+        /* the call ends at a profile breakpoint t_break [s, the stage functions' clock, p[np - 1] + t]: no
+           evaluation may read the next segment, whose value the breakpoint itself already takes */
+        double origin = m->p[m->np - 1], ts = t_break - origin;
+        while (origin + ts >= t_break) ts = nextafter(ts, -INFINITY);
+        if (CVodeSetStopTime(m->cvode, ts)) return -100;
+    }
     for (int j = 0; j < nb; j++) {
         flag = CVode(m->cvode, t0 + tout[j], m->y, &t, CV_NORMAL);
         if (flag < 0) break;
@@ -238,7 +248,9 @@ int dct_run(void* mem, int restart, const double* y0, const double* p, int nb, c
         }
         memcpy(out + (size_t)j * m->n, N_VGetArrayPointer(m->y), sizeof(double) * m->n);
         *done = j + 1;
+        if (flag == CV_TSTOP_RETURN) break; /* the breakpoint's sample, a rounding short of it */
     }
+    if (t_break == t_break) m->ready = 0; /* the next segment starts anew */
     counters(m, stats);
     if (flag < 0) {
         info[0] = t - t0;

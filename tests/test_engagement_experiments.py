@@ -205,3 +205,15 @@ def test_shift_to_shift(tmp_path):
     # the searches start from the constant: one generation of two commands keeps them near it
     assert 0 < s["shifts_adapted_mean_ratio"] <= 1.0 + 0.15 and 0 < s["shifts_optimum_mean_ratio"] <= 1.0 + 0.3
     assert s["adapted_within_time_share"] == 1.0
+
+
+@slow
+def test_paper_speedup(tmp_path):
+    s = _run("paper_speedup", tmp_path)
+    _files(tmp_path, "paper_speedup.md", "paper_speedup.csv")
+    (case,) = s["cases"].values()
+    assert case["paper_wall_s"] > 0 and case["tried"] and case["tried"][0]["rtol"] == 1e-8
+    # the stand-in (LSODA at rtol 1e-6) is looser than our default tolerances: as accurate at the first level
+    assert case["equal"] is case["tried"][0] or case["equal"] == case["tried"][0]
+    assert case["speedup"] == pytest.approx(case["paper_wall_s"] / case["equal"]["wall_s"])
+    assert all(case["equal"]["accuracy"][k] <= v for k, v in case["paper_accuracy"].items())

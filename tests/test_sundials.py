@@ -155,3 +155,18 @@ def test_an_engagement_with_events_located_by_cvodes_agrees_with_the_re_integrat
     assert [e["to"] for e in res.events] == [e["to"] for e in ref.events]
     assert max(abs(a["t_s"] - b["t_s"]) for a, b in zip(res.events, ref.events)) < 1e-7
     assert abs(res.audit["residual_rel"]) < 1e-6
+
+
+def test_a_chunk_that_ends_at_a_pressure_jump_reads_no_pressure_past_it():
+    """The event-scheduled profile's segments start with jumps at controller samples. A chunk that ends at one stops
+    a rounding short of it, so no step reads the next segment: at rtol 1e-10 CVODES' error test failed down to
+    h = 3e-13 when the last step ended on the breakpoint's own clock reading. The same stages and engagement time
+    as CasADi's CVODES (to 1e-7 relative)."""
+    from dctctrl.integrators import Cvodes
+
+    p, prof = params.reference(), profiles.load_profile(profiles.resolve_profile("event_scheduled"))
+    o = Options(rtol=1e-10, atol=1e-12, compiled=True, post_lockup=0.01)  # its last segment starts after lock-up
+    res = Simulator(p, prof, "no-backlash", o).run(+1)
+    ref = Simulator(p, prof, "no-backlash", replace(o, integrator=Cvodes())).run(+1)
+    assert [e["to"] for e in res.events] == [e["to"] for e in ref.events] and len(res.schedule) == 3
+    assert abs(res.engagement_time_s / ref.engagement_time_s - 1) < 1e-7
