@@ -476,7 +476,7 @@ CVODES_SETUPS = {"quadratures in CVODES, sparse QR": Cvodes(quadratures_as_state
                  "quadratures as states, sparse QR": Cvodes(options=(("linear_solver", "qr"),)),
                  "quadratures as states, sparse LU": Cvodes()}
 #: The label of :class:`~dctctrl.integrators.Cvodes`' default configuration in :data:`CVODES_SETUPS` (the default
-#: integrator but for compiled stage functions where the SUNDIALS loop is, :func:`dctctrl.simulate.stage_loop`).
+#: integrator but for compiled stage functions where the SUNDIALS loop is, :func:`dctctrl.integrators.stage_loop`).
 DEFAULT_SETUP = "quadratures as states, sparse LU"
 #: The label of the loop in C on the system's SUNDIALS (:mod:`dctctrl.sundials`, locating the events itself), run
 #: where it is available.

@@ -200,7 +200,8 @@ def _to_event(fns, x, params, t: float, times: np.ndarray, at_break: bool, grid:
         return Chunk(np.array([t]), x.reshape(-1, 1), np.zeros(3), int(past[0]), t)
     # a profile breakpoint at the start is a kink or jump of the line pressure: CVODES starts anew
     restart = any(abs(b - t) <= BREAK_ON_GRID_S for b in grid.breaks)
-    X, Q, event = fns.integ.until_event(x, np.concatenate([params, [t]]), times - t, restart, at_break=at_break)
+    X, Q, event = fns.integ.until_event(x, np.concatenate([params, [t]]), times - t, restart, locator.event_tol,
+                                        at_break)
     if event is None:
         return Chunk(times, X, Q[:, -1], None, t)
     h, x_ev, q_ev, i = event

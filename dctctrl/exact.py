@@ -15,7 +15,8 @@ After full engagement the stage splits into parts that do not act on each other
   ``docs/simulation.md`` the figures measured.
 * the **rest** (sleeve, valve, chamber pressures, cone film): smooth and nonlinear
   (orifice flow, seal friction, end stop), driven by the line pressure. CVODES
-  integrates it on its own, a handful of states.
+  integrates it on its own, a handful of states, with the stages' integration method
+  (the driveline does not depend on it, so the clonk does not either).
 
 Energy quadratures (input work, dissipation, stored oil energy) are separable
 between the two parts (checked symbolically at build time): CVODES integrates
@@ -36,7 +37,7 @@ from scipy.sparse.csgraph import connected_components
 
 from dctctrl.components import CompliantGearPair, LashedSynchronizer
 from dctctrl.errors import SolverError
-from dctctrl.integrators import STAT_KEYS, Batched, Cvodes, StageODE, new_stats
+from dctctrl.integrators import STAT_KEYS, Batched, StageODE, default_integrator, new_stats
 from dctctrl.integrators import compiled as compiled_functions
 from dctctrl.pwa import Contact, Propagator, quadrature, single_threaded_blas
 
@@ -84,6 +85,8 @@ class ExactStage:
         Contact-event time tolerance [s].
     kernel : {"auto", "c", "python"}
         The propagation's grid loop (:class:`dctctrl.pwa.Propagator`).
+    integrator : the rest's integration method (``None``:
+        :func:`dctctrl.integrators.default_integrator`).
 
     Raises
     ------
@@ -93,7 +96,7 @@ class ExactStage:
     """
 
     def __init__(self, model, ode: StageODE, dt_out: float, chunk: int, rtol: float, atol: float,
-                 compiled: bool = False, event_tol: float = 1e-12, kernel: str = "auto"):
+                 compiled: bool = False, event_tol: float = 1e-12, kernel: str = "auto", integrator=None):
         self.name, self.dt = ode.name, float(dt_out)
         self.event_tol, self.kernel = event_tol, kernel
         x, p, t = ode.x, ode.p, ode.t
@@ -147,7 +150,8 @@ class ExactStage:
             f_rest, q_rest = sub(xfull, p, t, self.xD_ref_sym)
             f_rest, q_rest = (ca.substitute(e, xR, y * scale) for e in (f_rest, q_rest))
             rest = StageODE(f"{ode.name}_rest", y, ca.vertcat(p, self.xD_ref_sym, scale), t, f_rest / scale, q_rest)
-            self.rest = Cvodes().build(rest, dt_out, chunk, rtol, atol, compiled=compiled)
+            integrator = integrator or default_integrator(compiled)
+            self.rest = integrator.build(rest, dt_out, chunk, rtol, atol, compiled=compiled)
         self._run = None  # (p, x_ref, propagator) of the current run
         self.stats = new_stats()
         self.stats.update(events=0, modes=0, affine_defect=0.0)

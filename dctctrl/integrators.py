@@ -362,6 +362,26 @@ class _CvodesStage:
         return self._advance.xf[:, 0].copy(), self._advance.qf[:, 0].copy()
 
 
+def stage_loop(compiled: bool) -> str:
+    """The CVODES that integrates the stages by default (``Options.integrator`` ``None``).
+
+    ``"sundials"`` (:class:`dctctrl.sundials.SundialsCvodes`: the stage loop in C on the
+    system's SUNDIALS, stopping at events by CVODES' own root finding) for compiled stage
+    functions where :func:`dctctrl.sundials.available`; ``"casadi"`` (:class:`Cvodes`)
+    otherwise. The two agree to the solver's tolerance, not to the bit.
+    """
+    from dctctrl import sundials  # it builds on this module
+
+    return "sundials" if compiled and sundials.available() is None else "casadi"
+
+
+def default_integrator(compiled: bool):
+    """The integration method of :func:`stage_loop`."""
+    from dctctrl.sundials import SundialsCvodes
+
+    return SundialsCvodes() if stage_loop(compiled) == "sundials" else Cvodes()
+
+
 @dataclass(frozen=True)
 class Scipy:
     """:func:`scipy.integrate.solve_ivp` with ``method`` on the same right-hand side.

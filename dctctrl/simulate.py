@@ -58,7 +58,7 @@ class Options:
     event_tol : event-time tolerance [s].
     integrator : the stages' integrator: :class:`dctctrl.integrators.Cvodes`,
         :class:`dctctrl.sundials.SundialsCvodes` or :class:`dctctrl.integrators.Scipy`; ``None``
-        (default) takes :func:`stage_loop`'s: the SUNDIALS loop in C for compiled stage functions
+        (default) takes :func:`dctctrl.integrators.default_integrator`'s: the SUNDIALS loop in C for compiled stage functions
         where the system's SUNDIALS is, CasADi's CVODES otherwise.
     max_events : stop with an error after this many stage changes. Repeated stick-slip at a
         low pressure is physical and may take a few hundred; see also ``zeno_events``.
@@ -74,7 +74,7 @@ class Options:
         about 2x faster runs after 15-20 s of compiling the first time a model variant is simulated
         on a machine (the profile's values are parameters, not code). On CasADi's CVODES the
         results are the same to the bit; where the system's SUNDIALS is, the default integrator
-        is then its loop in C (:func:`stage_loop`), which agrees to the solver's tolerance.
+        is then its loop in C (:func:`dctctrl.integrators.stage_loop`), which agrees to the solver's tolerance.
     """
 
     rtol: float = 1e-8
@@ -208,12 +208,12 @@ class _StageFunctions:
         self.chunk = opts.chunk if self.has_guards else int(math.ceil(opts.post_lockup / opts.dt_out))
         guards = ca.substitute(ca.vertcat(ca.SX(0, 1), *[g.expr for g in stage.guards]), m.u_sym, u)
         ode = StageODE(stage.name, m.x_sym, ca.vertcat(pv, t0), t, xdot, ca.vertcat(pin, diss, stored), guards)
+        integrator = opts.integrator or integrators.default_integrator(opts.compiled)
         if stage.name == FINAL_STAGE and opts.engaged != "cvodes":
             kernel = "python" if opts.engaged == "exact-python" else "auto"
             self.integ = ExactStage(m, ode, opts.dt_out, self.chunk, opts.rtol, opts.atol, compiled=opts.compiled,
-                                    event_tol=opts.event_tol, kernel=kernel)
+                                    event_tol=opts.event_tol, kernel=kernel, integrator=integrator)
         else:
-            integrator = opts.integrator or _default_integrator(opts.compiled)
             self.integ = integrator.build(ode, opts.dt_out, self.chunk, opts.rtol, opts.atol, compiled=opts.compiled)
         args = [m.x_sym, pv, t, t0]
         self.g = ca.Function("g", args, [guards])
@@ -310,26 +310,6 @@ def kept(cache: OrderedDict, key, size: int, profile: Profile, build) -> Simulat
     while len(cache) > size:
         cache.popitem(last=False)
     return cache[key]
-
-
-def stage_loop(compiled: bool) -> str:
-    """The CVODES that integrates the stages by default (:attr:`Options.integrator` ``None``).
-
-    ``"sundials"`` (:class:`dctctrl.sundials.SundialsCvodes`: the stage loop in C on the
-    system's SUNDIALS, stopping at events by CVODES' own root finding) for compiled stage
-    functions where :func:`dctctrl.sundials.available`; ``"casadi"``
-    (:class:`dctctrl.integrators.Cvodes`) otherwise. The two agree to the solver's
-    tolerance, not to the bit.
-    """
-    from dctctrl import sundials
-
-    return "sundials" if compiled and sundials.available() is None else "casadi"
-
-
-def _default_integrator(compiled: bool):
-    from dctctrl.sundials import SundialsCvodes
-
-    return SundialsCvodes() if stage_loop(compiled) == "sundials" else Cvodes()
 
 
 #: Stage tables by structure and variant (:func:`stage_table`), least recently used last out.

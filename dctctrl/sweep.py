@@ -129,7 +129,7 @@ class Case:
     atol: float = 1e-10
     model_toml: str = field(default="", repr=False, compare=False)
     #: compiled stage functions; the same results to the bit on CasADi's CVODES, so not in the id unless
-    #: they also select the SUNDIALS loop (:func:`dctctrl.simulate.stage_loop`)
+    #: they also select the SUNDIALS loop (:func:`dctctrl.integrators.stage_loop`)
     compiled: bool = field(default=False, compare=False)
     profile: profiles.Profile | None = None
     profile_name: str = field(default="", compare=False)
@@ -154,7 +154,7 @@ class Case:
     def _engaged_key(self) -> str:
         """The methods in the id: the engaged stage's, empty for the CVODES one, and the stage loop's,
         empty for CasADi's CVODES (the ids of both predate the choice)."""
-        from dctctrl.simulate import stage_loop
+        from dctctrl.integrators import stage_loop
 
         loop = stage_loop(self.compiled)
         return ("" if self.engaged == "cvodes" else f"|engaged={self.engaged}") + (

@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from dctctrl import bench, params, report
 from dctctrl import studies as E
-from dctctrl.integrators import Scipy
-from dctctrl.simulate import Options, stage_loop
+from dctctrl.integrators import Scipy, stage_loop
+from dctctrl.simulate import Options
 
 VARIANT = "no-backlash"
 
@@ -48,7 +47,8 @@ def run(out: Path, quick: bool = False) -> dict:
         E.log(f"paper_speedup: {key}: reference, the paper's method, then ours down the ladder")
         ref, _ = bench._timed(p, pressure, VARIANT, Options(rtol=ref_rtol, atol=ref_rtol * 1e-2, engaged="cvodes"))
         t0 = time.perf_counter()
-        paper_res, paper_wall = bench._timed(p, pressure, VARIANT, replace(ours, integrator=paper, compiled=False))
+        # every stage through the paper's method, the engaged one included
+        paper_res, paper_wall = bench._timed(p, pressure, VARIANT, Options(integrator=paper, engaged="cvodes"))
         paper_acc = bench._accuracy(paper_res, ref)
         eq, tried = bench.equal_accuracy(p, pressure, VARIANT, ours, paper_acc, ref)
         case = {"paper_wall_s": paper_wall, "paper_accuracy": paper_acc, "simulated_s": float(paper_res.t[-1]),

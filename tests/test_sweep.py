@@ -292,9 +292,9 @@ def test_dask_local_cluster_gives_identical_results(local_sweep, tmp_path):
 @pytest.mark.slow
 def test_compiled_sweep_gives_identical_results(local_sweep, tmp_path):
     """Compiled stage functions on CasADi's CVODES are how, not what: the same case ids, every number to the last
-    digit. Where they select the SUNDIALS loop (``simulate.stage_loop``) the ids say so, and the engagement
+    digit. Where they select the SUNDIALS loop (``integrators.stage_loop``) the ids say so, and the engagement
     times agree to the solver's tolerance (rtol 1e-6 here: 2.2e-4 measured)."""
-    from dctctrl.simulate import stage_loop
+    from dctctrl.integrators import stage_loop
 
     out_local, _ = local_sweep
     s = sweep.run_sweep(sweep.make_grid(**SMALL, compiled=True), tmp_path / "compiled", workers=1, progress=False)
