@@ -20,6 +20,11 @@ Case ids are versioned so that old result tables stay resumable:
   compact JSON). The file's name and path are not part of it: the same profile
   under another name is the same case.
 
+Both keys end with the methods where they are not the ones the ids predate:
+``|engaged=<method>`` for an engaged stage other than CVODES, and ``|loop=sundials``
+for compiled stage functions on the SUNDIALS loop (:func:`dctctrl.integrators.stage_loop`),
+so that a resumed table never mixes the results of two methods.
+
 :func:`run_case` is the worker: a top-level, picklable function that runs one
 case and returns one flat row; a failing case becomes a row whose ``status`` is
 the error message, never an exception. Workers keep the last few

@@ -4,7 +4,8 @@ from dctctrl import params, profiles
 from dctctrl.simulate import Options, Simulator
 
 #: Files of long tests that share no module fixture: with ``-n N`` their tests spread over the workers.
-SPREAD_FILES = {"test_bench.py", "test_engagement_experiments.py", "test_ensemble_search.py", "test_examples.py"}
+SPREAD_FILES = {"test_bench.py", "test_cli.py", "test_engagement_experiments.py", "test_ensemble_search.py",
+                "test_examples.py", "test_safety.py", "test_spread.py"}
 
 
 def pytest_collection_modifyitems(items):

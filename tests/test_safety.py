@@ -114,8 +114,8 @@ def test_sweep_marks_its_folder_and_resumes_from_it(tmp_path):
 def test_experiment_names_are_the_shipped_modules():
     names = resources.experiment_names()
     assert {"table1", "frequency_response", "fig2_fig4", "fig3_fig5", "chamfer_alignment", "mesh_nonlinearity",
-            "convergence", "benchmark", "optimizer_benchmark", "robustness", "backlash_search", "spread_study",
-            "spread_cost", "robust_solve", "member_oracle", "shift_to_shift"} == set(names)
+            "convergence", "benchmark", "paper_speedup", "optimizer_benchmark", "robustness", "backlash_search",
+            "spread_study", "spread_cost", "robust_solve", "member_oracle", "shift_to_shift"} == set(names)
     assert all(resources.EXPERIMENT_NAME.match(n) for n in names)
 
 
