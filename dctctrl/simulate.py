@@ -58,8 +58,8 @@ class Options:
     event_tol : event-time tolerance [s].
     integrator : the stages' integrator: :class:`dctctrl.integrators.Cvodes`,
         :class:`dctctrl.sundials.SundialsCvodes` or :class:`dctctrl.integrators.Scipy`; ``None``
-        (default) takes :func:`dctctrl.integrators.default_integrator`'s: the SUNDIALS loop in C for compiled stage functions
-        where the system's SUNDIALS is, CasADi's CVODES otherwise.
+        (default): :func:`dctctrl.integrators.default_integrator`, the SUNDIALS loop in C for
+        compiled stage functions where the system's SUNDIALS is, CasADi's CVODES otherwise.
     max_events : stop with an error after this many stage changes. Repeated stick-slip at a
         low pressure is physical and may take a few hundred; see also ``zeno_events``.
     zeno_events : stop with an error ("the stages chatter") when this many consecutive stage
@@ -67,14 +67,15 @@ class Options:
     engaged : how the engaged stage (after full engagement) is integrated: ``"exact"`` (the
         default, :class:`dctctrl.exact.ExactStage`: the driveline propagated exactly as a
         piecewise-affine system between contact events, by a grid loop in C where a C compiler
-        is, CVODES on the decoupled actuator alone), ``"exact-python"`` (the same with the grid
-        loop in Python) or ``"cvodes"`` (the stage ODE through ``integrator``).
+        is, ``integrator`` on the decoupled actuator alone), ``"exact-python"`` (the same with
+        the grid loop in Python) or ``"cvodes"`` (the stage ODE through ``integrator``).
     compiled : run the stage functions (CVODES right-hand side, Jacobian and quadratures,
         indicators, outputs) as C compiled once per machine (:func:`dctctrl.integrators.compiled`),
         about 2x faster runs after 15-20 s of compiling the first time a model variant is simulated
         on a machine (the profile's values are parameters, not code). On CasADi's CVODES the
         results are the same to the bit; where the system's SUNDIALS is, the default integrator
-        is then its loop in C (:func:`dctctrl.integrators.stage_loop`), which agrees to the solver's tolerance.
+        is then its loop in C (:func:`dctctrl.integrators.stage_loop`), which agrees to the
+        solver's tolerance.
     """
 
     rtol: float = 1e-8

@@ -171,7 +171,9 @@ int dct_grid(void* mem, const double* y0, const double* p, int nb, double dt, do
     int flag = 0;
     memcpy(m->p, p, sizeof(double) * m->np);
     memcpy(N_VGetArrayPointer(m->y), y0, sizeof(double) * m->n);
-    if (CVodeReInit(m->cvode, 0.0, m->y) || CVodeRootInit(m->cvode, 0, NULL)) return -100;
+    /* no root finding, and a stop time of an earlier dct_run (it outlives CVodeReInit) out of the way */
+    if (CVodeReInit(m->cvode, 0.0, m->y) || CVodeRootInit(m->cvode, 0, NULL) || CVodeSetStopTime(m->cvode, 1e300))
+        return -100;
     m->ready = 0; /* dct_run cannot go on from here */
     for (int j = 0; j < nb; j++) {
         flag = CVode(m->cvode, dt * (j + 1), m->y, &t, CV_NORMAL);
