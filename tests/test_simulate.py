@@ -308,3 +308,20 @@ def test_a_kept_simulator_runs_another_parameter_set_as_its_own_build_would(ref)
     own = Simulator(damped, prof, "backlash", opts).run(+1)
     assert case.result.engagement_time_s == own.engagement_time_s
     assert np.array_equal(case.result.signals["omega_P2"], own.signals["omega_P2"])
+
+
+def test_without_the_systems_sundials_compiled_runs_take_casadis_cvodes(monkeypatch):
+    """The SUNDIALS loop is the default only where it builds; elsewhere (a fresh machine with pip alone) compiled
+    stage functions run on CasADi's CVODES, and a sweep case's id is the one it always had."""
+    from dctctrl import sundials, sweep
+
+    case = sweep.Case("reference", "reference.toml", "sha", "no-backlash", 5e6, "+", compiled=True)
+    interpreted = sweep.Case("reference", "reference.toml", "sha", "no-backlash", 5e6, "+")
+    monkeypatch.setattr(sundials, "available", lambda: "no SUNDIALS here")
+    assert integrators.stage_loop(True) == integrators.stage_loop(False) == "casadi"
+    assert isinstance(integrators.default_integrator(True), integrators.Cvodes)
+    assert case.case_id == interpreted.case_id
+    monkeypatch.setattr(sundials, "available", lambda: None)
+    assert integrators.stage_loop(True) == "sundials" and integrators.stage_loop(False) == "casadi"
+    assert isinstance(integrators.default_integrator(True), sundials.SundialsCvodes)
+    assert case.case_id != interpreted.case_id and case.case_id.startswith("no-backlash+5MPa-")
