@@ -142,8 +142,10 @@ def integrate_chunk(fns, x, params, t: float, t_stop: float, grid: OutputGrid, l
     brk = grid.next_break(t)
     k = int(np.searchsorted(tg, brk)) if brk is not None and brk < tg[-1] - 1e-15 else nb
     if fns.has_guards and getattr(fns.integ, "locates_events", False):
-        times = tg if k == nb else np.concatenate([tg[:k], [brk]])
-        return _to_event(fns, x, params, t, times, k < nb, grid, locator)
+        # a breakpoint on the chunk's last sample ends it as one inside it does
+        at_break = brk is not None and (k < nb or abs(tg[-1] - brk) <= BREAK_ON_GRID_S)
+        times = np.concatenate([tg[:min(k, nb - 1)], [brk]]) if at_break else tg
+        return _to_event(fns, x, params, t, times, at_break, locator)
     if k < nb and abs(tg[k] - brk) <= BREAK_ON_GRID_S:
         # the breakpoint is a grid sample (a whole number of samples from the chunk start)
         X, Q = fns.integ.grid(x, p_t, k + 1)
@@ -174,34 +176,33 @@ def integrate_chunk(fns, x, params, t: float, t_stop: float, grid: OutputGrid, l
         return Chunk(np.array([t]), x.reshape(-1, 1), np.zeros(3), int(which[0]), t)
     x_prev, t_prev = (x, t) if k == 1 else (X[:, k - 2], tg[k - 2])
     q_prev = np.zeros(3) if k == 1 else Q[:, k - 2]
-
-    def guards_at(xh, th):
-        return fns.g_one(xh.reshape(-1, 1), params, np.zeros(1), th)[:, 0]
-
-    t_ev, x_ev, q_ev, idx = locator.locate(fns.integ, guards_at, x_prev, params, t_prev, tg[k - 1], which)
+    t_ev, x_ev, q_ev, idx = locator.locate(fns.integ, _guards_at(fns, params), x_prev, params, t_prev, tg[k - 1],
+                                           which)
     return Chunk(np.append(tg[:k - 1], t_ev), np.column_stack([X[:, :k - 1], x_ev]), q_prev + q_ev, idx, t)
 
 
-def _to_event(fns, x, params, t: float, times: np.ndarray, at_break: bool, grid: OutputGrid,
-              locator: EventLocator) -> Chunk:
-    """:func:`integrate_chunk` on an integrator that stops at the first guard crossing itself.
-
-    ``at_break``: the last of ``times`` is a profile breakpoint. Its root finding places
-    the event on CVODES' interpolant; the state it returns past
-    the zero must read ``<= 0`` on the guard (the transfer's contract), or the event is
-    located as on any other integrator, by Brent's method on a re-integration from the
-    last sample before it.
-    """
+def _guards_at(fns, params):
+    """``(x, t) -> guards`` of the stage ``fns`` at one state and time, with the parameters ``params``."""
     def guards_at(xh, th):
         return fns.g_one(xh.reshape(-1, 1), params, np.zeros(1), th)[:, 0]
 
+    return guards_at
+
+
+def _to_event(fns, x, params, t: float, times: np.ndarray, at_break: bool, locator: EventLocator) -> Chunk:
+    """:func:`integrate_chunk` on an integrator that stops at the first guard crossing itself.
+
+    ``at_break``: the last of ``times`` is a profile breakpoint (the integrator stops short
+    of it, and starts the next chunk anew). Its root finding places the event on CVODES'
+    interpolant; the state it returns past the zero must read ``<= 0`` on the guard (the
+    transfer's contract), or the event is located as on any other integrator, by Brent's
+    method on a re-integration from the last sample before it.
+    """
+    guards_at = _guards_at(fns, params)
     past = np.flatnonzero(guards_at(x, t) <= 0)
     if past.size:
         return Chunk(np.array([t]), x.reshape(-1, 1), np.zeros(3), int(past[0]), t)
-    # a profile breakpoint at the start is a kink or jump of the line pressure: CVODES starts anew
-    restart = any(abs(b - t) <= BREAK_ON_GRID_S for b in grid.breaks)
-    X, Q, event = fns.integ.until_event(x, np.concatenate([params, [t]]), times - t, restart, locator.event_tol,
-                                        at_break)
+    X, Q, event = fns.integ.until_event(x, np.concatenate([params, [t]]), times - t, locator.event_tol, at_break)
     if event is None:
         return Chunk(times, X, Q[:, -1], None, t)
     h, x_ev, q_ev, i = event

@@ -302,10 +302,10 @@ def structure_key(params: PowertrainParams) -> str:
     return repr(sorted(_structure(params).items()))
 
 
-def kept(cache: OrderedDict, key, size: int, profile: Profile, build) -> Simulator:
-    """The simulator of ``key`` in the least-recently-used ``cache`` if it accepts ``profile``, else
+def kept(cache: OrderedDict, key, size: int, build, fits=None):
+    """The value of ``key`` in the least-recently-used ``cache`` (if ``fits(value)``, where given), else
     ``build()``, kept there under ``key``; at most ``size`` are kept."""
-    if key not in cache or not cache[key].accepts(profile):
+    if key not in cache or (fits is not None and not fits(cache[key])):
         cache[key] = build()
     cache.move_to_end(key)
     while len(cache) > size:
@@ -326,13 +326,7 @@ def stage_table(params: PowertrainParams, variant: str) -> StageTable:
     shape, or another parameter set of the same structure, reuses it
     (:meth:`~dctctrl.stages.StageTable.for_params`).
     """
-    key = (structure_key(params), variant)
-    if key not in _TABLES:
-        _TABLES[key] = StageTable(params, variant)
-    _TABLES.move_to_end(key)
-    while len(_TABLES) > 6:
-        _TABLES.popitem(last=False)
-    return _TABLES[key].for_params(params)
+    return kept(_TABLES, (structure_key(params), variant), 6, lambda: StageTable(params, variant)).for_params(params)
 
 
 def _state_term(e: ca.SX, x: ca.SX, index: dict, free: ca.SX):

@@ -93,8 +93,8 @@ SIMULATOR_CACHE = 8
 def simulator(p, profile: Profile, variant: str, options: Options) -> Simulator:
     """A simulator that runs ``p`` and ``profile``: a kept one of the same parameter structure, variant,
     options and profile shape (it runs any such set and profile as a new one would), else a new one."""
-    return kept(_SIMULATORS, (structure_key(p), variant, options, profile.n_segments), SIMULATOR_CACHE, profile,
-                lambda: Simulator(p, profile, variant, options))
+    return kept(_SIMULATORS, (structure_key(p), variant, options, profile.n_segments), SIMULATOR_CACHE,
+                lambda: Simulator(p, profile, variant, options), lambda sim: sim.accepts(profile))
 
 
 def run_scaled(p, profile: Profile, variant: str, options: Options, chamfer: int, factors, labels) -> list[Case]:

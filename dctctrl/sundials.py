@@ -143,28 +143,34 @@ class _SundialsStage:
         t0 = time.perf_counter()
         flag = self.lib.dct_grid(self._mem, self._y0, np.ascontiguousarray(p, float), nb, dt, out, self._counts,
                                  ctypes.byref(self._t))
+        self._account(t0, np.zeros(len(_COUNTERS), np.int64), flag, self._t.value, nb * dt)
+        return out.T
+
+    def _account(self, t0: float, counted, flag: int, reached: float, span: float) -> None:
+        """Add a call's wall time since ``t0`` and its counters beyond ``counted`` to ``stats``; raise on ``flag``."""
         s = self.stats
         s["wall_s"] += time.perf_counter() - t0
         s["calls"] += 1
-        for key, v in zip(_COUNTERS, self._counts):
-            s[key] += int(v)
+        for key, v, c in zip(_COUNTERS, self._counts, counted):
+            s[key] += int(v - c)
         if flag != 0:
-            raise SolverError(f"SUNDIALS CVODES failed in stage {self.name} (flag {flag}) at {self._t.value:.9g} s "
-                              f"into a call of {nb * dt:.3g} s")
-        return out.T
+            raise SolverError(f"SUNDIALS CVODES failed in stage {self.name} (flag {flag}) at {reached:.9g} s "
+                              f"into a call of {span:.3g} s")
 
-    def until_event(self, x, p, times, restart: bool = False, eps: float = 1e-12, at_break: bool = False):
+    def until_event(self, x, p, times, eps: float = 1e-12, at_break: bool = False):
         """States and quadratures at ``times`` [s from the call's start], up to the first event.
 
         Parameters
         ----------
         x, p : the state at the call's start and the parameters (the start time last)
         times : (nb,) increasing output times from the start [s]
-        restart : start CVODES anew even where the call goes on from the last one's end
-            (the same state, parameters and time); a profile breakpoint at the start needs it
         eps : the event state is the interpolant's at the zero plus ``eps`` [s] (past it)
         at_break : the last of ``times`` is a profile breakpoint: no step goes past it (none
             reads the next segment), and the next call starts anew
+
+        The call goes on from the last one's end if it starts there (the same state,
+        parameters and time, and that call ended neither at an event nor at a breakpoint);
+        else CVODES starts anew.
 
         Returns
         -------
@@ -177,7 +183,7 @@ class _SundialsStage:
         """
         times = np.ascontiguousarray(times, float)
         end = self._end
-        go_on = (not restart and end is not None and np.array_equal(x, end[0]) and np.array_equal(p[:-1], end[1])
+        go_on = (end is not None and np.array_equal(x, end[0]) and np.array_equal(p[:-1], end[1])
                  and abs(p[-1] - end[2]) <= 1e-12)
         if go_on:
             q0, counted = end[3], end[4]
@@ -192,14 +198,7 @@ class _SundialsStage:
         flag = self.lib.dct_run(self._mem, int(not go_on), self._y0, np.ascontiguousarray(p, float), times.size,
                                 times, eps, t_break, out, self._yroot, self._counts, self._info,
                                 ctypes.byref(self._done), ctypes.byref(self._which))
-        s = self.stats
-        s["wall_s"] += time.perf_counter() - t0
-        s["calls"] += 1
-        for key, v, c in zip(_COUNTERS, self._counts, counted):
-            s[key] += int(v - c)
-        if flag != 0:
-            raise SolverError(f"SUNDIALS CVODES failed in stage {self.name} (flag {flag}) at {self._info[0]:.9g} s "
-                              f"into a call of {times[-1]:.3g} s")
+        self._account(t0, counted, flag, self._info[0], times[-1])
         k, which = self._done.value, self._which.value
         Y = out[:k].T
         X, Q = Y[: self.nx].copy(), Y[self.nx:] - q0[:, None]

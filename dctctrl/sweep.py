@@ -148,15 +148,15 @@ class Case:
         if self.profile is None:  # constant pressure: the original, unversioned id
             key = json.dumps([self.model_sha, self.variant, repr(float(self.pressure_pa)), self.chamfer,
                               overrides, repr(self.rtol), repr(self.atol)])
-            digest = hashlib.sha256((key + self._engaged_key).encode()).hexdigest()[:10]
+            digest = hashlib.sha256((key + self._methods_key).encode()).hexdigest()[:10]
             return f"{self.variant}{self.chamfer}{self.pressure_pa / 1e6:g}MPa-{digest}"
         key = json.dumps([PROFILE_ID_VERSION, self.model_sha, self.variant, profile_key(self.profile), self.chamfer,
-                          overrides, repr(self.rtol), repr(self.atol)]) + self._engaged_key
+                          overrides, repr(self.rtol), repr(self.atol)]) + self._methods_key
         digest = hashlib.sha256(key.encode()).hexdigest()[:10]
         return f"{self.variant}{self.chamfer}{self.profile.kind}-{PROFILE_ID_VERSION}-{digest}"
 
     @property
-    def _engaged_key(self) -> str:
+    def _methods_key(self) -> str:
         """The methods in the id: the engaged stage's, empty for the CVODES one, and the stage loop's,
         empty for CasADi's CVODES (the ids of both predate the choice)."""
         from dctctrl.integrators import stage_loop
@@ -463,9 +463,10 @@ def simulator_for(case: Case):
     from dctctrl.simulate import Options, Simulator, kept
 
     prof = case.run_profile
-    return kept(_SIMULATORS, case.build_key, CACHE_SIZE, prof, lambda: Simulator(
+    return kept(_SIMULATORS, case.build_key, CACHE_SIZE, lambda: Simulator(
         params_for(case), prof, case.variant,
-        Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled, engaged=case.engaged)))
+        Options(rtol=case.rtol, atol=case.atol, compiled=case.compiled, engaged=case.engaged)),
+        lambda sim: sim.accepts(prof))
 
 
 def failure_message(exc: BaseException) -> str:

@@ -116,7 +116,8 @@ def test_the_loop_stops_at_the_analytic_zero_of_a_guard():
 
 def test_a_chunk_goes_on_from_the_last_without_a_restart():
     """The second of two chunks goes on from the first's end: on the exact solution as a restarted one is, with
-    fewer steps (CVODES restarts at order 1); asked to restart, it takes as many steps as a new stage."""
+    fewer steps (CVODES restarts at order 1); after a chunk that ends at a profile breakpoint, the next starts anew
+    and takes as many steps as a new stage."""
     dt, n = 1e-4, 60
     x0, times = np.array([1.0, 0.0, 0.0]), dt * np.arange(1, n + 1)
     x_ref, _ = exact(n * dt + times)
@@ -135,10 +136,11 @@ def test_a_chunk_goes_on_from_the_last_without_a_restart():
     anew = stage()
     X3, _, _ = anew.until_event(X1[:, -1], np.array([OMEGA, n * dt]), times)
     assert on_exact(X2) and on_exact(X3) and went_on < anew.stats["steps"]
+    X4, _, _ = two.until_event(X2[:, -1], np.array([OMEGA, 2 * n * dt]), times, at_break=True)
     before = two.stats["steps"]
-    two.until_event(X2[:, -1], np.array([OMEGA, 2 * n * dt]), times, restart=True)
+    two.until_event(X4[:, -1], np.array([OMEGA, 3 * n * dt]), times)
     again = stage()
-    again.until_event(X2[:, -1], np.array([OMEGA, 2 * n * dt]), times)
+    again.until_event(X4[:, -1], np.array([OMEGA, 3 * n * dt]), times)
     assert two.stats["steps"] - before == again.stats["steps"]
 
 
