@@ -161,9 +161,9 @@ def test_an_engagement_with_events_located_by_cvodes_agrees_with_the_re_integrat
 
 def test_a_chunk_that_ends_at_a_pressure_jump_reads_no_pressure_past_it():
     """The event-scheduled profile's segments start with jumps at controller samples. A chunk that ends at one stops
-    a rounding short of it, so no step reads the next segment: at rtol 1e-10 CVODES' error test failed down to
-    h = 3e-13 when the last step ended on the breakpoint's own clock reading. The same stages and engagement time
-    as CasADi's CVODES (to 1e-7 relative)."""
+    a rounding short of it, so no step reads the next segment (the breakpoint's own clock reading takes it, and at
+    rtol 1e-10 the error test would fail down to steps of 1e-13 s). The same stages and engagement time as CasADi's
+    CVODES (to 1e-7 relative)."""
     from dctctrl.integrators import Cvodes
 
     p, prof = params.reference(), profiles.load_profile(profiles.resolve_profile("event_scheduled"))
